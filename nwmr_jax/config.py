@@ -1,0 +1,308 @@
+"""TOML scenario files -> a validated `RunConfig` (static `SimSpec` + leaf-only `Scenario`).
+
+Every key is a field of a parameter dataclass with a default, a one-line doc and an allowed
+range (`params.leaf`); `key_reference()` prints them all. Anything wrong (an unknown key, a
+wrong type, a value out of range, t_on >= t_off, a file that is not TOML) raises
+`ConfigError` with one line naming the file, the key path, the value and what is allowed.
+
+Layout of a scenario file (every table optional, defaults shown by `nwmr keys`):
+
+    scheme = "kanayama_pi"
+    [sim]          dt, horizon, substeps, record_every
+    [reference]    kind = "figure8" | "circle" | "line" | "sine", then that path's keys
+    [model]        kind = "dc_servo" | "pioneer", then that model's keys (nominal values)
+    [uncertainty]  how the true plant differs from [model]
+    [limits] [initial] [metrics]
+    [gains]        the scheme's gains (sub-tables for nested groups, e.g. [gains.inner])
+    [[faults]]     any number of fault windows
+    [[disturbances]] any number of disturbance windows
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .disturbances import DisturbanceWindow, Uncertainty
+from .faults import FaultWindow
+from .params import allowed_range, in_range, leaf
+from .references import REFERENCES
+from .robot import MODELS, PLANTS
+from .schemes import SCHEMES
+from .sim import InitialCondition, Scenario, SimSpec
+
+
+class ConfigError(ValueError):
+    """A configuration problem, as one line naming the file, the key and what is allowed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    """The [sim] table: static structure of the run."""
+
+    dt: float = leaf(0.001, "control period; the command is held over it", gt=0, le=0.1, unit="s")
+    horizon: float = leaf(45.0, "simulated time T (a whole number of dt)", gt=0, unit="s")
+    substeps: int = leaf(1, "RK4 steps per control period", ge=1, le=1000)
+    record_every: int = leaf(1, "`nwmr run` records every n-th step (must divide T/dt)", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    source: str
+    spec: SimSpec
+    scenario: Scenario
+    table: dict  # the TOML table as read, for manifests
+
+
+TOP_KEYS = {
+    "scheme": "the closed-loop scheme (`nwmr list`)",
+    "sim": "static structure: step, horizon, integrator substeps, recording",
+    "reference": "reference trajectory; `kind` selects the path",
+    "model": "nominal model the controllers use; `kind` selects the parameter set",
+    "uncertainty": "how the true plant differs from the nominal model",
+    "limits": "command limits known to the controller",
+    "initial": "initial condition relative to the reference",
+    "metrics": "metric settings",
+    "gains": "the scheme's gains",
+    "faults": "array of fault windows ([[faults]])",
+    "disturbances": "array of disturbance windows ([[disturbances]])",
+}
+SECTION_TYPES = {
+    "uncertainty": Uncertainty,
+    "limits": Scenario.__dataclass_fields__["limits"].default_factory,
+    "initial": InitialCondition,
+    "metrics": Scenario.__dataclass_fields__["metrics"].default_factory,
+}
+DEFAULT_SCHEME = "kanayama_pi"
+
+
+def load(path: str | Path) -> RunConfig:
+    """Read and validate a scenario file."""
+    return from_table(read_toml(path), str(path))
+
+
+def read_toml(path: str | Path) -> dict:
+    src = str(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{src}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{src}: is a directory, not a TOML file") from None
+    except OSError as exc:
+        raise ConfigError(f"{src}: cannot be read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{src}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{src}: not valid TOML (not UTF-8 text)") from None
+
+
+def from_table(table: dict, source: str = "<config>") -> RunConfig:
+    """Validate a parsed TOML table; raise `ConfigError` on the first problem."""
+    _check_keys(table, TOP_KEYS, "", source)
+    scheme_name = table.get("scheme", DEFAULT_SCHEME)
+    if not isinstance(scheme_name, str) or scheme_name not in SCHEMES:
+        raise ConfigError(
+            f"{source}: scheme = {scheme_name!r}: unknown scheme{_suggest(scheme_name, SCHEMES)}; "
+            f"allowed: {', '.join(sorted(SCHEMES))}"
+        )
+    scheme = SCHEMES[scheme_name]
+    sim = build(SimSettings, table.get("sim", {}), "sim", source)
+    spec = _spec(sim, scheme_name, source)
+
+    reference = _build_kind(table.get("reference", {}), "reference", REFERENCES, "figure8", source)
+    model = _build_kind(table.get("model", {}), "model", MODELS, "dc_servo", source)
+    sections = {
+        name: build(cls, table.get(name, {}), name, source) for name, cls in SECTION_TYPES.items()
+    }
+    gains = build(scheme.gains, table.get("gains", {}), "gains", source)
+    faults = tuple(
+        _window(FaultWindow, w, f"faults.{i}", source)
+        for i, w in enumerate(_array(table, "faults", source))
+    )
+    dists = tuple(
+        _window(DisturbanceWindow, w, f"disturbances.{i}", source)
+        for i, w in enumerate(_array(table, "disturbances", source))
+    )
+    scenario = Scenario(
+        reference=reference,
+        model=model,
+        gains=gains,
+        faults=faults,
+        disturbances=dists,
+        **sections,
+    )
+    _cross_checks(scenario, spec, scheme, source)
+    return RunConfig(source, spec, scenario, table)
+
+
+def build(cls: type, table: Any, path: str, source: str) -> Any:
+    """An instance of dataclass `cls` from a TOML table, every key checked against its field."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: {path} = {table!r}: must be a table of keys")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    _check_keys(table, fields, path, source)
+    kwargs = {}
+    for key, value in table.items():
+        f = fields[key]
+        kp = f"{path}.{key}"
+        default = _default(f)
+        if dataclasses.is_dataclass(default):
+            kwargs[key] = build(type(default), value, kp, source)
+        else:
+            kwargs[key] = _value(value, default, f.metadata, kp, source)
+    return cls(**kwargs)
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def _value(value: Any, default: Any, meta: dict, kp: str, source: str) -> Any:
+    allowed = allowed_range(meta)
+    if isinstance(default, int) and not isinstance(default, bool):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{source}: {kp} = {value!r}: must be an integer; allowed: {allowed}")
+        if not in_range(value, meta):
+            raise ConfigError(f"{source}: {kp} = {value!r}: out of range; allowed: {allowed}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{source}: {kp} = {value!r}: must be a number; allowed: {allowed}")
+        value = float(value)
+        if not in_range(value, meta):
+            raise ConfigError(f"{source}: {kp} = {value!r}: out of range; allowed: {allowed}")
+        return value
+    raise ConfigError(f"{source}: {kp}: this key cannot be set from a config file")
+
+
+def _check_keys(table: dict, known, path: str, source: str) -> None:
+    for key in table:
+        if key not in known:
+            kp = f"{path}.{key}" if path else key
+            raise ConfigError(
+                f"{source}: {kp}: unknown key{_suggest(key, known)}; "
+                f"allowed here: {', '.join(sorted(known))}"
+            )
+
+
+def _suggest(word: Any, options) -> str:
+    close = difflib.get_close_matches(str(word), list(options), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _build_kind(table: Any, path: str, registry: dict, default: str, source: str) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: {path} = {table!r}: must be a table of keys")
+    table = dict(table)
+    kind = table.pop("kind", default)
+    if not isinstance(kind, str) or kind not in registry:
+        raise ConfigError(
+            f"{source}: {path}.kind = {kind!r}: unknown{_suggest(kind, registry)}; "
+            f"allowed: {', '.join(registry)}"
+        )
+    return build(registry[kind], table, path, source)
+
+
+def _array(table: dict, key: str, source: str) -> list:
+    value = table.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(w, dict) for w in value):
+        raise ConfigError(
+            f"{source}: {key}: must be an array of tables, written [[{key}]]; got {value!r}"
+        )
+    return value
+
+
+def _window(cls: type, table: dict, path: str, source: str) -> Any:
+    w = build(cls, table, path, source)
+    if not w.t_on < w.t_off:
+        raise ConfigError(
+            f"{source}: {path}.t_off = {w.t_off!r}: must be greater than {path}.t_on = {w.t_on!r}"
+        )
+    return w
+
+
+def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
+    n = round(sim.horizon / sim.dt)
+    if n < 1 or not math.isclose(n * sim.dt, sim.horizon, rel_tol=1e-9, abs_tol=1e-12):
+        raise ConfigError(
+            f"{source}: sim.horizon = {sim.horizon!r}: must be a whole number of "
+            f"sim.dt = {sim.dt!r}"
+        )
+    if n % sim.record_every:
+        raise ConfigError(
+            f"{source}: sim.record_every = {sim.record_every!r}: must divide the number of "
+            f"steps horizon/dt = {n}"
+        )
+    return SimSpec(scheme, sim.dt, n, sim.substeps, sim.record_every)
+
+
+def _cross_checks(p: Scenario, spec: SimSpec, scheme, source: str) -> None:
+    plant = PLANTS[scheme.plant]
+    if not plant.has_motors:
+        for i, f in enumerate(p.faults):
+            if (f.alpha_1, f.alpha_2, f.du_1, f.du_2) != (1.0, 1.0, 0.0, 0.0):
+                raise ConfigError(
+                    f"{source}: faults.{i}: input faults (alpha_*, du_*) need a plant with "
+                    f"motors; scheme {scheme.name!r} runs on the {plant.name} plant"
+                )
+        if p.disturbances:
+            raise ConfigError(
+                f"{source}: disturbances: act on the velocity dynamics; scheme "
+                f"{scheme.name!r} runs on the {plant.name} plant, which has none"
+            )
+    if p.uncertainty.eta != 0.0 and not hasattr(p.model, "m"):
+        raise ConfigError(
+            f"{source}: uncertainty.eta = {p.uncertainty.eta!r}: acts on mass and inertia of "
+            f"model.kind = 'dc_servo'; use mass_rel / inertia_rel for this model"
+        )
+    if p.metrics.t_settle >= spec.horizon:
+        raise ConfigError(
+            f"{source}: metrics.t_settle = {p.metrics.t_settle!r}: must be below "
+            f"sim.horizon = {spec.horizon!r}"
+        )
+
+
+def key_reference() -> str:
+    """Markdown reference of every config key: default, allowed range, unit, doc."""
+    lines = ["| key | default | allowed | unit | meaning |", "| --- | --- | --- | --- | --- |"]
+
+    def row(key, default, meta):
+        unit = meta.get("unit", "")
+        lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {meta['doc']} |")
+
+    def walk(cls, prefix):
+        for f in dataclasses.fields(cls):
+            d = _default(f)
+            if dataclasses.is_dataclass(d):
+                walk(type(d), f"{prefix}.{f.name}")
+            elif "doc" in f.metadata:
+                row(f"{prefix}.{f.name}", d, f.metadata)
+
+    lines.append(
+        f"| `scheme` | {DEFAULT_SCHEME!r} | {', '.join(sorted(SCHEMES))} | | {TOP_KEYS['scheme']} |"
+    )
+    walk(SimSettings, "sim")
+    for kind, cls in REFERENCES.items():
+        lines.append(f"| `reference.kind` = {kind!r} | | | | {cls.__doc__.splitlines()[0]} |")
+        walk(cls, "reference")
+    for kind, cls in MODELS.items():
+        lines.append(f"| `model.kind` = {kind!r} | | | | {cls.__doc__.splitlines()[0]} |")
+        walk(cls, "model")
+    for name, cls in SECTION_TYPES.items():
+        walk(cls, name)
+    for name, s in SCHEMES.items():
+        lines.append(f"| `gains` for scheme {name!r} | | | | {s.doc} |")
+        walk(s.gains, "gains")
+    walk(FaultWindow, "faults.N")
+    walk(DisturbanceWindow, "disturbances.N")
+    return "\n".join(lines)

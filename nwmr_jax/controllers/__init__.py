@@ -1,0 +1,1 @@
+"""Controllers: kinematic tracking laws (outer loop) and velocity/torque laws (inner loop)."""

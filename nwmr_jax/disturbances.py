@@ -1,0 +1,56 @@
+"""External disturbances and parameter uncertainty of the plant.
+
+Additive disturbances D_v, D_omega of (2.30) are sums of windowed sinusoids with a bias,
+which covers (3.78), D = [6 sin(5t + pi/2), 5 cos(4t + pi)], and chapter 3.2's
+[3 sin t, 2 cos t] on [10, 35) s (cos x = sin(x + pi/2)).
+
+`Uncertainty` moves the true plant away from the controllers' nominal model: chapter 3.2's
+m = 69.263 + 7 eta, I = 4.729 + 0.5 eta, and relative errors such as chapter 4's 10 %.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+from .params import leaf, pytree_dataclass
+
+INF = float("inf")
+
+
+@pytree_dataclass
+class DisturbanceWindow:
+    """D = amp sin(freq t + phase) + bias on each channel, for t_on <= t < t_off."""
+
+    t_on: float = leaf(0.0, "time the disturbance starts", ge=0, unit="s")
+    t_off: float = leaf(INF, "time the disturbance ends (inf: never)", gt=0, unit="s")
+    v_amp: float = leaf(0.0, "D_v amplitude", unit="m/s^2")
+    v_freq: float = leaf(0.0, "D_v angular frequency", ge=0, unit="rad/s")
+    v_phase: float = leaf(0.0, "D_v phase", unit="rad")
+    v_bias: float = leaf(0.0, "D_v constant part", unit="m/s^2")
+    w_amp: float = leaf(0.0, "D_omega amplitude", unit="rad/s^2")
+    w_freq: float = leaf(0.0, "D_omega angular frequency", ge=0, unit="rad/s")
+    w_phase: float = leaf(0.0, "D_omega phase", unit="rad")
+    w_bias: float = leaf(0.0, "D_omega constant part", unit="rad/s^2")
+
+
+def lumped(dists: tuple[DisturbanceWindow, ...], t: Array) -> tuple[Array, Array]:
+    """External (D_v, D_omega) at time t."""
+    d_v = jnp.zeros_like(t)
+    d_w = jnp.zeros_like(t)
+    for d in dists:
+        on = jnp.where((t >= d.t_on) & (t < d.t_off), 1.0, 0.0)
+        d_v = d_v + on * (d.v_amp * jnp.sin(d.v_freq * t + d.v_phase) + d.v_bias)
+        d_w = d_w + on * (d.w_amp * jnp.sin(d.w_freq * t + d.w_phase) + d.w_bias)
+    return d_v, d_w
+
+
+@pytree_dataclass
+class Uncertainty:
+    """How the true plant differs from the nominal model the controllers use."""
+
+    eta: float = leaf(0.0, "chapter 3.2's eta: m += m_per_eta*eta, I += I_per_eta*eta", ge=0, le=1)
+    m_per_eta: float = leaf(7.0, "mass added per unit eta (dc_servo model)", unit="kg")
+    I_per_eta: float = leaf(0.5, "inertia added per unit eta (dc_servo model)", unit="kg m^2")
+    mass_rel: float = leaf(0.0, "relative mass error (theta1 for pioneer)", gt=-1, lt=10)
+    inertia_rel: float = leaf(0.0, "relative inertia error (theta2 for pioneer)", gt=-1, lt=10)

@@ -1,0 +1,1 @@
+"""State, disturbance and fault observers, one module each, as (init, step) pairs."""

@@ -1,0 +1,77 @@
+"""Parameter dataclasses whose every field is a pytree leaf, with documentation and ranges.
+
+Every number of a scenario lives in a frozen dataclass registered as a pytree: each field is
+a leaf, so it can be drawn, vmapped and differentiated. The field metadata (a one-line doc and
+an allowed range) is what `config.py` validates TOML against and what `nwmr keys` prints, so
+a key is documented exactly where it is defined.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+
+
+def leaf(
+    default: float,
+    doc: str,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    unit: str = "",
+) -> Any:
+    """A numeric parameter field: a default, a one-line doc and an allowed interval."""
+    return dataclasses.field(
+        default=default,
+        metadata={"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "unit": unit},
+    )
+
+
+def pytree_dataclass(cls: type) -> type:
+    """Freeze `cls` as a dataclass and register every field as a pytree leaf."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    return jax.tree_util.register_dataclass(cls)
+
+
+def allowed_range(meta: dict) -> str:
+    """Human-readable interval of a field, e.g. '(0, 1]' or '>= 0' or 'any real'."""
+    lo = meta.get("gt") if meta.get("gt") is not None else meta.get("ge")
+    hi = meta.get("lt") if meta.get("lt") is not None else meta.get("le")
+    if lo is None and hi is None:
+        return "any real number"
+    if hi is None:
+        return f"{'>' if meta.get('gt') is not None else '>='} {_num(lo)}"
+    if lo is None:
+        return f"{'<' if meta.get('lt') is not None else '<='} {_num(hi)}"
+    left = "(" if meta.get("gt") is not None else "["
+    right = ")" if meta.get("lt") is not None else "]"
+    return f"{left}{_num(lo)}, {_num(hi)}{right}"
+
+
+def in_range(value: float, meta: dict) -> bool:
+    """Whether `value` lies in the field's interval (NaN never does)."""
+    if math.isnan(value):
+        return False
+    checks = (
+        ("gt", lambda b: value > b),
+        ("ge", lambda b: value >= b),
+        ("lt", lambda b: value < b),
+        ("le", lambda b: value <= b),
+    )
+    return all(meta.get(name) is None or ok(meta[name]) for name, ok in checks)
+
+
+def _num(x: float) -> str:
+    if isinstance(x, float) and math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return f"{x:g}"
+
+
+def group(cls: type, doc: str) -> Any:
+    """A field holding a nested parameter dataclass (a TOML sub-table), default-constructed."""
+    return dataclasses.field(default_factory=cls, metadata={"doc": doc})

@@ -1,0 +1,50 @@
+"""Unicycle kinematics (2.3), body-frame tracking error (2.4) and its dynamics (2.8)."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+
+def wrap_angle(a: Array) -> Array:
+    """Wrap an angle to (-pi, pi]; smooth (derivative 1) away from the cut."""
+    w = jnp.arctan2(jnp.sin(a), jnp.cos(a))
+    return jnp.where(w <= -jnp.pi, w + 2.0 * jnp.pi, w)
+
+
+def unicycle(theta: Array, v: Array, w: Array) -> tuple[Array, Array, Array]:
+    """Kinematic model (2.3): (x', y', theta') of a differential-drive robot."""
+    return v * jnp.cos(theta), v * jnp.sin(theta), w
+
+
+def tracking_error(
+    x: Array, y: Array, theta: Array, x_d: Array, y_d: Array, theta_d: Array
+) -> tuple[Array, Array, Array]:
+    """Body-frame tracking error (2.4), heading error wrapped to (-pi, pi]."""
+    dx, dy = x_d - x, y_d - y
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(theta_d - theta)
+
+
+def error_dynamics(
+    x_e: Array,
+    y_e: Array,
+    theta_e: Array,
+    v: Array,
+    w: Array,
+    v_d: Array,
+    w_d: Array,
+    dv: Array = 0.0,
+    dw: Array = 0.0,
+) -> tuple[Array, Array, Array]:
+    """Tracking-error dynamics (2.8) with velocity faults (dv, dw) of (2.7).
+
+    `v`, `w` are the fault-free velocities; the robot realises v - dv, w - dw. Written as
+    (2.34): z' = f(z) + g(z) u + g(z) F with F = (dv, dw), which the fault observers reuse.
+    """
+    wr, vr = w - dw, v - dv
+    return (
+        wr * y_e - vr + v_d * jnp.cos(theta_e),
+        -wr * x_e + v_d * jnp.sin(theta_e),
+        w_d - wr,
+    )

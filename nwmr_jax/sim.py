@@ -1,0 +1,240 @@
+"""The closed loop: RK4 with zero-order hold, one control step, and rollouts by `lax.scan`.
+
+One step (period dt, the command held over it):
+
+    r = reference(t);  y = measure(plant)
+    cstate, cmd, est = scheme.step(gains, nominal model, limits, cstate, y, r, t, dt)
+    u = saturate(true model, cmd)                  actuator limits
+    plant = RK4(plant derivative with faults and disturbances at each stage, u held, dt)
+    acc = metrics.update(acc, error(y, r), u)     running IAE / ISE / max / effort
+
+`make_rollout(scheme, spec)` returns `rollout(scenario) -> (metrics, signals)`; it closes over
+structure only (the scheme, dt, the number of steps), every number is a leaf of `scenario`.
+Jit it, vmap it over draws: `jax.jit(jax.vmap(rollout, in_axes=(axes,)))`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import disturbances as _dist
+from . import faults as _faults
+from . import metrics
+from .controllers.kinematic import VelocityLimits
+from .disturbances import DisturbanceWindow, Uncertainty
+from .faults import FaultWindow
+from .params import group, leaf, pytree_dataclass
+from .references import Figure8, evaluate
+from .robot import PLANTS, DCServo, PlantState, tracking_error
+from .schemes import SCHEMES
+
+
+@pytree_dataclass
+class InitialCondition:
+    """Initial state: an offset from the reference pose at t = 0, and the drive velocities."""
+
+    dx: float = leaf(0.0, "initial x minus the reference's x at t = 0", unit="m")
+    dy: float = leaf(0.0, "initial y minus the reference's y at t = 0", unit="m")
+    dtheta: float = leaf(0.0, "initial heading minus the reference's heading", unit="rad")
+    v: float = leaf(0.0, "initial linear velocity of the drive", unit="m/s")
+    w: float = leaf(0.0, "initial angular velocity of the drive", unit="rad/s")
+
+
+@pytree_dataclass
+class Scenario:
+    """Every number of one closed-loop run; each field a leaf or a tree of leaves."""
+
+    reference: Any = group(Figure8, "reference trajectory")
+    model: Any = group(DCServo, "nominal model the controllers use; the plant is it perturbed")
+    uncertainty: Uncertainty = group(Uncertainty, "true plant vs nominal model")
+    limits: VelocityLimits = group(VelocityLimits, "command limits")
+    initial: InitialCondition = group(InitialCondition, "initial condition")
+    metrics: metrics.MetricParams = group(metrics.MetricParams, "metric settings")
+    gains: Any = None
+    faults: tuple[FaultWindow, ...] = ()
+    disturbances: tuple[DisturbanceWindow, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSpec:
+    """The static structure of a run: fixed at trace time, not drawable."""
+
+    scheme: str
+    dt: float
+    n_steps: int
+    substeps: int = 1
+    record_every: int = 1
+
+    @property
+    def horizon(self) -> float:
+        return self.n_steps * self.dt
+
+
+class Carry(NamedTuple):
+    plant: PlantState
+    ctrl: Any
+    acc: dict
+    diverged: Array
+
+
+def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
+    """Classical RK4 of s' = f(t, s) over [t, t + dt] in `substeps` equal steps."""
+    h = dt / substeps
+
+    def axpy(a, x, y):
+        return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
+
+    for i in range(substeps):
+        ti = t + i * h
+        k1 = f(ti, s)
+        k2 = f(ti + 0.5 * h, axpy(0.5 * h, k1, s))
+        k3 = f(ti + 0.5 * h, axpy(0.5 * h, k2, s))
+        k4 = f(ti + h, axpy(h, k3, s))
+        s = jax.tree.map(
+            lambda si, a, b, c, d: si + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), s, k1, k2, k3, k4
+        )
+    return s
+
+
+def true_model(p: Scenario):
+    """The plant's parameters: the nominal model moved by the scenario's uncertainty."""
+    return p.model.perturbed(p.uncertainty)
+
+
+def initial_state(p: Scenario) -> PlantState:
+    r0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
+    i = p.initial
+    return PlantState(
+        r0.x + i.dx, r0.y + i.dy, r0.theta + i.dtheta, 0.0 * r0.x + i.v, 0.0 * r0.x + i.w
+    )
+
+
+def float_dtype():
+    """float64 when jax_enable_x64 is on, else float32."""
+    return jnp.result_type(float)
+
+
+def truths(p: Scenario, plant, truth, t, s: PlantState, u1, u2) -> dict[str, Array]:
+    """True values of the quantities observers estimate, for `<name>_true` columns.
+
+    dv, dw: the velocity faults (2.7)/(4.1); v, w: the drive velocities; Dv, Dw: the lumped
+    disturbance of (2.30) relative to the *nominal* k-model, v' - (k1 u1 + k2 v), which holds
+    input faults, model error and external disturbances together.
+    """
+    dv, dw = _faults.velocity_deviation(p.faults, t, s.v, s.w, truth.h)
+    out = {"dv": dv, "dw": dw, "v": s.v, "w": s.w}
+    if plant.has_motors:
+        ds = plant.derivative(truth, p.faults, p.disturbances, t, s, u1, u2)
+        k1, k2, k3, k4 = p.model.coefficients()
+        out["Dv"] = ds.v - (k1 * u1 + k2 * s.v)
+        out["Dw"] = ds.w - (k3 * u2 + k4 * s.w)
+        ext_v, ext_w = _dist.lumped(p.disturbances, t)
+        out["Dv_ext"], out["Dw_ext"] = ext_v + 0.0 * s.v, ext_w + 0.0 * s.v
+    return out
+
+
+def make_step(spec: SimSpec, record: bool = False) -> Callable:
+    """The closed-loop step `step(p, truth, carry, k) -> (carry, signals)` of `spec.scheme`."""
+    scheme = SCHEMES[spec.scheme]
+    plant = PLANTS[scheme.plant]
+    dt, substeps = spec.dt, spec.substeps
+
+    def step(p: Scenario, truth, carry: Carry, k: Array):
+        t = k.astype(float_dtype()) * dt
+        ref = evaluate(p.reference, t)
+        s = carry.plant
+        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, s, ref, t, dt)
+        u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
+        s0 = plant.hold(s, u1, u2)
+
+        def f(tt, ss):
+            return plant.derivative(truth, p.faults, p.disturbances, tt, ss, u1, u2)
+
+        s1 = rk4(f, t, s0, dt, substeps)
+        bad = ~jnp.all(jnp.stack([jnp.isfinite(a) for a in s1]))
+        bad = bad | (jnp.maximum(jnp.abs(s1.x), jnp.abs(s1.y)) > p.metrics.bound)
+        bad = bad | (jnp.maximum(jnp.abs(s1.v), jnp.abs(s1.w)) > p.metrics.bound)
+        live = ~carry.diverged
+        diverged = carry.diverged | bad
+        s1 = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), s1, s)
+        x_e, y_e, th_e = tracking_error(s.x, s.y, s.theta, ref.x, ref.y, ref.theta)
+        acc = metrics.update(
+            carry.acc, metrics.errors(x_e, y_e, th_e), u1, u2, t, dt, p.metrics, live
+        )
+        new = Carry(s1, cstate, acc, diverged)
+        if not record:
+            return new, None
+        sig = {
+            "t": t,
+            "x": s.x,
+            "y": s.y,
+            "theta": s.theta,
+            "x_ref": ref.x,
+            "y_ref": ref.y,
+            "theta_ref": ref.theta,
+            "v_ref": ref.v,
+            "omega_ref": ref.w,
+            "v": s.v,
+            "omega": s.w,
+            "v_c": cmd.v_c,
+            "omega_c": cmd.w_c,
+            "u1": u1,
+            "u2": u2,
+            "x_e": x_e,
+            "y_e": y_e,
+            "theta_e": th_e,
+            "diverged": carry.diverged,
+        }
+        tr = truths(p, plant, truth, t, s, u1, u2)
+        for name, value in est.items():
+            sig[f"{name}_hat"] = value
+            if name in tr:
+                sig[f"{name}_true"] = tr[name]
+        sig = {k_: jnp.broadcast_to(v_, jnp.shape(s.x)) for k_, v_ in sig.items()}
+        return new, sig
+
+    return step
+
+
+def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
+    """`rollout(p) -> (metrics, signals)`: the whole run of `spec` for scenario `p`.
+
+    With `record=False` the scan keeps only the running accumulators (signals is None); with
+    `record=True` it also returns every `spec.record_every`-th step's signals.
+    """
+    scheme = SCHEMES[spec.scheme]
+    step = make_step(spec, record)
+    n, every = spec.n_steps, spec.record_every
+    if record and n % every:
+        raise ValueError(f"record_every={every} must divide the number of steps {n}")
+
+    def rollout(p: Scenario):
+        truth = true_model(p)
+        s0 = initial_state(p)
+        ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
+        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, spec.dt)
+        zero = 0.0 * s0.x
+        carry = Carry(s0, c0, metrics.init(zero), jnp.zeros(jnp.shape(zero), bool))
+
+        def body(c, k):
+            return step(p, truth, c, k)
+
+        ks = jnp.arange(n, dtype=jnp.int32)
+        if not record:
+            carry, _ = jax.lax.scan(body, carry, ks)
+            return metrics.finalize(carry.acc, spec.horizon, carry.diverged), None
+
+        def block(c, kb):
+            c, sig = jax.lax.scan(body, c, kb)
+            return c, jax.tree.map(lambda a: a[0], sig)
+
+        carry, sig = jax.lax.scan(block, carry, ks.reshape(n // every, every))
+        return metrics.finalize(carry.acc, spec.horizon, carry.diverged), sig
+
+    return rollout
