@@ -55,6 +55,11 @@ def _parser() -> argparse.ArgumentParser:
     ls.set_defaults(func=cmd_list)
 
     k = sub.add_parser("keys", help="print the reference of every config key (Markdown)")
+    k.add_argument(
+        "--readme",
+        metavar="FILE",
+        help="rewrite the block between <!-- keys:begin --> and <!-- keys:end -->",
+    )
     k.set_defaults(func=cmd_keys)
     return p
 
@@ -148,10 +153,28 @@ def cmd_list(args) -> int:
     return 0
 
 
-def cmd_keys(args) -> int:
-    from .config import key_reference
+KEYS_BEGIN, KEYS_END = "<!-- keys:begin -->", "<!-- keys:end -->"
 
-    print(key_reference())
+
+def cmd_keys(args) -> int:
+    from .config import ConfigError, key_reference
+
+    ref = key_reference()
+    if not args.readme:
+        print(ref)
+        return 0
+    text = Path(args.readme).read_text()
+    if KEYS_BEGIN not in text or KEYS_END not in text:
+        raise ConfigError(f"{args.readme}: has no {KEYS_BEGIN} ... {KEYS_END} block")
+    head, rest = text.split(KEYS_BEGIN, 1)
+    tail = rest.split(KEYS_END, 1)[1]
+    from .results import atomic_write
+
+    atomic_write(
+        args.readme,
+        lambda tmp: Path(tmp).write_text(f"{head}{KEYS_BEGIN}\n{ref}\n{KEYS_END}{tail}"),
+    )
+    print(f"updated the key reference in {args.readme}")
     return 0
 
 
