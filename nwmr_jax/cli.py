@@ -3,6 +3,14 @@
     nwmr run CONFIG [--out DIR] [--x64] [--no-plot]   one closed-loop run, recorded
     nwmr list                                         schemes, references, models, fault kinds
     nwmr keys                                         every config key with default and range
+    nwmr sweep SPEC [--out DIR] [--chunk N] [--resume] Monte-Carlo sweep of a spec (sweeps/)
+    nwmr plot DIR                                     redraw a sweep's figures from its files
+    nwmr bench [--out DIR] [--sizes ...]              robot-steps/s of every scheme, vs NumPy
+    nwmr reproduce ch2 [--out DIR] [--horizon T]      the dissertation's figures and tables
+
+On the CPU, XLA runs one device per core only if told how many: before jax is imported,
+`nwmr` adds --xla_force_host_platform_device_count=<usable cores> to XLA_FLAGS, unless
+XLA_FLAGS already sets it; NWMR_CPU_DEVICES=N or `--devices N` choose N instead.
 
 A bad config prints one line, `error: <file>: <key> = <value>: <problem>; allowed: ...`,
 exits with status 2 and writes nothing.
@@ -11,6 +19,7 @@ exits with status 2 and writes nothing.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -24,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_CONFIG
+    set_cpu_devices(getattr(args, "devices", None))
     if getattr(args, "x64", False):
         import jax
 
@@ -61,7 +71,57 @@ def _parser() -> argparse.ArgumentParser:
         help="rewrite the block between <!-- keys:begin --> and <!-- keys:end -->",
     )
     k.set_defaults(func=cmd_keys)
+
+    sw = sub.add_parser("sweep", help="Monte-Carlo sweep of a spec over all devices")
+    sw.add_argument("spec", help="sweep spec TOML file (see sweeps/)")
+    sw.add_argument("--out", help="output folder (default: results/<spec name>)")
+    sw.add_argument("--chunk", type=int, help="draws per batch (overrides the spec's chunk)")
+    sw.add_argument("--resume", action="store_true", help="skip chunks already in DIR/chunks")
+    sw.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    sw.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    sw.set_defaults(func=cmd_sweep)
+
+    pl = sub.add_parser("plot", help="redraw a sweep's figures from DIR's files")
+    pl.add_argument("dir", help="a sweep's output folder")
+    pl.add_argument("--metrics", nargs="+", help="metrics to plot (default: the spec's)")
+    pl.set_defaults(func=cmd_plot)
+
+    b = sub.add_parser("bench", help="robot-steps/s per scheme, batch size, devices, dtype")
+    b.add_argument("--out", help="also write bench.csv and bench.json here")
+    b.add_argument(
+        "--sizes", type=int, nargs="+", help="batch sizes (default 1 64 1024 8192 65536)"
+    )
+    b.add_argument("--steps", type=int, default=2000, help="steps per rollout (default 2000)")
+    b.add_argument("--schemes", nargs="+", help="schemes (default: all)")
+    b.add_argument("--quick", action="store_true", help="float32 and all devices only")
+    b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    b.set_defaults(func=cmd_bench)
+
+    rp = sub.add_parser("reproduce", help="the dissertation's figures and tables (ch2)")
+    rp.add_argument("name", help="what to reproduce: ch2 (section 2.3, the observers)")
+    rp.add_argument("--out", help="output folder (default: results/<name>)")
+    rp.add_argument("--horizon", type=float, help="shorten every run to T seconds (quick look)")
+    rp.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    rp.set_defaults(func=cmd_reproduce)
     return p
+
+
+def set_cpu_devices(n: int | None = None) -> None:
+    """Ask XLA for `n` CPU devices (default: usable cores) unless XLA_FLAGS already does.
+
+    Works only before jax is imported; an explicit `n` (--devices) replaces a value in
+    XLA_FLAGS, NWMR_CPU_DEVICES replaces the default.
+    """
+    flag = "--xla_force_host_platform_device_count"
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "jax" in sys.modules or (flag in flags and n is None):
+        return
+    if n is None:
+        n = int(os.environ.get("NWMR_CPU_DEVICES", "0")) or len(os.sched_getaffinity(0))
+    kept = " ".join(f for f in flags.split() if not f.startswith(flag))
+    os.environ["XLA_FLAGS"] = f"{kept} {flag}={max(1, n)}".strip()
 
 
 def _out_dir(arg: str | None, config: str) -> Path:
@@ -175,6 +235,102 @@ def cmd_keys(args) -> int:
         lambda tmp: Path(tmp).write_text(f"{head}{KEYS_BEGIN}\n{ref}\n{KEYS_END}{tail}"),
     )
     print(f"updated the key reference in {args.readme}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from . import montecarlo as mc
+    from .config import ConfigError
+
+    mc.init_distributed()
+    spec = mc.load_spec(args.spec)
+    if args.chunk is not None and args.chunk < 1:
+        raise ConfigError(f"--chunk {args.chunk}: must be >= 1")
+    out = _out_dir(args.out, args.spec)
+    import jax
+
+    print(
+        f"{spec.source}: {spec.n_total} draws x {len(spec.schemes)} schemes "
+        f"({', '.join(spec.schemes)}), {jax.local_device_count()} {jax.default_backend()} "
+        f"device(s), {jax.process_count()} process(es)"
+    )
+    man = mc.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
+    if man is None:
+        print(f"process {jax.process_index()}: chunks written to {out}/chunks")
+        return 0
+    if not args.no_plot:
+        _sweep_figures(out, spec.plot_metrics, spec.bins)
+    print(_summary_table(out, spec.plot_metrics))
+    print(
+        f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
+        f"({man['robot_steps_per_s']:.3g} robot-steps/s, compile "
+        f"{sum(man['compile_s'].values()):.1f} s); wrote {out}/"
+    )
+    return 0
+
+
+def _sweep_figures(out: Path, metrics, bins: int) -> list:
+    import json
+
+    import pandas as pd
+
+    from .plots import sweep_figures
+
+    man = json.loads((out / "manifest.json").read_text())
+    draws = pd.read_parquet(out / "draws.parquet")
+    sens = pd.read_csv(out / "sensitivity.csv")
+    return sweep_figures(draws, man["schemes"], list(metrics), sens, out, bins)
+
+
+def _summary_table(out: Path, metrics) -> str:
+    import pandas as pd
+
+    s = pd.read_csv(out / "summary.csv")
+    s = s[s.metric.isin(list(metrics))]
+    head = f"{'scheme':<16}{'metric':<14}{'mean':>11}{'p50':>11}{'p95':>11}{'cvar95':>11}{'fail':>8}"
+    rows = [head, "-" * len(head)]
+    for r in s.itertuples():
+        rows.append(
+            f"{r.scheme:<16}{r.metric:<14}{r.mean:>11.4g}{r.p50:>11.4g}{r.p95:>11.4g}"
+            f"{r.cvar95:>11.4g}{r.failure_rate:>8.2%}"
+        )
+    return "\n".join(rows)
+
+
+def cmd_plot(args) -> int:
+    import json
+
+    from .config import ConfigError
+
+    out = Path(args.dir)
+    for f in ("manifest.json", "draws.parquet", "sensitivity.csv"):
+        if not (out / f).is_file():
+            raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
+    man = json.loads((out / "manifest.json").read_text())
+    metrics = args.metrics or man["plots"]["metrics"]
+    from . import metrics as met
+
+    for m in metrics:
+        if m not in met.names() or m == "diverged":
+            raise ConfigError(f"--metrics {m}: unknown metric; allowed: {', '.join(met.names())}")
+    written = _sweep_figures(out, metrics, man["plots"]["bins"])
+    print(f"wrote {len(written)} figures to {out}/")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args)
+
+
+def cmd_reproduce(args) -> int:
+    from . import reproduce
+
+    reproduce.check(args.name, args.horizon)
+    out = _out_dir(args.out, args.name)
+    written = reproduce.ch2(out, args.horizon)
+    print(f"reproduce {args.name}: wrote " + ", ".join(str(p) for p in written))
     return 0
 
 

@@ -178,10 +178,9 @@ def _value(value: Any, default: Any, meta: dict, kp: str, source: str) -> Any:
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{source}: {kp} = {value!r}: must be a number; allowed: {allowed}")
-        value = float(value)
-        if not in_range(value, meta):
+        if not in_range(float(value), meta):
             raise ConfigError(f"{source}: {kp} = {value!r}: out of range; allowed: {allowed}")
-        return value
+        return float(value)
     raise ConfigError(f"{source}: {kp}: this key cannot be set from a config file")
 
 

@@ -34,12 +34,16 @@ class DisturbanceWindow:
     w_bias: float = leaf(0.0, "D_omega constant part", unit="rad/s^2")
 
 
-def lumped(dists: tuple[DisturbanceWindow, ...], t: Array) -> tuple[Array, Array]:
-    """External (D_v, D_omega) at time t."""
+def lumped(
+    dists: tuple[DisturbanceWindow, ...], t: Array, on: tuple[Array, ...] | None = None
+) -> tuple[Array, Array]:
+    """External (D_v, D_omega) at time t; `on` gives each window's switch state (default:
+    sampled at t; the closed loop samples it at the control instant, as for faults)."""
+    if on is None:
+        on = tuple(jnp.where((t >= d.t_on) & (t < d.t_off), 1.0, 0.0) for d in dists)
     d_v = jnp.zeros_like(t)
     d_w = jnp.zeros_like(t)
-    for d in dists:
-        on = jnp.where((t >= d.t_on) & (t < d.t_off), 1.0, 0.0)
+    for d, on in zip(dists, on, strict=True):
         d_v = d_v + on * (d.v_amp * jnp.sin(d.v_freq * t + d.v_phase) + d.v_bias)
         d_w = d_w + on * (d.w_amp * jnp.sin(d.w_freq * t + d.w_phase) + d.w_bias)
     return d_v, d_w

@@ -10,8 +10,11 @@ One `FaultWindow` covers every fault of the dissertation:
   through (4.2) is a further velocity deviation.
 
 Windows are applied in order; their velocity deviations add up and their input faults
-compose. Where the dissertation's fault is "from t = 8 s", t_off is inf. The window edges are
-hard switches: a gradient with respect to t_on or t_off is zero almost everywhere.
+compose. Where the dissertation's fault is "from t = 8 s", t_off is inf. The closed loop
+samples the windows at the control instants (`windows_on(faults, t_k)`, passed as `on`): a
+window is on for the whole control period [t_k, t_k + dt) when t_on <= t_k < t_off, so every
+RK4 stage of a period sees the same switch state and the integration stays fourth order. The
+edges are hard switches: a gradient with respect to t_on or t_off is zero almost everywhere.
 """
 
 from __future__ import annotations
@@ -47,41 +50,54 @@ class FaultWindow:
     mu_R: float = leaf(0.0, "right-wheel velocity loss mu_R (4.1)", ge=0, le=1)
     mu_L: float = leaf(0.0, "left-wheel velocity loss mu_L (4.1)", ge=0, le=1)
 
-    def active(self, t: Array) -> Array:
-        """1.0 on [t_on, t_off), else 0.0."""
-        return jnp.where((t >= self.t_on) & (t < self.t_off), 1.0, 0.0)
+
+
+def windows_on(windows: tuple, t: Array) -> tuple[Array, ...]:
+    """Switch state (1.0 or 0.0) of each window at time t: t_on <= t < t_off."""
+    return tuple(jnp.where((t >= w.t_on) & (t < w.t_off), 1.0, 0.0) for w in windows)
 
 
 def velocity_deviation(
-    faults: tuple[FaultWindow, ...], t: Array, v: Array, w: Array, h: Array
+    faults: tuple[FaultWindow, ...],
+    t: Array,
+    v: Array,
+    w: Array,
+    h: Array,
+    on: tuple[Array, ...] | None = None,
 ) -> tuple[Array, Array]:
     """Total (Delta_v, Delta_omega) at time t for drive velocities (v, w), (2.7) + (4.1)/(4.2).
 
     `h` is half the wheel track of the true plant, which maps wheel losses to body velocities:
-    Delta_v = (mu_R (v + h w) + mu_L (v - h w)) / 2, Delta_w = (mu_R (v + h w) - mu_L (v - h w)) / 2h.
+    Delta_v = (mu_R (v + h w) + mu_L (v - h w)) / 2,
+    Delta_w = (mu_R (v + h w) - mu_L (v - h w)) / 2h.
+    `on` gives each window's switch state (default: `windows_on(faults, t)`).
     """
+    on = windows_on(faults, t) if on is None else on
     dv = jnp.zeros_like(v * t)
     dw = jnp.zeros_like(w * t)
-    for f in faults:
-        on = f.active(t)
+    for f, on_f in zip(faults, on, strict=True):
         wr, wl = f.mu_R * (v + h * w), f.mu_L * (v - h * w)
-        dv = dv + on * (
+        dv = dv + on_f * (
             (f.v_a + f.v_b * jnp.sin(f.v_freq * t + f.v_phase)) * v + f.v_c + 0.5 * (wr + wl)
         )
-        dw = dw + on * (
+        dw = dw + on_f * (
             (f.w_a + f.w_b * jnp.sin(f.w_freq * t + f.w_phase)) * w + f.w_c + (wr - wl) / (2.0 * h)
         )
     return dv, dw
 
 
 def motor_input(
-    faults: tuple[FaultWindow, ...], t: Array, u1: Array, u2: Array
+    faults: tuple[FaultWindow, ...],
+    t: Array,
+    u1: Array,
+    u2: Array,
+    on: tuple[Array, ...] | None = None,
 ) -> tuple[Array, Array]:
     """What the actuators deliver, u_f = alpha u + du (2.27), windows composed in order."""
-    for f in faults:
-        on = f.active(t)
-        u1 = u1 + on * ((f.alpha_1 - 1.0) * u1 + f.du_1)
-        u2 = u2 + on * ((f.alpha_2 - 1.0) * u2 + f.du_2)
+    on = windows_on(faults, t) if on is None else on
+    for f, on_f in zip(faults, on, strict=True):
+        u1 = u1 + on_f * ((f.alpha_1 - 1.0) * u1 + f.du_1)
+        u2 = u2 + on_f * ((f.alpha_2 - 1.0) * u2 + f.du_2)
     return u1, u2
 
 

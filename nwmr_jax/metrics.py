@@ -24,6 +24,15 @@ STATS = ("mse", "mae", "rmse", "iae", "ise", "max")
 class MetricParams:
     t_settle: float = leaf(5.0, "max |e| is taken over t >= t_settle", ge=0, unit="s")
     bound: float = leaf(1.0e3, "a draw diverges when |x|, |y|, |v| or |omega| exceeds this", gt=0)
+    est_settle: float = leaf(
+        1.0, "estimation RMS error <name>_est_rms is taken over t >= est_settle", ge=0, unit="s"
+    )
+    est_peak_window: float = leaf(
+        1.0, "<name>_est_peak is the largest estimation error for t < this", gt=0, unit="s"
+    )
+    detect_threshold: float = leaf(
+        0.01, "<name>_delay: first time |fault estimate| > this after the fault onset", gt=0
+    )
 
 
 def names() -> list[str]:
@@ -55,16 +64,19 @@ def update(
     mp: MetricParams,
     live: Array,
 ) -> dict[str, Array]:
-    """Add one control sample; `live` is False once the draw has diverged."""
-    w = jnp.where(live, dt, 0.0)
+    """Add one control sample; `live` is False once the draw has diverged.
+
+    Masked by selects, never by multiplying with 0, so the non-finite errors of a diverged
+    draw never reach its accumulators.
+    """
     settled = live & (t >= mp.t_settle)
     out = {}
     for s in ERROR_SIGNALS:
         a = jnp.abs(e[s])
-        out[f"{s}_iae"] = acc[f"{s}_iae"] + w * a
-        out[f"{s}_ise"] = acc[f"{s}_ise"] + w * a * a
+        out[f"{s}_iae"] = jnp.where(live, acc[f"{s}_iae"] + dt * a, acc[f"{s}_iae"])
+        out[f"{s}_ise"] = jnp.where(live, acc[f"{s}_ise"] + dt * a * a, acc[f"{s}_ise"])
         out[f"{s}_max"] = jnp.where(settled, jnp.maximum(acc[f"{s}_max"], a), acc[f"{s}_max"])
-    out["effort"] = acc["effort"] + w * (u1 * u1 + u2 * u2)
+    out["effort"] = jnp.where(live, acc["effort"] + dt * (u1 * u1 + u2 * u2), acc["effort"])
     return out
 
 
@@ -82,4 +94,81 @@ def finalize(acc: dict[str, Array], horizon: float, diverged: Array) -> dict[str
         out[f"{s}_max"] = acc[f"{s}_max"]
     out["effort"] = acc["effort"]
     out["diverged"] = diverged
+    return out
+
+
+# --- estimation metrics (issue 3): only for schemes whose step returns estimates ---------
+
+FAULT_ESTIMATES = ("dv", "dw")
+
+
+def estimation_names(names) -> list[str]:
+    """Metric names `estimation_finalize` returns for estimates `names` (in that order).
+
+    <n>_est_rms: RMS of (hat - true) over t >= est_settle; <n>_est_peak: max |hat - true| for
+    t < est_peak_window (the initial peak); for fault estimates (dv, dw) also <n>_delay: the
+    first sample t >= onset with |hat| > detect_threshold, minus the onset (the earliest fault
+    window's t_on), inf when never detected or when there is no fault.
+    """
+    out = []
+    for n in names:
+        out += [f"{n}_est_rms", f"{n}_est_peak"]
+        if n in FAULT_ESTIMATES:
+            out.append(f"{n}_delay")
+    return out
+
+
+def estimation_init(names, zero: Array) -> dict[str, Array]:
+    acc = {}
+    for n in names:
+        acc[f"{n}_est_ise"] = zero
+        acc[f"{n}_est_time"] = zero
+        acc[f"{n}_est_peak"] = zero
+        if n in FAULT_ESTIMATES:
+            acc[f"{n}_t_detect"] = zero + jnp.inf
+    return acc
+
+
+def estimation_update(
+    acc: dict[str, Array],
+    est: dict[str, Array],
+    truth: dict[str, Array],
+    t: Array,
+    dt: float,
+    mp: MetricParams,
+    onset: Array,
+    live: Array,
+) -> dict[str, Array]:
+    """The estimation accumulators of `acc` after one sample (only those keys)."""
+    out = {}
+    settled = live & (t >= mp.est_settle)
+    early = live & (t < mp.est_peak_window)
+    for n, hat in est.items():
+        if f"{n}_est_ise" not in acc:
+            continue
+        e = jnp.abs(hat - truth[n])
+        w = jnp.where(settled, dt, 0.0)
+        out[f"{n}_est_ise"] = jnp.where(settled, acc[f"{n}_est_ise"] + dt * e * e, acc[f"{n}_est_ise"])
+        out[f"{n}_est_time"] = acc[f"{n}_est_time"] + w
+        out[f"{n}_est_peak"] = jnp.where(
+            early, jnp.maximum(acc[f"{n}_est_peak"], e), acc[f"{n}_est_peak"]
+        )
+        if n in FAULT_ESTIMATES:
+            old = acc[f"{n}_t_detect"]
+            hit = live & (t >= onset) & (jnp.abs(hat) > mp.detect_threshold) & jnp.isinf(old)
+            out[f"{n}_t_detect"] = jnp.where(hit, t, old)
+    return out
+
+
+def estimation_finalize(acc: dict[str, Array], names, onset: Array) -> dict[str, Array]:
+    """Accumulators -> the metrics of `estimation_names(names)`."""
+    out = {}
+    for n in names:
+        time = acc[f"{n}_est_time"]
+        mse = acc[f"{n}_est_ise"] / jnp.where(time > 0, time, 1.0)
+        out[f"{n}_est_rms"] = jnp.sqrt(mse)
+        out[f"{n}_est_peak"] = acc[f"{n}_est_peak"]
+        if n in FAULT_ESTIMATES:
+            t_d = acc[f"{n}_t_detect"]
+            out[f"{n}_delay"] = jnp.where(jnp.isinf(t_d), jnp.inf, t_d - onset)
     return out

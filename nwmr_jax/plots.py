@@ -49,3 +49,60 @@ def run_figure(traj: pd.DataFrame, path: str | Path, title: str = "") -> Path:
     out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     return out
+
+
+def sweep_figures(
+    draws: pd.DataFrame,
+    schemes: list[str],
+    metrics: list[str],
+    sens: pd.DataFrame,
+    out: str | Path,
+    bins: int = 40,
+) -> list[Path]:
+    """Per metric: histogram + ECDF with the schemes overlaid (`dist_<metric>.png`) and the
+    metric against its most influential drawn parameter (`vs_<metric>.png`). Diverged draws
+    are left out of both and counted in the legend."""
+    import numpy as np
+
+    from .stats import most_influential
+
+    out = Path(out)
+    written = []
+    ok = draws[~draws["diverged"].astype(bool)]
+    n_fail = draws.groupby("scheme")["diverged"].sum()
+    for m in metrics:
+        fig, (h, e) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+        values = ok[m].to_numpy(float)
+        edges = np.histogram_bin_edges(values, bins=bins) if len(values) else bins
+        for i, s in enumerate(schemes):
+            x = np.sort(ok.loc[ok["scheme"] == s, m].to_numpy(float))
+            label = f"{s} ({int(n_fail.get(s, 0))} diverged)"
+            h.hist(x, bins=edges, histtype="step", lw=1.5, color=f"C{i}", label=label)
+            if len(x):
+                e.step(x, np.arange(1, len(x) + 1) / len(x), where="post", color=f"C{i}")
+        h.set(xlabel=m, ylabel="draws", title=f"histogram of {m}")
+        h.legend(loc="best", fontsize=8)
+        e.set(xlabel=m, ylabel="fraction of draws <= x", title=f"ECDF of {m}", ylim=(0, 1.02))
+        for a in (h, e):
+            a.grid(alpha=0.3)
+        written.append(_save(fig, out / f"dist_{m}.png"))
+        p = most_influential(sens, m)
+        if p is None:
+            continue
+        fig, a = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
+        for i, s in enumerate(schemes):
+            d = ok[ok["scheme"] == s]
+            rho = sens[(sens.scheme == s) & (sens.parameter == p) & (sens.metric == m)].spearman
+            r = f", rho = {rho.iloc[0]:.2f}" if len(rho) else ""
+            a.scatter(d[p], d[m], s=4, alpha=0.4, color=f"C{i}", label=f"{s}{r}")
+        a.set(xlabel=p, ylabel=m, title=f"{m} vs its most influential draw")
+        a.legend(loc="best", fontsize=8, markerscale=3)
+        a.grid(alpha=0.3)
+        written.append(_save(fig, out / f"vs_{m}.png"))
+    return written
+
+
+def _save(fig, path: Path) -> Path:
+    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return out

@@ -14,7 +14,7 @@ adding a module and one `register(Scheme(...))` here; `sim.py` does not change.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from jax import Array
 
@@ -108,5 +108,206 @@ register(
         _kanayama_pi_init,
         _kanayama_pi_step,
         "Kanayama law (2.6) outer loop, PI velocity inner loop, on the velocity dynamics (2.30)",
+    )
+)
+
+
+# =========================================================================================
+# Observer-based schemes (issue 3): the fault observers FO (2.35) / IFO (2.37) in the outer
+# loop, optionally compensating (3.25)/(3.71), and the PI-surface SMC + ESO inner loop (3.54).
+# The observers see the tracking error, the reference and the *commanded* velocities only.
+# =========================================================================================
+
+import jax  # noqa: E402
+
+from .controllers.pi_smc import PISMCGains, PISMCState, pi_smc_init, pi_smc_step  # noqa: E402
+from .observers import eso as _eso  # noqa: E402
+from .observers import fo as _fo  # noqa: E402
+from .observers import ifo as _ifo  # noqa: E402
+from .params import leaf  # noqa: E402
+from .robot import error_dynamics  # noqa: E402
+
+
+def _error_meas(meas, ref) -> _fo.ErrorMeas:
+    x_e, y_e, th_e = tracking_error(meas.x, meas.y, meas.theta, ref.x, ref.y, ref.theta)
+    return _fo.ErrorMeas(x_e, y_e, th_e, ref.v, ref.w)
+
+
+def _compensated_command(g: KanayamaGains, limits, em: _fo.ErrorMeas, c, f_v, f_w):
+    """(3.25)/(3.71): v_c = v_d cos(theta_e) + k_x x_e + c Delta_v_hat, likewise omega_c."""
+    v0, w0 = kanayama(g, em.x_e, em.y_e, em.theta_e, em.v_d, em.w_d)
+    return limits.clip(v0 + c * f_v, w0 + c * f_w)
+
+
+class ObserverPIState(NamedTuple):
+    pi: PIState
+    obs: Any
+
+
+def _observer_pi_scheme(name: str, obs, gains_cls: type, plant: str, doc: str) -> Scheme:
+    """Kanayama (+ compensation) outer loop with fault observer `obs`; a PI inner loop on the
+    velocity plant, none on the kinematic plant (there the command is the drive velocity)."""
+    inner = plant == "velocity"
+
+    def init(gains, model, limits, meas, ref, dt):
+        pi = pi_init(0.0 * meas.v) if inner else ()
+        return ObserverPIState(pi, obs.init(gains.observer, _error_meas(meas, ref)))
+
+    def step(gains, model, limits, cstate, meas, ref, t, dt):
+        em = _error_meas(meas, ref)
+        f_v, f_w = obs.estimate(gains.observer, cstate.obs, em, dt)
+        v_c, w_c = _compensated_command(gains.kinematic, limits, em, gains.compensate, f_v, f_w)
+        if inner:
+            pi, (u1, u2) = pi_step(gains.inner, cstate.pi, v_c, w_c, meas.v, meas.w, dt)
+        else:
+            pi, (u1, u2) = (), (v_c, w_c)
+        o = obs.step(gains.observer, cstate.obs, em, (v_c, w_c), dt)
+        return ObserverPIState(pi, o), Command(u1, u2, v_c, w_c), {"dv": f_v, "dw": f_w}
+
+    return register(Scheme(name, plant, gains_cls, init, step, doc))
+
+
+@pytree_dataclass
+class KanayamaPIFOGains:
+    kinematic: KanayamaGains = group(KanayamaGains, "outer loop: Kanayama law (2.6)")
+    inner: PIGains = group(PIGains, "inner loop: PI on the velocity errors")
+    observer: _fo.FOParams = group(_fo.FOParams, "fault observer FO (2.35)")
+    compensate: float = leaf(
+        0.0,
+        "weight c of the fault compensation v_c + c Delta_hat (3.25); 0: FO only watches",
+        ge=0,
+        le=1,
+    )
+
+
+@pytree_dataclass
+class KanayamaPIIFOGains:
+    kinematic: KanayamaGains = group(KanayamaGains, "outer loop: Kanayama law (2.6)")
+    inner: PIGains = group(PIGains, "inner loop: PI on the velocity errors")
+    observer: _ifo.IFOParams = group(_ifo.IFOParams, "improved fault observer IFO (2.37)")
+    compensate: float = leaf(
+        1.0, "weight c of the fault compensation v_c + c Delta_hat (3.71)", ge=0, le=1
+    )
+
+
+@pytree_dataclass
+class KanayamaFOGains:
+    kinematic: KanayamaGains = group(KanayamaGains, "Kanayama law (2.6)")
+    observer: _fo.FOParams = group(_fo.FOParams, "fault observer FO (2.35)")
+    compensate: float = leaf(
+        1.0, "weight c of the fault compensation v_c + c Delta_hat (3.25)", ge=0, le=1
+    )
+
+
+@pytree_dataclass
+class KanayamaIFOGains:
+    kinematic: KanayamaGains = group(KanayamaGains, "Kanayama law (2.6)")
+    observer: _ifo.IFOParams = group(_ifo.IFOParams, "improved fault observer IFO (2.37)")
+    compensate: float = leaf(
+        1.0, "weight c of the fault compensation v_c + c Delta_hat (3.71)", ge=0, le=1
+    )
+
+
+_observer_pi_scheme(
+    "kanayama_fo",
+    _fo,
+    KanayamaFOGains,
+    "kinematic",
+    "Kanayama (3.25) compensated by the FO (2.35) estimate, on the kinematic plant",
+)
+_observer_pi_scheme(
+    "kanayama_ifo",
+    _ifo,
+    KanayamaIFOGains,
+    "kinematic",
+    "Kanayama (3.71) compensated by the IFO (2.37)-(2.39) estimate, on the kinematic plant",
+)
+_observer_pi_scheme(
+    "kanayama_pi_fo",
+    _fo,
+    KanayamaPIFOGains,
+    "velocity",
+    "Kanayama (2.6) + PI on (2.30), with the fault observer FO (2.35) on the commanded velocities",
+)
+_observer_pi_scheme(
+    "kanayama_pi_ifo",
+    _ifo,
+    KanayamaPIIFOGains,
+    "velocity",
+    "Kanayama (3.71) compensated by the IFO (2.37)-(2.39) estimate, PI inner loop on (2.30)",
+)
+
+
+# --- kanayama_smc_eso: IFO-compensated Kanayama outer loop, PI-surface SMC + ESO inner ----
+
+
+@pytree_dataclass
+class SMCESOGains:
+    kinematic: KanayamaGains = group(KanayamaGains, "outer loop: Kanayama law (3.71)")
+    observer: _ifo.IFOParams = group(_ifo.IFOParams, "improved fault observer IFO (2.37)")
+    compensate: float = leaf(
+        1.0, "weight c of the fault compensation v_c + c Delta_hat (3.71)", ge=0, le=1
+    )
+    smc: PISMCGains = group(PISMCGains, "inner loop: PI-surface SMC (3.48), (3.54)")
+    eso: _eso.ESOParams = group(_eso.ESOParams, "extended state observer (2.50)")
+
+
+class SMCESOState(NamedTuple):
+    smc: PISMCState
+    obs: _ifo.IFOState
+    eso: _eso.ESOState
+
+
+def _smc_eso_init(gains, model, limits, meas, ref, dt):
+    vm = _eso.VelocityMeas(meas.v, meas.w)
+    return SMCESOState(
+        pi_smc_init(0.0 * meas.v),
+        _ifo.init(gains.observer, _error_meas(meas, ref)),
+        _eso.init(gains.eso, vm),
+    )
+
+
+def _smc_eso_step(gains, model, limits, cstate, meas, ref, t, dt):
+    em = _error_meas(meas, ref)
+    f_v, f_w = _ifo.estimate(gains.observer, cstate.obs, em, dt)
+
+    def command(x_e, y_e, th_e, v_d, w_d):
+        e = _fo.ErrorMeas(x_e, y_e, th_e, v_d, w_d)
+        return _compensated_command(gains.kinematic, limits, e, gains.compensate, f_v, f_w)
+
+    # v_c' along the error dynamics (2.8) with the measured drive velocities and F_hat
+    rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
+    (v_c, w_c), (dv_c, dw_c) = jax.jvp(command, tuple(em), (*rates, ref.dv, ref.dw))
+    est = _eso.estimate(gains.eso, cstate.eso)
+    k = model.coefficients()
+    smc, (u1, u2) = pi_smc_step(
+        gains.smc,
+        cstate.smc,
+        k,
+        (v_c, w_c, dv_c, dw_c),
+        meas.v,
+        meas.w,
+        (est["Dv"], est["Dw"]),
+        dt,
+    )
+    u1, u2 = model.saturate(u1, u2)
+    vm = _eso.VelocityMeas(meas.v, meas.w)
+    a = (k[0] * u1 + k[1] * meas.v, k[2] * u2 + k[3] * meas.w)
+    new = SMCESOState(
+        smc,
+        _ifo.step(gains.observer, cstate.obs, em, (v_c, w_c), dt),
+        _eso.step(gains.eso, cstate.eso, vm, a, dt),
+    )
+    return new, Command(u1, u2, v_c, w_c), {"dv": f_v, "dw": f_w, **est}
+
+
+register(
+    Scheme(
+        "kanayama_smc_eso",
+        "velocity",
+        SMCESOGains,
+        _smc_eso_init,
+        _smc_eso_step,
+        "IFO-compensated Kanayama (3.71), PI-surface SMC (3.54) with the fal-ESO (2.50) on (2.30)",
     )
 )

@@ -90,16 +90,19 @@ def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
     def axpy(a, x, y):
         return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
 
-    for i in range(substeps):
+    def one(i, s):
         ti = t + i * h
         k1 = f(ti, s)
         k2 = f(ti + 0.5 * h, axpy(0.5 * h, k1, s))
         k3 = f(ti + 0.5 * h, axpy(0.5 * h, k2, s))
         k4 = f(ti + h, axpy(h, k3, s))
-        s = jax.tree.map(
+        return jax.tree.map(
             lambda si, a, b, c, d: si + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), s, k1, k2, k3, k4
         )
-    return s
+
+    if substeps == 1:
+        return one(0, s)
+    return jax.lax.fori_loop(0, substeps, one, s)
 
 
 def true_model(p: Scenario):
@@ -139,6 +142,41 @@ def truths(p: Scenario, plant, truth, t, s: PlantState, u1, u2) -> dict[str, Arr
     return out
 
 
+def truth_names(plant) -> tuple[str, ...]:
+    """The keys `truths` returns for `plant`."""
+    motors = ("Dv", "Dw", "Dv_ext", "Dw_ext") if plant.has_motors else ()
+    return ("dv", "dw", "v", "w", *motors)
+
+
+def fault_onset(p: Scenario) -> Array:
+    """The earliest fault window's t_on (inf without faults): where detection delays start."""
+    onset = jnp.asarray(jnp.inf, dtype=float_dtype())
+    for f in p.faults:
+        onset = jnp.minimum(onset, f.t_on)
+    return onset
+
+
+def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
+    """The estimates of `scheme` that have a truth, found by tracing its step (no compute)."""
+    out = jax.eval_shape(
+        lambda g, m, lim, c, s, r: scheme.step(g, m, lim, c, s, r, 0.0 * s.x, dt)[2],
+        p.gains,
+        p.model,
+        p.limits,
+        c0,
+        s0,
+        ref0,
+    )
+    return [n for n in out if n in truth_names(PLANTS[scheme.plant])]
+
+
+def diverged_state(s: PlantState, bound: Array) -> Array:
+    """A state that is not finite or leaves the bound (|x|, |y|, |v| or |omega| > bound)."""
+    bad = ~jnp.all(jnp.stack([jnp.isfinite(a) for a in s]))
+    bad = bad | (jnp.maximum(jnp.abs(s.x), jnp.abs(s.y)) > bound)
+    return bad | (jnp.maximum(jnp.abs(s.v), jnp.abs(s.w)) > bound)
+
+
 def make_step(spec: SimSpec, record: bool = False) -> Callable:
     """The closed-loop step `step(p, truth, carry, k) -> (carry, signals)` of `spec.scheme`."""
     scheme = SCHEMES[spec.scheme]
@@ -153,21 +191,36 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
         s0 = plant.hold(s, u1, u2)
 
+        on = (_faults.windows_on(p.faults, t), _faults.windows_on(p.disturbances, t))
+
         def f(tt, ss):
-            return plant.derivative(truth, p.faults, p.disturbances, tt, ss, u1, u2)
+            return plant.derivative(truth, p.faults, p.disturbances, tt, ss, u1, u2, on)
 
         s1 = rk4(f, t, s0, dt, substeps)
-        bad = ~jnp.all(jnp.stack([jnp.isfinite(a) for a in s1]))
-        bad = bad | (jnp.maximum(jnp.abs(s1.x), jnp.abs(s1.y)) > p.metrics.bound)
-        bad = bad | (jnp.maximum(jnp.abs(s1.v), jnp.abs(s1.w)) > p.metrics.bound)
-        live = ~carry.diverged
-        diverged = carry.diverged | bad
-        s1 = jax.tree.map(lambda new, old: jnp.where(diverged, old, new), s1, s)
+        # Divergence is judged on the state the step starts from (and on the final state in
+        # `rollout`), so the flag and every accumulator read the carried state instead of each
+        # recomputing the RK4 chain and the controller (XLA's CPU fusions make one output per
+        # fusion). The accumulated samples are the same as judging s1: a sample counts while
+        # its state is good. A non-finite command adds no effort and makes s1 non-finite
+        # (the plant integrates it), which flags the draw from the next sample on.
+        now = carry.diverged | diverged_state(s, p.metrics.bound)
+        live = ~now
+        u_ok = jnp.isfinite(u1) & jnp.isfinite(u2)
+        s1 = jax.tree.map(lambda new, old: jnp.where(now, old, new), s1, s)
         x_e, y_e, th_e = tracking_error(s.x, s.y, s.theta, ref.x, ref.y, ref.theta)
+        e = metrics.errors(x_e, y_e, th_e)
+        e["pos"] = jnp.sqrt((ref.x - s.x) ** 2 + (ref.y - s.y) ** 2)  # |R d| = |d|: no sin/cos
         acc = metrics.update(
-            carry.acc, metrics.errors(x_e, y_e, th_e), u1, u2, t, dt, p.metrics, live
+            carry.acc, e, jnp.where(u_ok, u1, 0.0), jnp.where(u_ok, u2, 0.0), t, dt, p.metrics,
+            live,
         )
-        new = Carry(s1, cstate, acc, diverged)
+        if est:  # estimation errors and detection delays (issue 3), only where there are estimates
+            tr = truths(p, plant, truth, t, s, u1, u2)
+            est_acc = metrics.estimation_update(
+                carry.acc, est, tr, t, dt, p.metrics, fault_onset(p), live
+            )
+            acc = {**acc, **est_acc}
+        new = Carry(s1, cstate, acc, now)
         if not record:
             return new, None
         sig = {
@@ -189,7 +242,7 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             "x_e": x_e,
             "y_e": y_e,
             "theta_e": th_e,
-            "diverged": carry.diverged,
+            "diverged": now,
         }
         tr = truths(p, plant, truth, t, s, u1, u2)
         for name, value in est.items():
@@ -220,7 +273,14 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
         c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, spec.dt)
         zero = 0.0 * s0.x
-        carry = Carry(s0, c0, metrics.init(zero), jnp.zeros(jnp.shape(zero), bool))
+        names = estimated_names(scheme, p, c0, s0, ref0, spec.dt)
+        acc0 = {**metrics.init(zero), **metrics.estimation_init(names, zero)}
+        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool))
+
+        def done(c):
+            diverged = c.diverged | diverged_state(c.plant, p.metrics.bound)
+            out = metrics.finalize(c.acc, spec.horizon, diverged)
+            return {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
 
         def body(c, k):
             return step(p, truth, c, k)
@@ -228,13 +288,13 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         ks = jnp.arange(n, dtype=jnp.int32)
         if not record:
             carry, _ = jax.lax.scan(body, carry, ks)
-            return metrics.finalize(carry.acc, spec.horizon, carry.diverged), None
+            return done(carry), None
 
         def block(c, kb):
             c, sig = jax.lax.scan(body, c, kb)
             return c, jax.tree.map(lambda a: a[0], sig)
 
         carry, sig = jax.lax.scan(block, carry, ks.reshape(n // every, every))
-        return metrics.finalize(carry.acc, spec.horizon, carry.diverged), sig
+        return done(carry), sig
 
     return rollout

@@ -3,8 +3,10 @@
 A plant kind is a pair of pure functions over `PlantState` (named scalar leaves):
 
 - `hold(state, u1, u2)`: the state at the start of a zero-order-hold period;
-- `derivative(model, faults, dists, t, state, u1, u2)`: the right-hand side, where `model`
-  is the *true* (perturbed) parameter set and (u1, u2) the saturated command.
+- `derivative(model, faults, dists, t, state, u1, u2, on=None)`: the right-hand side, where
+  `model` is the *true* (perturbed) parameter set, (u1, u2) the saturated command and `on`
+  an optional pair (fault switch states, disturbance switch states) sampled at the control
+  instant (default: sampled at t).
 
 `kinematic`: the velocity commands are applied directly (v, omega = u); faults of (2.7)/(4.1)
 act on the realised velocities. `velocity`: the velocity dynamics (2.30) driven by motor
@@ -57,8 +59,8 @@ class PlantKind(NamedTuple):
     doc: str
 
 
-def _realised_pose_rate(model, faults, t, s: PlantState):
-    dv, dw = _faults.velocity_deviation(faults, t, s.v, s.w, model.h)
+def _realised_pose_rate(model, faults, t, s: PlantState, on_f=None):
+    dv, dw = _faults.velocity_deviation(faults, t, s.v, s.w, model.h, on_f)
     return unicycle(s.theta, s.v - dv, s.w - dw)
 
 
@@ -66,8 +68,8 @@ def _kinematic_hold(s: PlantState, u1: Array, u2: Array) -> PlantState:
     return s._replace(v=u1, w=u2)
 
 
-def _kinematic_derivative(model, faults, dists, t, s: PlantState, u1, u2) -> PlantState:
-    dx, dy, dth = _realised_pose_rate(model, faults, t, s)
+def _kinematic_derivative(model, faults, dists, t, s: PlantState, u1, u2, on=None) -> PlantState:
+    dx, dy, dth = _realised_pose_rate(model, faults, t, s, None if on is None else on[0])
     zero = 0.0 * s.v
     return PlantState(dx, dy, dth, zero, zero)
 
@@ -76,11 +78,12 @@ def _velocity_hold(s: PlantState, u1: Array, u2: Array) -> PlantState:
     return s
 
 
-def _velocity_derivative(model, faults, dists, t, s: PlantState, u1, u2) -> PlantState:
-    u1f, u2f = _faults.motor_input(faults, t, u1, u2)
-    d_v, d_w = _dist.lumped(dists, t)
+def _velocity_derivative(model, faults, dists, t, s: PlantState, u1, u2, on=None) -> PlantState:
+    on_f, on_d = (None, None) if on is None else on
+    u1f, u2f = _faults.motor_input(faults, t, u1, u2, on_f)
+    d_v, d_w = _dist.lumped(dists, t, on_d)
     dv, dw = velocity_dynamics(model, s.v, s.w, u1f, u2f, d_v, d_w)
-    dx, dy, dth = _realised_pose_rate(model, faults, t, s)
+    dx, dy, dth = _realised_pose_rate(model, faults, t, s, on_f)
     return PlantState(dx, dy, dth, dv, dw)
 
 

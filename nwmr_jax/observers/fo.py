@@ -1,0 +1,91 @@
+"""Actuator fault observer (2.35), Chen's nonlinear disturbance observer on the error model.
+
+The tracking-error model (2.34) is z' = f(z) + g(z) u + g(z) F with z = (x_e, y_e, theta_e),
+F = (Delta_v, Delta_omega) and u built from the *commanded* velocities (v, omega) the drive is
+asked to deliver (notes 3: feeding the realised velocities makes F_hat identically zero). In
+Chen's form (Li et al. 2014, eq. 7.15), with the observer state called zeta (the summary
+reuses "z" for it):
+
+    zeta' = -L(z) [f(z) + g(z) (u + F_hat)],   F_hat = zeta + p(z),
+
+    p(z) = (l1 x_e, l2 theta_e),   L = dp/dz = [[l1, 0, 0], [0, 0, l2]].
+
+Then e_f = F - F_hat obeys e_f' = -L g e_f + F' with L g = [[l1, -l1 y_e], [0, l2]]:
+triangular, eigenvalues l1 and l2 for every z (notes 3). The bracket is exactly the error
+dynamics (2.8) evaluated with the estimated fault, so `robot.error_dynamics` is reused.
+
+Initialisation: zeta(0) = -c p(z(0)) with the leaf c = `init_blend`; c = 1 gives
+F_hat(0) = 0 (notes 3, first-second peak ~2 -> ~1e-3), c = 0 is the naive zeta(0) = 0.
+
+Discretisation: forward Euler on zeta with z and u held over the control period. The loop
+gain is l dt = 0.02 at the defaults, so Euler is stable and its decay rate
+-ln(1 - l dt)/dt differs from l by 1 %; z is only known at the samples, so a higher-order
+rule would not add accuracy.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from jax import Array
+
+from ..params import leaf, pytree_dataclass
+from ..robot import error_dynamics
+
+
+@pytree_dataclass
+class FOParams:
+    """Gains of the fault observer (2.35); defaults of notes 3."""
+
+    l1: float = leaf(
+        20.0, "FO gain l1 of p(z) = (l1 x_e, l2 theta_e): Delta_v rate", gt=0, unit="1/s"
+    )
+    l2: float = leaf(20.0, "FO gain l2 of p(z): Delta_omega rate", gt=0, unit="1/s")
+    init_blend: float = leaf(
+        1.0,
+        "zeta(0) = -init_blend p(z(0)): 1 gives F_hat(0) = 0, 0 is the naive zeta(0) = 0",
+        ge=0,
+        le=1,
+    )
+
+
+class ErrorMeas(NamedTuple):
+    """What the fault observers see: the tracking error (2.4) and the reference velocities."""
+
+    x_e: Array
+    y_e: Array
+    theta_e: Array
+    v_d: Array
+    w_d: Array
+
+
+class FOState(NamedTuple):
+    """Observer state zeta of (2.35), one scalar per fault channel."""
+
+    zeta_v: Array
+    zeta_w: Array
+
+
+def init(params: FOParams, meas: ErrorMeas) -> FOState:
+    """zeta(0) = -init_blend p(z(0))."""
+    c = params.init_blend
+    return FOState(-c * params.l1 * meas.x_e, -c * params.l2 * meas.theta_e)
+
+
+def estimate(
+    params: FOParams, state: FOState, meas: ErrorMeas, dt: float = 0.0
+) -> tuple[Array, Array]:
+    """F_hat = zeta + p(z) = (Delta_v_hat, Delta_omega_hat); `dt` is unused (same call as IFO)."""
+    return state.zeta_v + params.l1 * meas.x_e, state.zeta_w + params.l2 * meas.theta_e
+
+
+def step(
+    params: FOParams, state: FOState, meas: ErrorMeas, u: tuple[Array, Array], dt: float
+) -> FOState:
+    """One forward-Euler step of zeta' = -L (f + g (u + F_hat)); u = commanded (v, omega)."""
+    v, w = u
+    f_v, f_w = estimate(params, state, meas)
+    dx_e, _, dth_e = error_dynamics(
+        meas.x_e, meas.y_e, meas.theta_e, v, w, meas.v_d, meas.w_d, f_v, f_w
+    )
+    return FOState(state.zeta_v - dt * params.l1 * dx_e, state.zeta_w - dt * params.l2 * dth_e)

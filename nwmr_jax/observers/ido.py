@@ -1,0 +1,126 @@
+"""Improved disturbance observer (4.14)-(4.22) for the torque-level model (4.10).
+
+Model (4.10): z1' = z2, z2' = N tau + Q + z3, z3' = Delta_d, with z1 measured and z3 the
+lumped fault / slip / disturbance / uncertainty. Written per output channel; two channels
+(a, b), which for chapter 4 are the centre-of-mass coordinates (x_c, y_c) (notes 12).
+
+Resolutions (notes 10):
+
+- Sign: with e1 = z1_hat - z1 the summary's "+" gains are unstable (e1' = e2 + 4 xi e1). Used:
+      z1_hat' = z2_hat - 4 xi e1
+      z2_hat' = u + z3_hat - 4 xi^2 e1          u = N tau + Q, computed by the caller
+      z3_hat' = -xi^3 e1 - beta_hat tanh(sigma_d)
+  The linear error has s^3 + 4 xi s^2 + 4 xi^2 s + xi^3 = (s + xi)(s^2 + 3 xi s + xi^2):
+  poles -xi, -0.382 xi, -2.618 xi, all real; for z3 = A sin(w t) the linear estimation error
+  is A |G(jw)|, G(s) = s (s + 2 xi)^2 / (s^3 + 4 xi s^2 + 4 xi^2 s + xi^3).
+- (4.19) needs the unmeasured e2, e3 (psi^T P_m B_m). Used: sigma_d = e1 / phi and
+      beta_hat' = (alpha1 / xi) (sum_i sigma_d,i tanh(sigma_d,i) - k_l beta_hat),
+  projected onto [0, beta_max] (leakage k_l keeps it bounded).
+- Alarm (4.22): F_D = 1 while ||LPF(z3_hat)|| > threshold has held for `alarm_hold` seconds
+  (a debounced (4.22), not latched: it falls back when the estimate does).
+
+Discretisation: forward Euler, z_hat+ = z_hat + dt f(z_hat, z1_k, u_k), then the projection
+of beta_hat. Not RK4 with the measurement held: the intra-step error z1_hat(t) - z1(t_k) then
+grows linearly inside every step, and the xi^3 gain turns it into a bias of about
+-xi^3 dt^2 z2 / 12 in z3_hat (measured: -0.084 z2 at xi = 100, dt = 1 ms, scaling with dt^2),
+while Euler is a consistent discrete observer on the samples (bias O(dt) z3', no xi^3). The
+fastest pole 2.618 xi dt = 0.26 is well inside Euler's stability region. The alarm LPF is
+discretised exactly for a held input.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from ..params import leaf, pytree_dataclass
+
+
+@pytree_dataclass
+class IDOParams:
+    """IDO gains (notes 10 defaults) and the fault alarm (4.22)."""
+
+    xi: float = leaf(100.0, "observer gain xi_1 of (4.14)", gt=0, unit="rad/s")
+    alpha1: float = leaf(50.0, "adaptation gain alpha_1 of beta_hat (4.19)", ge=0)
+    phi: float = leaf(1.0e-3, "sigma_d = e1 / phi: boundary width of the robust term", gt=0)
+    k_l: float = leaf(0.1, "leakage of the adaptive gain beta_hat", ge=0)
+    beta_max: float = leaf(20.0, "upper bound of beta_hat (projection)", ge=0)
+    alarm_threshold: float = leaf(
+        10.0, "fault alarm (4.22): ||LPF(z3_hat)|| above this raises F_D", gt=0
+    )
+    alarm_tau: float = leaf(0.02, "time constant of the alarm's LPF of z3_hat", gt=0, unit="s")
+    alarm_hold: float = leaf(0.1, "the excess must hold this long before F_D = 1", ge=0, unit="s")
+
+
+class IDOState(NamedTuple):
+    z1a: Array
+    z1b: Array
+    z2a: Array
+    z2b: Array
+    z3a: Array
+    z3b: Array
+    beta: Array
+    fa: Array
+    fb: Array
+    t_over: Array
+    alarm: Array
+
+
+class OutputMeas(NamedTuple):
+    """Measured outputs z1 = (a, b)."""
+
+    a: Array
+    b: Array
+
+
+def init(params: IDOParams, meas: OutputMeas, z2a: Array = 0.0, z2b: Array = 0.0) -> IDOState:
+    zero = 0.0 * meas.a
+    return IDOState(meas.a + zero, meas.b + zero, z2a + zero, z2b + zero, *(zero,) * 7)
+
+
+def estimate(params: IDOParams, state: IDOState) -> dict[str, Array]:
+    """z2_hat, the lumped disturbance z3_hat, beta_hat and the alarm F_D (0/1)."""
+    return {
+        "z2a": state.z2a,
+        "z2b": state.z2b,
+        "z3a": state.z3a,
+        "z3b": state.z3b,
+        "beta": state.beta,
+        "alarm": state.alarm,
+    }
+
+
+def _rhs(params: IDOParams, x, meas: OutputMeas, u):
+    z1a, z1b, z2a, z2b, z3a, z3b, beta = x
+    xi = params.xi
+    e1a, e1b = z1a - meas.a, z1b - meas.b
+    sa, sb = e1a / params.phi, e1b / params.phi
+    ta, tb = jnp.tanh(sa), jnp.tanh(sb)
+    return (
+        z2a - 4.0 * xi * e1a,
+        z2b - 4.0 * xi * e1b,
+        u[0] + z3a - 4.0 * xi**2 * e1a,
+        u[1] + z3b - 4.0 * xi**2 * e1b,
+        -(xi**3) * e1a - beta * ta,
+        -(xi**3) * e1b - beta * tb,
+        params.alpha1 / xi * (sa * ta + sb * tb - params.k_l * beta),
+    )
+
+
+def step(
+    params: IDOParams, state: IDOState, meas: OutputMeas, u: tuple[Array, Array], dt: float
+) -> IDOState:
+    """One Euler step with z1 and u = N tau + Q at the sample; then projection and the alarm."""
+    x = tuple(state[:7])
+    x = tuple(xi + dt * fi for xi, fi in zip(x, _rhs(params, x, meas, u), strict=True))
+    beta = jnp.clip(x[6], 0.0, params.beta_max)
+    g = 1.0 - jnp.exp(-dt / params.alarm_tau)
+    fa = state.fa + g * (x[4] - state.fa)
+    fb = state.fb + g * (x[5] - state.fb)
+    over = jnp.sqrt(fa**2 + fb**2) > params.alarm_threshold
+    t_over = jnp.where(over, state.t_over + dt, 0.0)
+    # half a step of slack: t_over is a sum of dt's, compared against the hold time
+    alarm = jnp.where(over & (t_over >= params.alarm_hold - 0.5 * dt), 1.0, 0.0)
+    return IDOState(*x[:6], beta, fa, fb, t_over, alarm)

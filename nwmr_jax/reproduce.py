@@ -1,0 +1,151 @@
+"""`nwmr reproduce NAME`: the dissertation's figures and tables from committed configs.
+
+`ch2`: section 2.3. Runs `configs/ch2_fo.toml` (FO, zeta(0) = -p(z(0))), `ch2_fo_naive.toml`
+(FO, zeta(0) = 0), `ch2_ifo.toml` (IFO compensating (3.71)) on chapter 3.1's fault, and
+`ch2_eso.toml` (ESO in the SMC inner loop under (3.78)), then writes
+
+- `fig2_3_fo.png`, `fig2_4_ifo.png`: Delta_v, Delta_omega and their FO / IFO estimates;
+- `fig2_5_eso_disturbance.png`, `fig2_6_eso_velocity.png`: D and v, omega with the ESO's;
+- `ch2_observers.csv`: per observer and estimated signal, the peak error in the first second,
+  the RMS error after `metrics.est_settle` and, for faults, the detection delay.
+
+Every file is written atomically; arguments are checked before anything runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .config import ConfigError
+
+CH2_RUNS = (  # label, config, the estimates of that observer
+    ("FO", "ch2_fo", ("dv", "dw")),
+    ("FO naive init", "ch2_fo_naive", ("dv", "dw")),
+    ("IFO", "ch2_ifo", ("dv", "dw")),
+    ("ESO", "ch2_eso", ("v", "w", "Dv", "Dw")),
+)
+TARGETS = ("ch2",)
+
+
+def config_dir() -> Path:
+    """The repository's configs/ (beside the package)."""
+    return Path(__file__).resolve().parent.parent / "configs"
+
+
+def check(name: str, horizon: float | None) -> None:
+    if name not in TARGETS:
+        raise ConfigError(f"reproduce {name!r}: unknown target; allowed: {', '.join(TARGETS)}")
+    if horizon is not None and not horizon > 0:
+        raise ConfigError(f"--horizon {horizon!r}: must be > 0")
+    for _, stem, _ in CH2_RUNS:
+        if not (config_dir() / f"{stem}.toml").is_file():
+            raise ConfigError(f"{config_dir() / stem}.toml: missing; reproduce needs it")
+
+
+_COMPILED: dict = {}
+
+
+def _run(stem: str, horizon: float | None):
+    import jax
+
+    from . import config as cfgmod
+    from .results import signals_frame
+    from .sim import make_rollout
+
+    cfg = cfgmod.load(config_dir() / f"{stem}.toml")
+    spec = cfg.spec
+    if horizon is not None:
+        n = max(1, round(horizon / spec.dt))
+        n -= n % spec.record_every
+        spec = dataclasses.replace(spec, n_steps=max(n, spec.record_every))
+    if spec not in _COMPILED:  # runs that differ only in numbers share one compilation
+        _COMPILED[spec] = jax.jit(make_rollout(spec, record=True))
+    m, sig = _COMPILED[spec](cfg.scenario)
+    metrics = {k: float(np.asarray(v)) for k, v in m.items()}
+    return cfg, spec, metrics, signals_frame(sig)
+
+
+def ch2(out: Path, horizon: float | None = None) -> list[Path]:
+    """Run the four chapter-2 configs and write the figures and `ch2_observers.csv`."""
+    from . import metrics as met
+    from .results import write_csv
+
+    check("ch2", horizon)
+    rows, runs = [], {}
+    for label, stem, names in CH2_RUNS:
+        cfg, spec, metrics, traj = _run(stem, horizon)
+        runs[label] = traj
+        for n in names:
+            row = {
+                "observer": label,
+                "config": f"configs/{stem}.toml",
+                "scheme": spec.scheme,
+                "signal": n,
+                "peak_error_first_s": metrics[f"{n}_est_peak"],
+                "rms_error_after_settle": metrics[f"{n}_est_rms"],
+                "t_settle_s": cfg.scenario.metrics.est_settle,
+            }
+            if n in met.FAULT_ESTIMATES:
+                row["detection_delay_s"] = metrics[f"{n}_delay"]
+                row["detect_threshold"] = cfg.scenario.metrics.detect_threshold
+            rows.append(row)
+    written = [
+        estimate_figure(
+            runs["FO"], ("dv", "dw"), out / "fig2_3_fo.png", "Fig. 2.3: fault estimation, FO"
+        ),
+        estimate_figure(
+            runs["IFO"], ("dv", "dw"), out / "fig2_4_ifo.png", "Fig. 2.4: fault estimation, IFO"
+        ),
+        estimate_figure(
+            runs["ESO"],
+            ("Dv", "Dw"),
+            out / "fig2_5_eso_disturbance.png",
+            "Fig. 2.5: disturbances from the ESO, (3.78)",
+        ),
+        estimate_figure(
+            runs["ESO"], ("v", "w"), out / "fig2_6_eso_velocity.png", "Fig. 2.6: ESO velocities"
+        ),
+    ]
+    written.append(write_csv(pd.DataFrame(rows), out / "ch2_observers.csv"))
+    return written
+
+
+LABELS = {
+    "dv": r"$\Delta v$ [m/s]",
+    "dw": r"$\Delta \omega$ [rad/s]",
+    "Dv": r"$D_v$ [m/s$^2$]",
+    "Dw": r"$D_\omega$ [rad/s$^2$]",
+    "v": "$v$ [m/s]",
+    "w": r"$\omega$ [rad/s]",
+}
+
+
+def estimate_figure(traj: pd.DataFrame, names, path: Path, title: str) -> Path:
+    """One panel per signal: the truth and its estimate, and the estimation error below."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .results import atomic_write
+
+    fig, ax = plt.subplots(2, len(names), figsize=(6 * len(names), 6), constrained_layout=True)
+    for j, n in enumerate(names):
+        a = ax[0, j]
+        a.plot(traj.t, traj[f"{n}_true"], "k", lw=1.2, label="true")
+        a.plot(traj.t, traj[f"{n}_hat"], "C3--", lw=1.1, label="estimate")
+        a.set(xlabel="t [s]", ylabel=LABELS.get(n, n))
+        a.legend(loc="best")
+        a.grid(alpha=0.3)
+        a = ax[1, j]
+        a.plot(traj.t, traj[f"{n}_hat"] - traj[f"{n}_true"], "C0", lw=1)
+        a.set(xlabel="t [s]", ylabel="estimate - true")
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return out

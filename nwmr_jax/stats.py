@@ -1,0 +1,252 @@
+"""Robustness statistics of a sweep's `draws.parquet`: summary, paired comparison, sensitivity.
+
+Every metric is a cost (lower is better). Statistics are taken over the draws that did not
+diverge; a diverged draw counts in `failure_rate` and nowhere else, so no aggregate is NaN
+while at least one draw of the scheme survived (with none, the statistics are empty).
+
+- summary: mean, std (ddof 1; 0 for a single draw), p5, p50, p95, p99 (linear interpolation,
+  numpy's default), CVaR95 = the mean of the values at or above p95 (the worst 5 %), and the
+  failure rate with its Wilson score interval. Confidence intervals of the statistics are
+  percentile bootstrap intervals over `n_boot` resamples of the surviving draws (bootstrap
+  quantiles use the inverted empirical CDF). To bound the cost, n_boot is reduced to keep
+  n_boot * n_draws <= 5e7 (at that size the intervals are tiny); the number used is a column.
+- paired: per pair of schemes (A, B) and metric, over the draws where not both diverged:
+  win_rate = P(A beats B), where a draw that only B survived is a loss for A and ties count
+  half; over the draws that both survived: the mean and median of A - B, with bootstrap CIs
+  of the mean difference and the win rate (the same resampled draws for both).
+- sensitivity: Spearman rank correlation (average ranks) of each drawn parameter with each
+  metric, per scheme, over surviving draws; 0 where either column is constant.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+QUANTILES = {"p5": 0.05, "p50": 0.50, "p95": 0.95, "p99": 0.99}
+STATS = ("mean", "std", *QUANTILES, "cvar95")
+BOOT_BUDGET = 5e7
+
+
+def n_boot_for(n: int, n_boot: int) -> int:
+    if n <= 1 or n_boot <= 0:
+        return 0
+    return int(min(n_boot, max(20, BOOT_BUDGET // n)))
+
+
+def point_stats(x: np.ndarray) -> dict[str, float]:
+    """The summary statistics of the surviving values `x` (float64)."""
+    if len(x) == 0:
+        return {s: math.nan for s in STATS}
+    out = {"mean": float(np.mean(x)), "std": float(np.std(x, ddof=1)) if len(x) > 1 else 0.0}
+    for name, p in QUANTILES.items():
+        out[name] = float(np.quantile(x, p))
+    out["cvar95"] = float(np.mean(x[x >= out["p95"]]))
+    return out
+
+
+def _boot_stats(xs: np.ndarray, counts: np.ndarray) -> dict[str, np.ndarray]:
+    """Statistics of resamples of the sorted values `xs`, `counts[b, i]` copies of xs[i]."""
+    n = xs.shape[0]
+    w = counts.astype(np.float64)
+    mean = w @ xs / n
+    var = np.maximum(w @ (xs * xs) / n - mean * mean, 0.0) * (n / (n - 1))
+    cw = np.cumsum(w, axis=1)
+    out = {"mean": mean, "std": np.sqrt(var)}
+    rows = np.arange(len(w))
+    for name, p in QUANTILES.items():
+        k = np.minimum(np.sum(cw < p * n, axis=1), n - 1)
+        out[name] = xs[k]
+        if name == "p95":
+            k95 = k
+    cwx = np.cumsum(w * xs, axis=1)
+    before_w = np.where(k95 > 0, cw[rows, k95 - 1], 0.0)
+    before_x = np.where(k95 > 0, cwx[rows, k95 - 1], 0.0)
+    out["cvar95"] = (cwx[:, -1] - before_x) / (cw[:, -1] - before_w)
+    return out
+
+
+def _resample_counts(rng: np.random.Generator, n: int, b: int) -> np.ndarray:
+    return np.stack([np.bincount(rng.integers(0, n, n), minlength=n) for _ in range(b)])
+
+
+def boot_ci(
+    x: np.ndarray, n_boot: int, level: float, rng: np.random.Generator
+) -> dict[str, tuple[float, float]]:
+    """Percentile bootstrap intervals of every statistic of `x`."""
+    n = len(x)
+    if n_boot == 0:
+        return {s: (math.nan, math.nan) for s in STATS}
+    xs = np.sort(x)
+    block = max(1, int(2e7 // n))
+    parts: dict[str, list] = {s: [] for s in STATS}
+    for start in range(0, n_boot, block):
+        counts = _resample_counts(rng, n, min(block, n_boot - start))
+        for s, v in _boot_stats(xs, counts).items():
+            parts[s].append(v)
+    a = (1.0 - level) / 2.0
+    return {
+        s: tuple(float(q) for q in np.quantile(np.concatenate(v), [a, 1.0 - a]))
+        for s, v in parts.items()
+    }
+
+
+def wilson(k: int, n: int, level: float) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    from statistics import NormalDist
+
+    z = NormalDist().inv_cdf(0.5 + level / 2.0)
+    p = k / n
+    den = 1.0 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (0.0 if k == 0 else max(0.0, mid - half)), (1.0 if k == n else min(1.0, mid + half))
+
+
+def metric_columns(df: pd.DataFrame, drawn: list[str]) -> list[str]:
+    skip = {"draw", "scheme", "diverged", *drawn}
+    return [c for c in df.columns if c not in skip]
+
+
+def summary(
+    df: pd.DataFrame,
+    schemes: list[str],
+    drawn: list[str],
+    n_boot: int = 200,
+    level: float = 0.95,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """One row per scheme and metric (module docstring)."""
+    rows = []
+    metrics = metric_columns(df, drawn)
+    for j, name in enumerate(schemes):
+        d = df[df["scheme"] == name]
+        n = len(d)
+        fails = int(d["diverged"].sum())
+        ok = d[~d["diverged"].astype(bool)]
+        nb = n_boot_for(len(ok), n_boot)
+        f_lo, f_hi = wilson(fails, n, level)
+        for i, m in enumerate(metrics):
+            x = ok[m].to_numpy(np.float64)
+            row = {
+                "scheme": name,
+                "metric": m,
+                "n_draws": n,
+                "n_diverged": fails,
+                "failure_rate": fails / n if n else 0.0,
+                "failure_rate_ci_low": f_lo,
+                "failure_rate_ci_high": f_hi,
+                "n_boot": nb,
+            }
+            st = point_stats(x)
+            ci = boot_ci(x, nb, level, np.random.default_rng([seed, j, i]))
+            for s in STATS:
+                row[s] = st[s]
+                row[f"{s}_ci_low"], row[f"{s}_ci_high"] = ci[s]
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def paired(
+    df: pd.DataFrame,
+    schemes: list[str],
+    drawn: list[str],
+    n_boot: int = 200,
+    level: float = 0.95,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """One row per pair of schemes (A before B in the spec) and metric (module docstring)."""
+    rows = []
+    metrics = metric_columns(df, drawn)
+    by = {s: df[df["scheme"] == s].set_index("draw").sort_index() for s in schemes}
+    a_ = (1.0 - level) / 2.0
+    for ia, a in enumerate(schemes):
+        for ib in range(ia + 1, len(schemes)):
+            b = schemes[ib]
+            A, B = by[a], by[b].loc[by[a].index]
+            da, db = A["diverged"].to_numpy(bool), B["diverged"].to_numpy(bool)
+            counted = ~(da & db)
+            both = ~da & ~db
+            nb = n_boot_for(int(counted.sum()), n_boot)
+            rng = np.random.default_rng([seed, 1000 + ia, ib])
+            counts = _resample_counts(rng, int(counted.sum()), nb) if nb else None
+            for m in metrics:
+                xa, xb = A[m].to_numpy(np.float64), B[m].to_numpy(np.float64)
+                win = np.where(
+                    both, (xa < xb) + 0.5 * (xa == xb), np.where(db & ~da, 1.0, 0.0)
+                )[counted]
+                diff = np.where(both, xa - xb, 0.0)[counted]
+                live = both[counted].astype(np.float64)
+                row = {
+                    "scheme_a": a,
+                    "scheme_b": b,
+                    "metric": m,
+                    "n_counted": int(counted.sum()),
+                    "n_both_ok": int(both.sum()),
+                    "win_rate_a": float(win.mean()) if len(win) else math.nan,
+                    "mean_diff": float(diff.sum() / live.sum()) if live.sum() else math.nan,
+                    "median_diff": float(np.median((xa - xb)[both])) if both.any() else math.nan,
+                    "n_boot": nb,
+                }
+                if counts is not None:
+                    n_c = len(win)
+                    wins = counts @ win / n_c
+                    with np.errstate(invalid="ignore", divide="ignore"):
+                        diffs = (counts @ diff) / (counts @ live)
+                    diffs = diffs[np.isfinite(diffs)]
+                    row["win_rate_ci_low"], row["win_rate_ci_high"] = np.quantile(wins, [a_, 1 - a_])
+                    if len(diffs):
+                        lo, hi = np.quantile(diffs, [a_, 1 - a_])
+                    else:
+                        lo = hi = math.nan
+                    row["mean_diff_ci_low"], row["mean_diff_ci_high"] = lo, hi
+                else:
+                    for k in ("win_rate_ci_low", "win_rate_ci_high"):
+                        row[k] = math.nan
+                    for k in ("mean_diff_ci_low", "mean_diff_ci_high"):
+                        row[k] = math.nan
+                rows.append(row)
+    cols = [
+        "scheme_a", "scheme_b", "metric", "n_counted", "n_both_ok", "win_rate_a",
+        "win_rate_ci_low", "win_rate_ci_high", "mean_diff", "mean_diff_ci_low",
+        "mean_diff_ci_high", "median_diff", "n_boot",
+    ]  # fmt: skip
+    return pd.DataFrame(rows, columns=cols)
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman's rho with average ranks; 0 where either column is constant."""
+    if len(x) < 2:
+        return 0.0
+    rx = pd.Series(x).rank().to_numpy()
+    ry = pd.Series(y).rank().to_numpy()
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    den = math.sqrt(float(rx @ rx) * float(ry @ ry))
+    return float(rx @ ry / den) if den > 0 else 0.0
+
+
+def sensitivity(df: pd.DataFrame, schemes: list[str], drawn: list[str]) -> pd.DataFrame:
+    rows = []
+    metrics = metric_columns(df, drawn)
+    for s in schemes:
+        d = df[(df["scheme"] == s) & ~df["diverged"].astype(bool)]
+        for p in drawn:
+            x = d[p].to_numpy(np.float64)
+            for m in metrics:
+                rho = spearman(x, d[m].to_numpy(np.float64))
+                rows.append({"scheme": s, "parameter": p, "metric": m, "spearman": rho,
+                             "n": len(d)})  # fmt: skip
+    return pd.DataFrame(rows, columns=["scheme", "parameter", "metric", "spearman", "n"])
+
+
+def most_influential(sens: pd.DataFrame, metric: str) -> str | None:
+    """The drawn parameter with the largest mean |rho| over schemes for `metric`."""
+    d = sens[sens["metric"] == metric]
+    if d.empty:
+        return None
+    score = d.assign(a=d["spearman"].abs()).groupby("parameter", sort=False)["a"].mean()
+    return str(score.idxmax())
