@@ -147,9 +147,10 @@ def estimation_update(
         if f"{n}_est_ise" not in acc:
             continue
         e = jnp.abs(hat - truth[n])
-        w = jnp.where(settled, dt, 0.0)
-        out[f"{n}_est_ise"] = jnp.where(settled, acc[f"{n}_est_ise"] + dt * e * e, acc[f"{n}_est_ise"])
-        out[f"{n}_est_time"] = acc[f"{n}_est_time"] + w
+        # selects, not products with 0, so a diverged draw's NaNs never reach the sums
+        ise, time = acc[f"{n}_est_ise"], acc[f"{n}_est_time"]
+        out[f"{n}_est_ise"] = jnp.where(settled, ise + dt * e * e, ise)
+        out[f"{n}_est_time"] = jnp.where(settled, time + dt, time)
         out[f"{n}_est_peak"] = jnp.where(
             early, jnp.maximum(acc[f"{n}_est_peak"], e), acc[f"{n}_est_peak"]
         )
