@@ -27,8 +27,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
+from .metrics import MetricParams
 from .params import allowed_range, in_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
@@ -73,9 +75,9 @@ TOP_KEYS = {
 }
 SECTION_TYPES = {
     "uncertainty": Uncertainty,
-    "limits": Scenario.__dataclass_fields__["limits"].default_factory,
+    "limits": VelocityLimits,
     "initial": InitialCondition,
-    "metrics": Scenario.__dataclass_fields__["metrics"].default_factory,
+    "metrics": MetricParams,
 }
 DEFAULT_SCHEME = "kanayama_pi"
 

@@ -15,6 +15,7 @@ Every file is written atomically; arguments are checked before anything runs.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +33,12 @@ TARGETS = ("ch2",)
 
 
 def config_dir() -> Path:
-    """The repository's configs/ (beside the package)."""
-    return Path(__file__).resolve().parent.parent / "configs"
+    """The committed configs/: beside the package in a clone or an editable install, else
+    where `pip install .` puts them (`<prefix>/share/nwmr_jax/configs`)."""
+    beside = Path(__file__).resolve().parent.parent / "configs"
+    if beside.is_dir():
+        return beside
+    return Path(sys.prefix) / "share" / "nwmr_jax" / "configs"
 
 
 def check(name: str, horizon: float | None) -> None:
