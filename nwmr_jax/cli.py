@@ -287,7 +287,9 @@ def _summary_table(out: Path, metrics) -> str:
 
     s = pd.read_csv(out / "summary.csv")
     s = s[s.metric.isin(list(metrics))]
-    head = f"{'scheme':<16}{'metric':<14}{'mean':>11}{'p50':>11}{'p95':>11}{'cvar95':>11}{'fail':>8}"
+    head = (
+        f"{'scheme':<16}{'metric':<14}{'mean':>11}{'p50':>11}{'p95':>11}{'cvar95':>11}{'fail':>8}"
+    )
     rows = [head, "-" * len(head)]
     for r in s.itertuples():
         rows.append(

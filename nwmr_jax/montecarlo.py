@@ -219,7 +219,10 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             f"{source}: base = {base!r}: must name the base scenario file (relative to the spec)"
         )
     base_path = Path(root) / base
-    base_table = _cfg.read_toml(base_path)
+    try:
+        base_table = _cfg.read_toml(base_path)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: base = {base!r}: {exc}") from None
     override = table.get("override", {})
     if not isinstance(override, dict):
         raise ConfigError(f"{source}: override = {override!r}: must be a table of keys")
@@ -348,7 +351,6 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
                      source)  # fmt: skip
     key = d.get("key")
     metas = [resolve(c.scenario, key, f"{path}.key", source) for c in configs.values()]
-    meta = metas[0]
     dist = d.get("dist")
     if not isinstance(dist, str) or dist not in DIST_KEYS:
         raise ConfigError(
@@ -399,16 +401,15 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
             )
         weights = tuple(_number(v, f"{path}.weights.{j}", source) for j, v in enumerate(w))
         if min(weights) < 0 or sum(weights) <= 0:
-            raise ConfigError(
-                f"{source}: {path}.weights = {w!r}: must be >= 0 with a positive sum"
-            )
+            raise ConfigError(f"{source}: {path}.weights = {w!r}: must be >= 0 with a positive sum")
     if "low" in args and "high" in args:
         _ordered(args["low"], args["high"], path, source)
     for k in ("std", "sigma"):
         if k in args and not args[k] > 0:
             raise ConfigError(f"{source}: {path}.{k} = {args[k]!r}: must be > 0")
     if dist == "truncnormal" and (
-        args["low"] > args["mean"] + 8 * args["std"] or args["high"] < args["mean"] - 8 * args["std"]
+        args["low"] > args["mean"] + 8 * args["std"]
+        or args["high"] < args["mean"] - 8 * args["std"]
     ):
         raise ConfigError(
             f"{source}: {path}: [low, high] lies more than 8 std from the mean; "
@@ -446,9 +447,7 @@ def _support_inside(draw: Draw, lo: float, hi: float, meta: dict) -> bool:
 
 def _ordered(lo: float, hi: float, path: str, source: str) -> None:
     if not lo < hi:
-        raise ConfigError(
-            f"{source}: {path}.low = {_g(lo)}: must be below {path}.high = {_g(hi)}"
-        )
+        raise ConfigError(f"{source}: {path}.low = {_g(lo)}: must be below {path}.high = {_g(hi)}")
 
 
 def _g(x: float) -> str:
@@ -777,7 +776,9 @@ def merge_chunks(spec: SweepSpec, out: Path, n_chunks: int):
         raise ConfigError(
             f"{out}: {len(missing)} of {n_chunks} chunks are missing; run again with --resume"
         )
-    df = pd.concat([pd.read_parquet(chunk_path(out, i)) for i in range(n_chunks)], ignore_index=True)
+    df = pd.concat(
+        [pd.read_parquet(chunk_path(out, i)) for i in range(n_chunks)], ignore_index=True
+    )
     order = {s: j for j, s in enumerate(spec.schemes)}
     df["_s"] = df["scheme"].map(order)
     df = df.sort_values(["draw", "_s"], kind="stable").drop(columns="_s")

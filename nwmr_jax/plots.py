@@ -51,6 +51,9 @@ def run_figure(traj: pd.DataFrame, path: str | Path, title: str = "") -> Path:
     return out
 
 
+SCATTER_MAX = 20000
+
+
 def sweep_figures(
     draws: pd.DataFrame,
     schemes: list[str],
@@ -60,8 +63,9 @@ def sweep_figures(
     bins: int = 40,
 ) -> list[Path]:
     """Per metric: histogram + ECDF with the schemes overlaid (`dist_<metric>.png`) and the
-    metric against its most influential drawn parameter (`vs_<metric>.png`). Diverged draws
-    are left out of both and counted in the legend."""
+    metric against its most influential drawn parameter (`vs_<metric>.png`, at most
+    SCATTER_MAX points per scheme). Diverged draws are left out of both and counted in the
+    legend."""
     import numpy as np
 
     from .stats import most_influential
@@ -92,6 +96,8 @@ def sweep_figures(
         fig, a = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
         for i, s in enumerate(schemes):
             d = ok[ok["scheme"] == s]
+            if len(d) > SCATTER_MAX:  # a fixed random subset keeps big sweeps plottable
+                d = d.sample(SCATTER_MAX, random_state=0)
             rho = sens[(sens.scheme == s) & (sens.parameter == p) & (sens.metric == m)].spearman
             r = f", rho = {rho.iloc[0]:.2f}" if len(rho) else ""
             a.scatter(d[p], d[m], s=4, alpha=0.4, color=f"C{i}", label=f"{s}{r}")

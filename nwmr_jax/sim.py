@@ -211,7 +211,13 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         e = metrics.errors(x_e, y_e, th_e)
         e["pos"] = jnp.sqrt((ref.x - s.x) ** 2 + (ref.y - s.y) ** 2)  # |R d| = |d|: no sin/cos
         acc = metrics.update(
-            carry.acc, e, jnp.where(u_ok, u1, 0.0), jnp.where(u_ok, u2, 0.0), t, dt, p.metrics,
+            carry.acc,
+            e,
+            jnp.where(u_ok, u1, 0.0),
+            jnp.where(u_ok, u2, 0.0),
+            t,
+            dt,
+            p.metrics,
             live,
         )
         if est:  # estimation errors and detection delays (issue 3), only where there are estimates

@@ -2,14 +2,16 @@
 
 Every metric is a cost (lower is better). Statistics are taken over the draws that did not
 diverge; a diverged draw counts in `failure_rate` and nowhere else, so no aggregate is NaN
-while at least one draw of the scheme survived (with none, the statistics are empty).
+while at least one draw of the scheme survived (with none, the statistics are empty). A
+surviving draw whose metric is infinite by definition (a detection delay of a fault that was
+never detected) is counted in `n_nonfinite` and left out of that metric's statistics.
 
 - summary: mean, std (ddof 1; 0 for a single draw), p5, p50, p95, p99 (linear interpolation,
   numpy's default), CVaR95 = the mean of the values at or above p95 (the worst 5 %), and the
   failure rate with its Wilson score interval. Confidence intervals of the statistics are
   percentile bootstrap intervals over `n_boot` resamples of the surviving draws (bootstrap
   quantiles use the inverted empirical CDF). To bound the cost, n_boot is reduced to keep
-  n_boot * n_draws <= 5e7 (at that size the intervals are tiny); the number used is a column.
+  n_boot * n_draws <= 2e7 (at that size the intervals are tiny); the number used is a column.
 - paired: per pair of schemes (A, B) and metric, over the draws where not both diverged:
   win_rate = P(A beats B), where a draw that only B survived is a loss for A and ties count
   half; over the draws that both survived: the mean and median of A - B, with bootstrap CIs
@@ -27,7 +29,7 @@ import pandas as pd
 
 QUANTILES = {"p5": 0.05, "p50": 0.50, "p95": 0.95, "p99": 0.99}
 STATS = ("mean", "std", *QUANTILES, "cvar95")
-BOOT_BUDGET = 5e7
+BOOT_BUDGET = 2e7
 
 
 def n_boot_for(n: int, n_boot: int) -> int:
@@ -50,47 +52,49 @@ def point_stats(x: np.ndarray) -> dict[str, float]:
 def _boot_stats(xs: np.ndarray, counts: np.ndarray) -> dict[str, np.ndarray]:
     """Statistics of resamples of the sorted values `xs`, `counts[b, i]` copies of xs[i]."""
     n = xs.shape[0]
-    w = counts.astype(np.float64)
-    mean = w @ xs / n
-    var = np.maximum(w @ (xs * xs) / n - mean * mean, 0.0) * (n / (n - 1))
-    cw = np.cumsum(w, axis=1)
-    out = {"mean": mean, "std": np.sqrt(var)}
-    rows = np.arange(len(w))
-    for name, p in QUANTILES.items():
-        k = np.minimum(np.sum(cw < p * n, axis=1), n - 1)
-        out[name] = xs[k]
-        if name == "p95":
-            k95 = k
-    cwx = np.cumsum(w * xs, axis=1)
-    before_w = np.where(k95 > 0, cw[rows, k95 - 1], 0.0)
-    before_x = np.where(k95 > 0, cwx[rows, k95 - 1], 0.0)
-    out["cvar95"] = (cwx[:, -1] - before_x) / (cw[:, -1] - before_w)
+    mean = counts @ xs / n
+    var = np.maximum(counts @ (xs * xs) / n - mean * mean, 0.0) * (n / (n - 1))
+    out: dict[str, np.ndarray] = {"mean": mean, "std": np.sqrt(var)}
+    qs = {name: np.empty(len(counts)) for name in QUANTILES}
+    cvar = np.empty(len(counts))
+    cws = np.cumsum(counts, axis=1)
+    for r, (c, cw) in enumerate(zip(counts, cws, strict=True)):
+        for name, p in QUANTILES.items():
+            k = min(int(np.searchsorted(cw, p * n, side="left")), n - 1)
+            qs[name][r] = xs[k]
+            if name == "p95":
+                cvar[r] = float(c[k:] @ xs[k:]) / float(c[k:].sum())
+    out.update(qs)
+    out["cvar95"] = cvar
     return out
 
 
 def _resample_counts(rng: np.random.Generator, n: int, b: int) -> np.ndarray:
-    return np.stack([np.bincount(rng.integers(0, n, n), minlength=n) for _ in range(b)])
+    """b multinomial resamples of n draws, as copies per draw (b x n, as floats for BLAS)."""
+    return np.stack([np.bincount(rng.integers(0, n, n), minlength=n) for _ in range(b)]).astype(
+        np.float64
+    )
 
 
 def boot_ci(
-    x: np.ndarray, n_boot: int, level: float, rng: np.random.Generator
+    x: np.ndarray,
+    n_boot: int,
+    level: float,
+    rng: np.random.Generator,
+    counts: np.ndarray | None = None,
 ) -> dict[str, tuple[float, float]]:
-    """Percentile bootstrap intervals of every statistic of `x`."""
+    """Percentile bootstrap intervals of every statistic of `x`; `counts` (n_boot x len(x))
+    are resampled draws shared by several metrics (drawn from `rng` if None)."""
     n = len(x)
     if n_boot == 0:
         return {s: (math.nan, math.nan) for s in STATS}
-    xs = np.sort(x)
-    block = max(1, int(2e7 // n))
-    parts: dict[str, list] = {s: [] for s in STATS}
-    for start in range(0, n_boot, block):
-        counts = _resample_counts(rng, n, min(block, n_boot - start))
-        for s, v in _boot_stats(xs, counts).items():
-            parts[s].append(v)
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    if counts is None:
+        counts = _resample_counts(rng, n, n_boot)
+    got = _boot_stats(xs, counts[:, order])
     a = (1.0 - level) / 2.0
-    return {
-        s: tuple(float(q) for q in np.quantile(np.concatenate(v), [a, 1.0 - a]))
-        for s, v in parts.items()
-    }
+    return {s: tuple(float(q) for q in np.quantile(got[s], [a, 1.0 - a])) for s in STATS}
 
 
 def wilson(k: int, n: int, level: float) -> tuple[float, float]:
@@ -128,22 +132,29 @@ def summary(
         n = len(d)
         fails = int(d["diverged"].sum())
         ok = d[~d["diverged"].astype(bool)]
-        nb = n_boot_for(len(ok), n_boot)
+        rng = np.random.default_rng([seed, j])
+        nb_all = n_boot_for(len(ok), n_boot)
+        shared = _resample_counts(rng, len(ok), nb_all) if nb_all else None
         f_lo, f_hi = wilson(fails, n, level)
-        for i, m in enumerate(metrics):
+        for m in metrics:
             x = ok[m].to_numpy(np.float64)
+            finite = np.isfinite(x)
+            x = x[finite]
+            nb = n_boot_for(len(x), n_boot)
             row = {
                 "scheme": name,
                 "metric": m,
                 "n_draws": n,
                 "n_diverged": fails,
+                "n_nonfinite": int((~finite).sum()),
                 "failure_rate": fails / n if n else 0.0,
                 "failure_rate_ci_low": f_lo,
                 "failure_rate_ci_high": f_hi,
                 "n_boot": nb,
             }
             st = point_stats(x)
-            ci = boot_ci(x, nb, level, np.random.default_rng([seed, j, i]))
+            same = finite.all() and shared is not None
+            ci = boot_ci(x, nb, level, rng, shared if same else None)
             for s in STATS:
                 row[s] = st[s]
                 row[f"{s}_ci_low"], row[f"{s}_ci_high"] = ci[s]
@@ -176,11 +187,13 @@ def paired(
             counts = _resample_counts(rng, int(counted.sum()), nb) if nb else None
             for m in metrics:
                 xa, xb = A[m].to_numpy(np.float64), B[m].to_numpy(np.float64)
-                win = np.where(
-                    both, (xa < xb) + 0.5 * (xa == xb), np.where(db & ~da, 1.0, 0.0)
-                )[counted]
-                diff = np.where(both, xa - xb, 0.0)[counted]
-                live = both[counted].astype(np.float64)
+                # an infinite value (never detected) loses to a finite one, ties with another
+                win = np.where(both, (xa < xb) + 0.5 * (xa == xb), np.where(db & ~da, 1.0, 0.0))[
+                    counted
+                ]
+                fin = both & np.isfinite(xa) & np.isfinite(xb)
+                diff = np.where(fin, xa - xb, 0.0)[counted]
+                live = fin[counted].astype(np.float64)
                 row = {
                     "scheme_a": a,
                     "scheme_b": b,
@@ -189,7 +202,7 @@ def paired(
                     "n_both_ok": int(both.sum()),
                     "win_rate_a": float(win.mean()) if len(win) else math.nan,
                     "mean_diff": float(diff.sum() / live.sum()) if live.sum() else math.nan,
-                    "median_diff": float(np.median((xa - xb)[both])) if both.any() else math.nan,
+                    "median_diff": float(np.median((xa - xb)[fin])) if fin.any() else math.nan,
                     "n_boot": nb,
                 }
                 if counts is not None:
@@ -198,7 +211,9 @@ def paired(
                     with np.errstate(invalid="ignore", divide="ignore"):
                         diffs = (counts @ diff) / (counts @ live)
                     diffs = diffs[np.isfinite(diffs)]
-                    row["win_rate_ci_low"], row["win_rate_ci_high"] = np.quantile(wins, [a_, 1 - a_])
+                    row["win_rate_ci_low"], row["win_rate_ci_high"] = np.quantile(
+                        wins, [a_, 1 - a_]
+                    )
                     if len(diffs):
                         lo, hi = np.quantile(diffs, [a_, 1 - a_])
                     else:
@@ -229,18 +244,40 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     return float(rx @ ry / den) if den > 0 else 0.0
 
 
+def _rank_corr(rx: np.ndarray, ry: np.ndarray) -> float:
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    den = math.sqrt(float(rx @ rx) * float(ry @ ry))
+    return float(rx @ ry / den) if den > 0 else 0.0
+
+
 def sensitivity(df: pd.DataFrame, schemes: list[str], drawn: list[str]) -> pd.DataFrame:
+    """Spearman's rho of every drawn key with every metric, per scheme (ranks computed once
+    per column; a metric with non-finite values is ranked on its finite rows)."""
     rows = []
     metrics = metric_columns(df, drawn)
     for s in schemes:
         d = df[(df["scheme"] == s) & ~df["diverged"].astype(bool)]
-        for p in drawn:
-            x = d[p].to_numpy(np.float64)
-            for m in metrics:
-                rho = spearman(x, d[m].to_numpy(np.float64))
+        ranks = {c: d[c].rank().to_numpy() for c in drawn}
+        for m in metrics:
+            y = d[m].to_numpy(np.float64)
+            fin = np.isfinite(y)
+            ry = pd.Series(y[fin]).rank().to_numpy()
+            for p in drawn:
+                if len(ry) < 2:
+                    rho = 0.0
+                elif fin.all():
+                    rho = _rank_corr(ranks[p], ry)
+                else:
+                    rho = _rank_corr(pd.Series(d[p].to_numpy()[fin]).rank().to_numpy(), ry)
                 rows.append({"scheme": s, "parameter": p, "metric": m, "spearman": rho,
                              "n": len(d)})  # fmt: skip
-    return pd.DataFrame(rows, columns=["scheme", "parameter", "metric", "spearman", "n"])
+    out = pd.DataFrame(rows, columns=["scheme", "parameter", "metric", "spearman", "n"])
+    return out.sort_values(["scheme", "parameter"], key=_order(schemes, drawn), kind="stable")
+
+
+def _order(schemes: list[str], drawn: list[str]):
+    pos = {**{s: i for i, s in enumerate(schemes)}, **{p: i for i, p in enumerate(drawn)}}
+    return lambda col: col.map(pos)
 
 
 def most_influential(sens: pd.DataFrame, metric: str) -> str | None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -18,20 +17,9 @@ def wrap_angle(a: Array) -> Array:
     return jnp.where(w <= -jnp.pi, w + two_pi, jnp.where(w > jnp.pi, w - two_pi, w))
 
 
-def cos_sin(a: Array) -> tuple[Array, Array]:
-    """(cos a, sin a), each computed once.
-
-    XLA's CPU fusion otherwise recomputes a shared cos/sin inside every fusion that consumes
-    it (four times per RK4 stage in the closed loop); the optimization barrier makes the pair
-    a materialised value. Values and derivatives are unchanged.
-    """
-    return jnp.cos(a), jnp.sin(a)
-
-
 def unicycle(theta: Array, v: Array, w: Array) -> tuple[Array, Array, Array]:
     """Kinematic model (2.3): (x', y', theta') of a differential-drive robot."""
-    c, s = cos_sin(theta)
-    return v * c, v * s, w
+    return v * jnp.cos(theta), v * jnp.sin(theta), w
 
 
 def tracking_error(
@@ -39,7 +27,7 @@ def tracking_error(
 ) -> tuple[Array, Array, Array]:
     """Body-frame tracking error (2.4), heading error wrapped to (-pi, pi]."""
     dx, dy = x_d - x, y_d - y
-    c, s = cos_sin(theta)
+    c, s = jnp.cos(theta), jnp.sin(theta)
     return c * dx + s * dy, -s * dx + c * dy, wrap_angle(theta_d - theta)
 
 

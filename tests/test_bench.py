@@ -1,0 +1,26 @@
+"""`nwmr bench`'s NumPy peer is the same closed loop as the JAX `kanayama_pi` (float64)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from nwmr_jax import bench, config
+from nwmr_jax import montecarlo as mc
+
+
+def test_numpy_peer_equals_jax_rollout():
+    steps, n = 300, 4
+    table = bench.bench_table("kanayama_pi", steps)
+    table["faults"][0]["t_on"] = 0.1234  # window edges inside the horizon, between instants
+    table["disturbances"][0]["t_off"] = 0.2005
+    cfg = config.from_table(table, "<bench>")
+    vals = bench.draws(n, np.float64)
+    want = bench.numpy_kanayama_pi(cfg, vals, steps)
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:1]), ("batch",))
+    got = mc.make_batch(cfg, bench.DRAWN, mesh)(mc.batched_scenario(cfg.scenario, vals))
+    assert not np.asarray(got["diverged"]).any()
+    for name, value in want.items():
+        np.testing.assert_allclose(np.asarray(got[name]), value, rtol=1e-9, err_msg=name)
+    # the drawn fault acted: the largest omega fault changes the heading error
+    assert want["theta_e_iae"][-1] != want["theta_e_iae"][0]

@@ -1,0 +1,128 @@
+"""Bad sweep specs: one clear line (file, key path, value, what is allowed), exit 2, no files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from nwmr_jax import montecarlo as mc
+from nwmr_jax.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE = (ROOT / "configs" / "figure8_faults.toml").as_posix()
+GOOD_DRAW = '[[draw]]\nkey = "faults.0.w_a"\ndist = "uniform"\nlow = 0.0\nhigh = 0.5\n'
+
+
+def spec(body: str, head: str = 'schemes = ["kanayama_pi"]\nn_draws = 8\n') -> str:
+    return f'base = "{BASE}"\n{head}{body}'
+
+
+BAD = {
+    "unknown key path": (
+        spec('[[draw]]\nkey = "faults.0.w_aa"\ndist = "uniform"\nlow = 0.0\nhigh = 0.5\n'),
+        "draw.0.key = 'faults.0.w_aa': unknown key (did you mean 'w_a'?) in faults.0",
+    ),
+    "unknown section": (
+        spec('[[draw]]\nkey = "uncertanty.eta"\ndist = "uniform"\nlow = 0.0\nhigh = 0.5\n'),
+        "unknown key (did you mean 'uncertainty'?)",
+    ),
+    "low > high": (
+        spec('[[draw]]\nkey = "initial.dx"\ndist = "uniform"\nlow = 0.5\nhigh = 0.1\n'),
+        "draw.0.low = 0.5: must be below draw.0.high = 0.1",
+    ),
+    "negative count": (
+        spec(GOOD_DRAW, 'schemes = ["kanayama_pi"]\nn_draws = -5\n'),
+        "n_draws = -5: out of range; allowed: >= 1",
+    ),
+    "unknown scheme": (
+        spec(GOOD_DRAW, 'schemes = ["kanayama_pii"]\n'),
+        "schemes.0 = 'kanayama_pii': unknown scheme (did you mean 'kanayama_pi'?)",
+    ),
+    "not TOML": ("base = [unclosed\n", "not valid TOML"),
+    "missing base": ('base = "nowhere.toml"\n', "base = 'nowhere.toml': "),
+    "unknown top-level key": (
+        spec(GOOD_DRAW, "n_draw = 3\n"),
+        "n_draw: unknown key (did you mean 'n_draws'?)",
+    ),
+    "unknown draw parameter": (
+        spec(GOOD_DRAW + "hihg = 3\n"),
+        "draw.0.hihg: unknown key (did you mean 'high'?)",
+    ),
+    "support leaves the range": (
+        spec('[[draw]]\nkey = "faults.0.w_a"\ndist = "normal"\nmean = 0.2\nstd = 0.1\n'),
+        "leaves the key's allowed range [-1, 1]; use truncnormal or uniform",
+    ),
+    "choice value out of range": (
+        spec('[[draw]]\nkey = "faults.0.alpha_1"\ndist = "choice"\nvalues = [0.5, 1.5]\n'),
+        "leaves the key's allowed range (0, 1]",
+    ),
+    "static key": (
+        spec('[[draw]]\nkey = "sim.dt"\ndist = "uniform"\nlow = 0.001\nhigh = 0.002\n'),
+        "`sim` is the static structure of a run and cannot be drawn",
+    ),
+    "window index": (
+        spec('[[draw]]\nkey = "faults.3.w_a"\ndist = "uniform"\nlow = 0.0\nhigh = 0.5\n'),
+        "faults has 1 window(s) in the base config",
+    ),
+    "t_on past t_off": (
+        spec('[[draw]]\nkey = "disturbances.0.t_on"\ndist = "uniform"\nlow = 5\nhigh = 40\n'),
+        "disturbances.0.t_off = 35.0: must be greater than disturbances.0.t_on = 40.0",
+    ),
+    "missing parameter": (
+        spec('[[draw]]\nkey = "initial.dx"\ndist = "uniform"\nlow = 0.0\n'),
+        "dist = 'uniform' needs high",
+    ),
+    "unknown distribution": (
+        spec('[[draw]]\nkey = "initial.dx"\ndist = "unifrom"\nlow = 0.0\nhigh = 1.0\n'),
+        "unknown distribution (did you mean 'uniform'?)",
+    ),
+    "bad std": (
+        spec('[[draw]]\nkey = "initial.dx"\ndist = "normal"\nmean = 0.0\nstd = -1.0\n'),
+        "draw.0.std = -1.0: must be > 0",
+    ),
+    "unknown plot metric": (
+        spec(GOOD_DRAW + '[plots]\nmetrics = ["pos_rmse", "pos_rsme"]\n'),
+        "plots.metrics.1 = 'pos_rsme': unknown metric (did you mean 'pos_rmse'?)",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_spec_one_clear_line_and_no_files(case, tmp_path, capsys):
+    text, expected = BAD[case]
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith(f"error: {path}: "), err
+    assert expected in err, err
+    assert not out.exists()
+
+
+def test_bad_chunk_option_writes_nothing(tmp_path, capsys):
+    path = tmp_path / "ok.toml"
+    path.write_text(spec(GOOD_DRAW))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o"), "--chunk", "0"]) == 2
+    assert "--chunk 0: must be >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_grid_and_overrides_are_read(tmp_path):
+    """A grid axis (low, high, num) crosses the random draws; overrides reach the scenario."""
+    path = tmp_path / "ok.toml"
+    grid = '[[draw]]\nkey = "uncertainty.eta"\ndist = "grid"\nlow = 0.0\nhigh = 1.0\nnum = 3\n'
+    over = "[override]\nsim.horizon = 2.0\nmetrics.t_settle = 1.0\n"
+    path.write_text(spec(GOOD_DRAW + grid + over))
+    s = mc.load_spec(path)
+    assert s.grid_shape == (3,) and s.n_total == 24
+    assert s.configs["kanayama_pi"].spec.n_steps == 2000
+    assert s.grid_draws[0].values == (0.0, 0.5, 1.0)
+
+
+@pytest.mark.parametrize("name", ["quickstart", "ch3_2_fault_magnitude", "ch4_eps_beta"])
+def test_shipped_specs_are_valid(name):
+    s = mc.load_spec(ROOT / "sweeps" / f"{name}.toml")
+    assert s.n_total >= 100 and len(s.schemes) >= 2
