@@ -74,6 +74,7 @@ DIST_DOCS = {
     "choice": "values [, weights]: one of the values, with probabilities (default equal)",
     "grid": "values, or low, high, num: every value (num points from low to high inclusive)",
 }
+DRAW_KEYS = {"key", "dist"} | {k for req, opt in DIST_KEYS.values() for k in req | opt}
 DEFAULT_PLOT_METRICS = ("pos_rmse", "theta_e_rmse", "pos_max", "effort")
 
 
@@ -347,8 +348,7 @@ def _number(value: Any, kp: str, source: str) -> float:
 
 
 def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Draw:
-    _cfg._check_keys(d, {"key", "dist"} | {k for r, o in DIST_KEYS.values() for k in r | o}, path,
-                     source)  # fmt: skip
+    _cfg._check_keys(d, DRAW_KEYS, path, source)
     key = d.get("key")
     metas = [resolve(c.scenario, key, f"{path}.key", source) for c in configs.values()]
     dist = d.get("dist")
