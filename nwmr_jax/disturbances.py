@@ -43,9 +43,9 @@ def lumped(
         on = tuple(jnp.where((t >= d.t_on) & (t < d.t_off), 1.0, 0.0) for d in dists)
     d_v = jnp.zeros_like(t)
     d_w = jnp.zeros_like(t)
-    for d, on in zip(dists, on, strict=True):
-        d_v = d_v + on * (d.v_amp * jnp.sin(d.v_freq * t + d.v_phase) + d.v_bias)
-        d_w = d_w + on * (d.w_amp * jnp.sin(d.w_freq * t + d.w_phase) + d.w_bias)
+    for d, on_d in zip(dists, on, strict=True):
+        d_v = d_v + on_d * (d.v_amp * jnp.sin(d.v_freq * t + d.v_phase) + d.v_bias)
+        d_w = d_w + on_d * (d.w_amp * jnp.sin(d.w_freq * t + d.w_phase) + d.w_bias)
     return d_v, d_w
 
 

@@ -51,7 +51,6 @@ class FaultWindow:
     mu_L: float = leaf(0.0, "left-wheel velocity loss mu_L (4.1)", ge=0, le=1)
 
 
-
 def windows_on(windows: tuple, t: Array) -> tuple[Array, ...]:
     """Switch state (1.0 or 0.0) of each window at time t: t_on <= t < t_off."""
     return tuple(jnp.where((t >= w.t_on) & (t < w.t_off), 1.0, 0.0) for w in windows)

@@ -54,7 +54,7 @@ def fault_terms(faults, t, v, w, h, ts):
     dv = dw = 0.0
     for f in faults:
         if on(f, ts):
-            g = lambda k, d=0.0: f.get(k, d)  # noqa: E731
+            g = lambda k, d=0.0, f=f: f.get(k, d)  # noqa: E731
             wr, wl = g("mu_R") * (v + h * w), g("mu_L") * (v - h * w)
             dv += (g("v_a") + g("v_b") * math.sin(g("v_freq") * t + g("v_phase"))) * v
             dv += g("v_c") + 0.5 * (wr + wl)
@@ -166,7 +166,9 @@ def kanayama_pi_loop(
         for key, val in zip(rec, (x, y, th, v, w, u1, u2, xe, ye, the, vc, wc), strict=True):
             rec[key].append(val)
         s = rk4(
-            lambda st, tt: velocity_plant_rhs(st, tt, u1, u2, k_true, faults, dists, h, t),
+            lambda st, tt, u1=u1, u2=u2, t=t: velocity_plant_rhs(
+                st, tt, u1, u2, k_true, faults, dists, h, t
+            ),
             t,
             s,
             dt,

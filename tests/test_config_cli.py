@@ -46,7 +46,7 @@ BAD = [
     ('[gains.kinematic]\nk_x = "big"', "gains.kinematic.k_x", "must be a number"),
     ("[gains]\nk_x = 1.0", "gains.k_x", "allowed here: inner, kinematic"),
     ('[reference]\nkind = "circel"', "reference.kind", "did you mean 'circle'"),
-    ("[reference]\nkind = \"circle\"\namplitude = 2.0", "reference.amplitude", "unknown key"),
+    ('[reference]\nkind = "circle"\namplitude = 2.0', "reference.amplitude", "unknown key"),
     ("[model]\nm = 0", "model.m", "allowed: > 0"),
     ("[metrics]\nt_settle = 50.0", "metrics.t_settle", "below sim.horizon"),
     ('scheme = "kanayama"\n[[disturbances]]\nv_amp = 1.0', "disturbances", "kinematic plant"),
@@ -56,8 +56,9 @@ BAD = [
 
 
 @pytest.mark.parametrize("text,key,fragment", BAD, ids=[b[1] for b in BAD])
-def test_bad_config_is_rejected_by_nwmr_run_and_writes_nothing(tmp_path, capsys, text, key,
-                                                               fragment):
+def test_bad_config_is_rejected_by_nwmr_run_and_writes_nothing(
+    tmp_path, capsys, text, key, fragment
+):
     path = tmp_path / "bad.toml"
     path.write_text(text)
     out = tmp_path / "out"
@@ -90,8 +91,12 @@ def test_missing_file_is_rejected(tmp_path, capsys):
 
 def test_values_reach_the_scenario():
     cfg = config.from_table(
-        {"scheme": "kanayama_pi", "gains": {"kinematic": {"k_y": 7}},
-         "faults": [{"t_on": 8, "v_b": 0.25, "v_freq": 1.0}], "model": {"kind": "pioneer"}},
+        {
+            "scheme": "kanayama_pi",
+            "gains": {"kinematic": {"k_y": 7}},
+            "faults": [{"t_on": 8, "v_b": 0.25, "v_freq": 1.0}],
+            "model": {"kind": "pioneer"},
+        },
         "t.toml",
     )
     assert cfg.scenario.gains.kinematic.k_y == 7.0

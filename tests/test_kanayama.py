@@ -36,8 +36,9 @@ def test_lyapunov_never_increases_and_error_converges():
         jax.tree.map(lambda _: None, p),
         initial=InitialCondition(dx=0, dy=0, dtheta=0, v=None, w=None),
     )
-    m, sig = jax.jit(jax.vmap(make_rollout(SimSpec("kanayama", DT, N), record=True),
-                              in_axes=(axes,)))(p)
+    m, sig = jax.jit(
+        jax.vmap(make_rollout(SimSpec("kanayama", DT, N), record=True), in_axes=(axes,))
+    )(p)
     x_e, y_e, th = (np.asarray(sig[k]) for k in ("x_e", "y_e", "theta_e"))
     V = 0.5 * (x_e**2 + y_e**2) + (1.0 - np.cos(th)) / g.k_y
     dV = np.diff(V, axis=1)
@@ -47,6 +48,8 @@ def test_lyapunov_never_increases_and_error_converges():
     # |dV/de| * |forcing| * dt ~ sqrt(2V) * a_ref * dt^2 (a_ref ~ |v_d'|, |w_d'| < 1 here),
     # plus the O(dt^2) V of the discretisation. That is the allowance; V must not rise beyond it.
     allowance = DT**2 * (10.0 * V[:, :-1] + np.sqrt(2.0 * V[:, :-1])) + 1e-15
+    assert np.all(dV <= allowance), float(np.max(dV - allowance))
+    assert np.min(dV) < -1e-3 * DT  # V does fall, and fast at the start
     assert np.all(V[:, -1] < 1e-3 * V[:, 0])
     t = np.asarray(sig["t"][0])
     late = t >= 20.0

@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 from nwmr_jax.disturbances import DisturbanceWindow
 from nwmr_jax.faults import FaultWindow, windows_on
 from nwmr_jax.references import REFERENCES, Circle, Figure8, Line, Sine, evaluate
-from nwmr_jax.robot import PLANTS, DCServo, PlantState, Pioneer
+from nwmr_jax.robot import PLANTS, DCServo, Pioneer, PlantState
 from nwmr_jax.sim import rk4
 
 PERIOD = 0.04  # control period of the open-loop tests: the input is held over it
