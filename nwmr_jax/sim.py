@@ -81,6 +81,7 @@ class Carry(NamedTuple):
     ctrl: Any
     acc: dict
     diverged: Array
+    sample: tuple  # (x_e, y_e, theta_e, u1, u2) of the previous step, accumulated this step
 
 
 def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
@@ -177,6 +178,19 @@ def diverged_state(s: PlantState, bound: Array) -> Array:
     return bad | (jnp.maximum(jnp.abs(s.v), jnp.abs(s.w)) > bound)
 
 
+def accumulate(acc: dict, sample: tuple, k: Array, dt: float, mp, live: Array) -> dict:
+    """Add the sample of step k (errors and inputs) to the running metrics.
+
+    The closed-loop step adds the *previous* step's sample, carried over, and `rollout` adds
+    the last one at the end: the sums are the same, and the accumulators read carried (stored)
+    values instead of recomputing the tracking error inside each of their XLA fusions.
+    Step -1 is a zero sample, which adds nothing.
+    """
+    x_e, y_e, th_e, u1, u2 = sample
+    t = k.astype(float_dtype()) * dt
+    return metrics.update(acc, metrics.errors(x_e, y_e, th_e), u1, u2, t, dt, mp, live)
+
+
 def make_step(spec: SimSpec, record: bool = False) -> Callable:
     """The closed-loop step `step(p, truth, carry, k) -> (carry, signals)` of `spec.scheme`."""
     scheme = SCHEMES[spec.scheme]
@@ -208,25 +222,15 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         u_ok = jnp.isfinite(u1) & jnp.isfinite(u2)
         s1 = jax.tree.map(lambda new, old: jnp.where(now, old, new), s1, s)
         x_e, y_e, th_e = tracking_error(s.x, s.y, s.theta, ref.x, ref.y, ref.theta)
-        e = metrics.errors(x_e, y_e, th_e)
-        e["pos"] = jnp.sqrt((ref.x - s.x) ** 2 + (ref.y - s.y) ** 2)  # |R d| = |d|: no sin/cos
-        acc = metrics.update(
-            carry.acc,
-            e,
-            jnp.where(u_ok, u1, 0.0),
-            jnp.where(u_ok, u2, 0.0),
-            t,
-            dt,
-            p.metrics,
-            live,
-        )
+        sample = (x_e, y_e, th_e, jnp.where(u_ok, u1, 0.0), jnp.where(u_ok, u2, 0.0))
+        acc = accumulate(carry.acc, carry.sample, k - 1, dt, p.metrics, ~carry.diverged)
         if est:  # estimation errors and detection delays (issue 3), only where there are estimates
             tr = truths(p, plant, truth, t, s, u1, u2)
             est_acc = metrics.estimation_update(
                 carry.acc, est, tr, t, dt, p.metrics, fault_onset(p), live
             )
             acc = {**acc, **est_acc}
-        new = Carry(s1, cstate, acc, now)
+        new = Carry(s1, cstate, acc, now, sample)
         if not record:
             return new, None
         sig = {
@@ -281,11 +285,12 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         zero = 0.0 * s0.x
         names = estimated_names(scheme, p, c0, s0, ref0, spec.dt)
         acc0 = {**metrics.init(zero), **metrics.estimation_init(names, zero)}
-        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool))
+        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * 5)
 
         def done(c):
             diverged = c.diverged | diverged_state(c.plant, p.metrics.bound)
-            out = metrics.finalize(c.acc, spec.horizon, diverged)
+            acc = accumulate(c.acc, c.sample, jnp.int32(n - 1), spec.dt, p.metrics, ~c.diverged)
+            out = metrics.finalize(acc, spec.horizon, diverged)
             return {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
 
         def body(c, k):
