@@ -84,6 +84,19 @@ class Carry(NamedTuple):
     sample: tuple  # (x_e, y_e, theta_e, u1, u2) of the previous step, accumulated this step
 
 
+def materialize(tree: Any, t: Array) -> Any:
+    """`tree`, computed once into buffers: an XLA performance barrier, values unchanged.
+
+    XLA's CPU backend fuses every consumer with its producers and, when a value feeds several
+    outputs, recomputes it inside each of their fusions: the controller and the RK4 chain were
+    evaluated once per state variable and accumulator. A conditional's result is a buffer, so
+    passing values through one makes the consumers read them. The predicate t >= 0 holds for
+    every time of a run (the other branch is never taken); it depends on the step counter, so
+    XLA cannot fold it, and it is unbatched under vmap, so the conditional stays one.
+    """
+    return jax.lax.cond(t >= 0.0, lambda a: a, lambda a: jax.tree.map(jnp.zeros_like, a), tree)
+
+
 def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
     """Classical RK4 of s' = f(t, s) over [t, t + dt] in `substeps` equal steps."""
     h = dt / substeps
@@ -203,6 +216,8 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         s = carry.plant
         cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, s, ref, t, dt)
         u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
+        # the controller's outputs feed every state variable, accumulator and observer update
+        cstate, cmd, est, u1, u2 = materialize((cstate, cmd, est, u1, u2), t)
         s0 = plant.hold(s, u1, u2)
 
         on = (_faults.windows_on(p.faults, t), _faults.windows_on(p.disturbances, t))
