@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 from jax import Array
 
+from .barrier import materialize
 from .controllers.kinematic import KanayamaGains, kanayama
 from .controllers.pid import PIGains, PIState, pi_init, pi_step
 from .params import group, pytree_dataclass
@@ -95,7 +96,7 @@ def _kanayama_pi_init(gains, model, limits, meas, ref, dt) -> PIState:
 
 
 def _kanayama_pi_step(gains, model, limits, cstate, meas, ref, t, dt):
-    v_c, w_c = _kinematic_command(gains.kinematic, limits, meas, ref)
+    v_c, w_c = materialize(_kinematic_command(gains.kinematic, limits, meas, ref), t)
     cstate, (u1, u2) = pi_step(gains.inner, cstate, v_c, w_c, meas.v, meas.w, dt)
     return cstate, Command(u1, u2, v_c, w_c), {}
 
@@ -156,7 +157,9 @@ def _observer_pi_scheme(name: str, obs, gains_cls: type, plant: str, doc: str) -
     def step(gains, model, limits, cstate, meas, ref, t, dt):
         em = _error_meas(meas, ref)
         f_v, f_w = obs.estimate(gains.observer, cstate.obs, em, dt)
-        v_c, w_c = _compensated_command(gains.kinematic, limits, em, gains.compensate, f_v, f_w)
+        v_c, w_c = materialize(
+            _compensated_command(gains.kinematic, limits, em, gains.compensate, f_v, f_w), t
+        )
         if inner:
             pi, (u1, u2) = pi_step(gains.inner, cstate.pi, v_c, w_c, meas.v, meas.w, dt)
         else:
@@ -278,6 +281,7 @@ def _smc_eso_step(gains, model, limits, cstate, meas, ref, t, dt):
     # v_c' along the error dynamics (2.8) with the measured drive velocities and F_hat
     rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
     (v_c, w_c), (dv_c, dw_c) = jax.jvp(command, tuple(em), (*rates, ref.dv, ref.dw))
+    v_c, w_c, dv_c, dw_c = materialize((v_c, w_c, dv_c, dw_c), t)
     est = _eso.estimate(gains.eso, cstate.eso)
     k = model.coefficients()
     smc, (u1, u2) = pi_smc_step(

@@ -26,6 +26,7 @@ from jax import Array
 from . import disturbances as _dist
 from . import faults as _faults
 from . import metrics
+from .barrier import materialize
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
@@ -82,19 +83,6 @@ class Carry(NamedTuple):
     acc: dict
     diverged: Array
     sample: tuple  # (x_e, y_e, theta_e, u1, u2) of the previous step, accumulated this step
-
-
-def materialize(tree: Any, t: Array) -> Any:
-    """`tree`, computed once into buffers: an XLA performance barrier, values unchanged.
-
-    XLA's CPU backend fuses every consumer with its producers and, when a value feeds several
-    outputs, recomputes it inside each of their fusions: the controller and the RK4 chain were
-    evaluated once per state variable and accumulator. A conditional's result is a buffer, so
-    passing values through one makes the consumers read them. The predicate t >= 0 holds for
-    every time of a run (the other branch is never taken); it depends on the step counter, so
-    XLA cannot fold it, and it is unbatched under vmap, so the conditional stays one.
-    """
-    return jax.lax.cond(t >= 0.0, lambda a: a, lambda a: jax.tree.map(jnp.zeros_like, a), tree)
 
 
 def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
