@@ -227,8 +227,8 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         x_e, y_e, th_e = tracking_error(s.x, s.y, s.theta, ref.x, ref.y, ref.theta)
         sample = (x_e, y_e, th_e, jnp.where(u_ok, u1, 0.0), jnp.where(u_ok, u2, 0.0))
         acc = accumulate(carry.acc, carry.sample, k - 1, dt, p.metrics, ~carry.diverged)
+        tr = truths(p, plant, truth, t, s, u1, u2) if est else {}
         if est:  # estimation errors and detection delays (issue 3), only where there are estimates
-            tr = truths(p, plant, truth, t, s, u1, u2)
             est_acc = metrics.estimation_update(
                 carry.acc, est, tr, t, dt, p.metrics, fault_onset(p), live
             )
@@ -257,7 +257,6 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             "theta_e": th_e,
             "diverged": now,
         }
-        tr = truths(p, plant, truth, t, s, u1, u2)
         for name, value in est.items():
             sig[f"{name}_hat"] = value
             if name in tr:

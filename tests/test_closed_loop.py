@@ -175,9 +175,8 @@ def test_jit_vmap_and_loop_agree_and_compile_once():
     assert len(traces) == 1
     assert not np.allclose(np.asarray(mb2["pos_iae"]), np.asarray(mb["pos_iae"]))
     single = jax.jit(inner)
-    for i in range(5):
+    for i in range(5):  # a Python loop of single rollouts equals the vmapped batch
         m_jit, _ = single(take(pb, i))
-        m_eager, _ = inner(take(pb, i)) if i == 0 else (m_jit, None)  # one eager run
         for name in m_jit:
             np.testing.assert_allclose(
                 np.asarray(mb[name])[i],
@@ -186,13 +185,16 @@ def test_jit_vmap_and_loop_agree_and_compile_once():
                 atol=1e-15,
                 err_msg=name,
             )
-            np.testing.assert_allclose(
-                np.asarray(m_eager[name]),
-                np.asarray(m_jit[name]),
-                rtol=1e-12,
-                atol=1e-15,
-                err_msg=name,
-            )
+    # and the un-jitted rollout (its scan still compiles the step) equals the jitted one
+    m_plain, _ = inner(take(pb, 4))
+    for name in m_jit:
+        np.testing.assert_allclose(
+            np.asarray(m_plain[name]),
+            np.asarray(m_jit[name]),
+            rtol=1e-12,
+            atol=1e-15,
+            err_msg=name,
+        )
 
 
 def test_divergence_is_flagged_and_metrics_stay_finite():
