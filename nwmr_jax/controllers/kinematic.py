@@ -6,6 +6,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from ..trig import cos_sin
 
 
 @pytree_dataclass
@@ -27,9 +28,10 @@ def kanayama(
     V = (x_e^2 + y_e^2)/2 + (1 - cos theta_e)/k_y still gives
     V' = -k_x x_e^2 - (k_theta/k_y) sin^2(theta_e) on the kinematic plant (notes 1).
     """
+    c, s = cos_sin(theta_e)
     return (
-        v_d * jnp.cos(theta_e) + g.k_x * x_e,
-        w_d + g.k_y * v_d * y_e + g.k_theta * jnp.sin(theta_e),
+        v_d * c + g.k_x * x_e,
+        w_d + g.k_y * v_d * y_e + g.k_theta * s,
     )
 
 

@@ -30,6 +30,7 @@ from jax import Array
 
 from ..params import leaf, pytree_dataclass
 from ..robot import wrap_angle
+from ..trig import cos_sin
 
 
 @pytree_dataclass
@@ -82,7 +83,7 @@ def step(
 ) -> HiGOState:
     """One Euler step; u = (b_v, b_omega) = B_hat tau."""
     b_v, b_w = u
-    c, s = jnp.cos(meas.theta), jnp.sin(meas.theta)
+    c, s = cos_sin(meas.theta)
     ex, ey = meas.x - state.x_hat, meas.y - state.y_hat
     eth = wrap_angle(meas.theta - state.theta_hat)
     e_long, e_th = c * ex + s * ey, eth  # S^T (z1 - z1_hat)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
+from ..trig import cos_sin
+
 
 def wrap_angle(a: Array) -> Array:
     """Wrap an angle to (-pi, pi]; smooth (derivative 1) away from the cut.
@@ -19,7 +21,8 @@ def wrap_angle(a: Array) -> Array:
 
 def unicycle(theta: Array, v: Array, w: Array) -> tuple[Array, Array, Array]:
     """Kinematic model (2.3): (x', y', theta') of a differential-drive robot."""
-    return v * jnp.cos(theta), v * jnp.sin(theta), w
+    c, s = cos_sin(theta)
+    return v * c, v * s, w
 
 
 def tracking_error(
@@ -27,7 +30,7 @@ def tracking_error(
 ) -> tuple[Array, Array, Array]:
     """Body-frame tracking error (2.4), heading error wrapped to (-pi, pi]."""
     dx, dy = x_d - x, y_d - y
-    c, s = jnp.cos(theta), jnp.sin(theta)
+    c, s = cos_sin(theta)
     return c * dx + s * dy, -s * dx + c * dy, wrap_angle(theta_d - theta)
 
 
@@ -48,8 +51,9 @@ def error_dynamics(
     (2.34): z' = f(z) + g(z) u + g(z) F with F = (dv, dw), which the fault observers reuse.
     """
     wr, vr = w - dw, v - dv
+    c, s = cos_sin(theta_e)
     return (
-        wr * y_e - vr + v_d * jnp.cos(theta_e),
-        -wr * x_e + v_d * jnp.sin(theta_e),
+        wr * y_e - vr + v_d * c,
+        -wr * x_e + v_d * s,
         w_d - wr,
     )
