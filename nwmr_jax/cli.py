@@ -99,8 +99,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
     b.set_defaults(func=cmd_bench)
 
-    rp = sub.add_parser("reproduce", help="the dissertation's figures and tables (ch2)")
-    rp.add_argument("name", help="what to reproduce: ch2 (section 2.3, the observers)")
+    from .reproduce import TARGETS
+
+    rp = sub.add_parser("reproduce", help="the dissertation's figures and tables")
+    rp.add_argument(
+        "name",
+        help="what to reproduce: " + "; ".join(f"{k} ({v[2]})" for k, v in TARGETS.items()),
+    )
     rp.add_argument("--out", help="output folder (default: results/<name>)")
     rp.add_argument("--horizon", type=float, help="shorten every run to T seconds (quick look)")
     rp.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
@@ -331,7 +336,7 @@ def cmd_reproduce(args) -> int:
 
     reproduce.check(args.name, args.horizon)
     out = _out_dir(args.out, args.name)
-    written = reproduce.ch2(out, args.horizon)
+    written = reproduce.run(args.name, out, args.horizon)
     print(f"reproduce {args.name}: wrote " + ", ".join(str(p) for p in written))
     return 0
 

@@ -29,7 +29,11 @@ CH2_RUNS = (  # label, config, the estimates of that observer
     ("IFO", "ch2_ifo", ("dv", "dw")),
     ("ESO", "ch2_eso", ("v", "w", "Dv", "Dw")),
 )
-TARGETS = ("ch2",)
+# name -> (module:function, the configs/ stems it runs, a line for `nwmr reproduce --help`);
+# a function takes (out: Path, horizon: float | None) and returns the paths it wrote
+TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
+    "ch2": ("nwmr_jax.reproduce:ch2", tuple(s for _, s, _ in CH2_RUNS), "section 2.3, observers"),
+}
 
 
 def config_dir() -> Path:
@@ -46,9 +50,18 @@ def check(name: str, horizon: float | None) -> None:
         raise ConfigError(f"reproduce {name!r}: unknown target; allowed: {', '.join(TARGETS)}")
     if horizon is not None and not horizon > 0:
         raise ConfigError(f"--horizon {horizon!r}: must be > 0")
-    for _, stem, _ in CH2_RUNS:
+    for stem in TARGETS[name][1]:
         if not (config_dir() / f"{stem}.toml").is_file():
             raise ConfigError(f"{config_dir() / stem}.toml: missing; reproduce needs it")
+
+
+def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
+    """Check `name`'s arguments and configs, then run it; returns the files written."""
+    import importlib
+
+    check(name, horizon)
+    module, func = TARGETS[name][0].split(":")
+    return getattr(importlib.import_module(module), func)(out, horizon)
 
 
 _COMPILED: dict = {}

@@ -8,7 +8,8 @@ measurement and the reference; never the true plant, the faults or the disturban
 
 `estimates` maps names such as "dv" to the controller's estimate of that quantity; the
 simulator records each as `<name>_hat` beside its truth `<name>_true`. Adding a controller is
-adding a module and one `register(Scheme(...))` here; `sim.py` does not change.
+adding a module and one `register(Scheme(...))`, here or in a module of this package (every
+module here is imported, and so registered, with the package); `sim.py` does not change.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ from typing import Any, NamedTuple
 
 from jax import Array
 
-from .barrier import materialize
-from .controllers.kinematic import KanayamaGains, kanayama
-from .controllers.pid import PIGains, PIState, pi_init, pi_step
-from .params import group, pytree_dataclass
-from .robot import tracking_error
+from ..barrier import materialize
+from ..controllers.kinematic import KanayamaGains, kanayama
+from ..controllers.pid import PIGains, PIState, pi_init, pi_step
+from ..params import group, pytree_dataclass
+from ..robot import tracking_error
 
 
 class Command(NamedTuple):
@@ -121,12 +122,12 @@ register(
 
 import jax  # noqa: E402
 
-from .controllers.pi_smc import PISMCGains, PISMCState, pi_smc_init, pi_smc_step  # noqa: E402
-from .observers import eso as _eso  # noqa: E402
-from .observers import fo as _fo  # noqa: E402
-from .observers import ifo as _ifo  # noqa: E402
-from .params import leaf  # noqa: E402
-from .robot import error_dynamics  # noqa: E402
+from ..controllers.pi_smc import PISMCGains, PISMCState, pi_smc_init, pi_smc_step  # noqa: E402
+from ..observers import eso as _eso  # noqa: E402
+from ..observers import fo as _fo  # noqa: E402
+from ..observers import ifo as _ifo  # noqa: E402
+from ..params import leaf  # noqa: E402
+from ..robot import error_dynamics  # noqa: E402
 
 
 def _error_meas(meas, ref) -> _fo.ErrorMeas:
@@ -315,3 +316,16 @@ register(
         "IFO-compensated Kanayama (3.71), PI-surface SMC (3.54) with the fal-ESO (2.50) on (2.30)",
     )
 )
+
+
+# --- schemes of later chapters: one module each in this package, registered on import ----
+def _register_chapter_modules() -> None:
+    import importlib
+    import pkgutil
+
+    for m in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        if not m.name.startswith("_"):
+            importlib.import_module(f"{__name__}.{m.name}")
+
+
+_register_chapter_modules()
