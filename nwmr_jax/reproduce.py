@@ -21,8 +21,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .config import ConfigError
-
 CH2_RUNS = (  # label, config, the estimates of that observer
     ("FO", "ch2_fo", ("dv", "dw")),
     ("FO naive init", "ch2_fo_naive", ("dv", "dw")),
@@ -46,6 +44,8 @@ def config_dir() -> Path:
 
 
 def check(name: str, horizon: float | None) -> None:
+    from .config import ConfigError  # not at import: the CLI reads TARGETS before jax loads
+
     if name not in TARGETS:
         raise ConfigError(f"reproduce {name!r}: unknown target; allowed: {', '.join(TARGETS)}")
     if horizon is not None and not horizon > 0:
