@@ -249,6 +249,12 @@ def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
 
 def _cross_checks(p: Scenario, spec: SimSpec, scheme, source: str) -> None:
     plant = PLANTS[scheme.plant]
+    kind = next((k for k, cls in MODELS.items() if isinstance(p.model, cls)), None)
+    if kind not in plant.models:
+        raise ConfigError(
+            f"{source}: model.kind = {kind!r}: scheme {scheme.name!r} runs on the {plant.name} "
+            f"plant, which needs model.kind = {' or '.join(repr(k) for k in plant.models)}"
+        )
     if not plant.has_motors:
         for i, f in enumerate(p.faults):
             if (f.alpha_1, f.alpha_2, f.du_1, f.du_2) != (1.0, 1.0, 0.0, 0.0):

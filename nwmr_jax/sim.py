@@ -129,16 +129,18 @@ def truths(p: Scenario, plant, truth, t, s: PlantState, u1, u2) -> dict[str, Arr
     """True values of the quantities observers estimate, for `<name>_true` columns.
 
     dv, dw: the velocity faults (2.7)/(4.1); v, w: the drive velocities; Dv, Dw: the lumped
-    disturbance of (2.30) relative to the *nominal* k-model, v' - (k1 u1 + k2 v), which holds
-    input faults, model error and external disturbances together.
+    disturbance relative to the *nominal* model, v' minus the part of it the plant kind says
+    that model knows (`known_accel`: k1 u1 + k2 v for the velocity plant (2.30), B tau for the
+    torque plant (3.15)), which holds input faults, model error and external disturbances
+    together.
     """
     dv, dw = _faults.velocity_deviation(p.faults, t, s.v, s.w, truth.h)
     out = {"dv": dv, "dw": dw, "v": s.v, "w": s.w}
     if plant.has_motors:
         ds = plant.derivative(truth, p.faults, p.disturbances, t, s, u1, u2)
-        k1, k2, k3, k4 = p.model.coefficients()
-        out["Dv"] = ds.v - (k1 * u1 + k2 * s.v)
-        out["Dw"] = ds.w - (k3 * u2 + k4 * s.w)
+        a_v, a_w = plant.known_accel(p.model, s, u1, u2)
+        out["Dv"] = ds.v - a_v
+        out["Dw"] = ds.w - a_w
         ext_v, ext_w = _dist.lumped(p.disturbances, t)
         out["Dv_ext"], out["Dw_ext"] = ext_v + 0.0 * s.v, ext_w + 0.0 * s.v
     return out

@@ -6,12 +6,21 @@ A plant kind is a pair of pure functions over `PlantState` (named scalar leaves)
 - `derivative(model, faults, dists, t, state, u1, u2, on=None)`: the right-hand side, where
   `model` is the *true* (perturbed) parameter set, (u1, u2) the saturated command and `on`
   an optional pair (fault switch states, disturbance switch states) sampled at the control
-  instant (default: sampled at t).
+  instant (default: sampled at t);
+- `known_accel(model, state, u1, u2)`: the part of (v', omega') the *nominal* `model` knows
+  (None for the kinematic plant); the lumped disturbance D the observers estimate, and whose
+  truth the simulator records, is the rest: D = (v', omega') - known_accel.
+
+`models` names the model kinds (`MODELS`) the plant runs on.
 
 `kinematic`: the velocity commands are applied directly (v, omega = u); faults of (2.7)/(4.1)
 act on the realised velocities. `velocity`: the velocity dynamics (2.30) driven by motor
-inputs, with input faults (2.27) and disturbances. The torque-level model with centre-of-mass
-offset and wheel slip (4.1)-(4.10) is a third kind that chapter 4 adds here.
+inputs, with input faults (2.27) and disturbances; known part k1 u1 + k2 v, k3 u2 + k4 omega.
+`torque`: the Fierro-Lewis reduced dynamics with centre-of-mass offset d (`torque.py`, notes
+2c) driven by the wheel torques (u1, u2) = (tau_R, tau_L), with the same fault windows (input
+faults (2.27) on the torques, velocity deviations (2.7), wheel loss (4.1)) and the external
+disturbances entering v', omega'; the pose is the wheel-axle centre, (3.15)'s z1, and the
+known part is (3.15)'s B tau. Wheel slip (chapter 4) is not modelled yet.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from .. import disturbances as _dist
 from .. import faults as _faults
 from .dynamics import MODELS, DCServo, Pioneer, velocity_dynamics
 from .kinematics import error_dynamics, tracking_error, unicycle, wrap_angle
+from .torque import TorqueDrive, torque_dynamics
 
 __all__ = [
     "MODELS",
@@ -33,7 +43,9 @@ __all__ = [
     "Pioneer",
     "PlantKind",
     "PlantState",
+    "TorqueDrive",
     "error_dynamics",
+    "torque_dynamics",
     "tracking_error",
     "unicycle",
     "velocity_dynamics",
@@ -57,6 +69,8 @@ class PlantKind(NamedTuple):
     derivative: Callable
     has_motors: bool
     doc: str
+    known_accel: Callable | None
+    models: tuple[str, ...]
 
 
 def _realised_pose_rate(model, faults, t, s: PlantState, on_f=None):
@@ -87,6 +101,24 @@ def _velocity_derivative(model, faults, dists, t, s: PlantState, u1, u2, on=None
     return PlantState(dx, dy, dth, dv, dw)
 
 
+def _velocity_known(model, s: PlantState, u1, u2):
+    k1, k2, k3, k4 = model.coefficients()
+    return k1 * u1 + k2 * s.v, k3 * u2 + k4 * s.w
+
+
+def _torque_derivative(model, faults, dists, t, s: PlantState, u1, u2, on=None) -> PlantState:
+    on_f, on_d = (None, None) if on is None else on
+    tau_r, tau_l = _faults.motor_input(faults, t, u1, u2, on_f)
+    d_v, d_w = _dist.lumped(dists, t, on_d)
+    dv, dw = torque_dynamics(model, s.v, s.w, tau_r, tau_l, d_v, d_w)
+    dx, dy, dth = _realised_pose_rate(model, faults, t, s, on_f)
+    return PlantState(dx, dy, dth, dv, dw)
+
+
+def _torque_known(model, s: PlantState, u1, u2):
+    return model.input_accel(u1, u2)
+
+
 PLANTS = {
     "kinematic": PlantKind(
         "kinematic",
@@ -94,6 +126,8 @@ PLANTS = {
         _kinematic_derivative,
         False,
         "unicycle (2.3); the commands (v_c, omega_c) are the drive velocities",
+        None,
+        ("dc_servo", "pioneer", "torque"),
     ),
     "velocity": PlantKind(
         "velocity",
@@ -101,5 +135,16 @@ PLANTS = {
         _velocity_derivative,
         True,
         "unicycle (2.3) driven by the velocity dynamics (2.30) with motor inputs",
+        _velocity_known,
+        ("dc_servo", "pioneer"),
+    ),
+    "torque": PlantKind(
+        "torque",
+        _velocity_hold,
+        _torque_derivative,
+        True,
+        "unicycle (2.3) of the axle centre driven by the torque dynamics (3.15), CoM offset d",
+        _torque_known,
+        ("torque",),
     ),
 }

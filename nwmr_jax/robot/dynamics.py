@@ -7,7 +7,8 @@
 (N k_a / R_a)(u_i - N k_b phi_i'), u1 = u_R + u_L, u2 = u_R - u_L [V], so mass and inertia
 variations act physically. `Pioneer` is the identified Pioneer 3-DX velocity-input model of
 Martins et al. (notes 2a); its small theta3/theta5 cross terms are kept in the plant (the
-nominal k-model folds them into D).
+nominal k-model folds them into D). The torque-level model of chapter 3.2 (`TorqueDrive`,
+model kind "torque") lives in `torque.py`.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from .torque import TorqueDrive
 
 
 @pytree_dataclass
@@ -103,7 +105,7 @@ class Pioneer:
         )
 
 
-MODELS = {"dc_servo": DCServo, "pioneer": Pioneer}
+MODELS = {"dc_servo": DCServo, "pioneer": Pioneer, "torque": TorqueDrive}
 
 
 def velocity_dynamics(
