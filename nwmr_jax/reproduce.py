@@ -31,6 +31,11 @@ CH2_RUNS = (  # label, config, the estimates of that observer
 # a function takes (out: Path, horizon: float | None) and returns the paths it wrote
 TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "ch2": ("nwmr_jax.reproduce:ch2", tuple(s for _, s, _ in CH2_RUNS), "section 2.3, observers"),
+    "ch3_3": (
+        "nwmr_jax.reproduce_ch3_3:run",
+        ("ch3_3_case1", "ch3_3_case2"),
+        "section 3.3.3, FB-IFO-SMC-ESO vs SMC-ESO vs PI",
+    ),
 }
 
 
@@ -67,14 +72,25 @@ def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
 _COMPILED: dict = {}
 
 
-def _run(stem: str, horizon: float | None):
+def _run(stem: str, horizon: float | None, scheme: str | None = None):
+    """Run `configs/<stem>.toml` recorded, optionally as another `scheme`: the config's
+    `[gains]` belong to its own scheme, so another scheme runs at its default gains.
+    Returns (config, spec, metrics as floats, signals frame)."""
     import jax
 
     from . import config as cfgmod
     from .results import signals_frame
     from .sim import make_rollout
 
-    cfg = cfgmod.load(config_dir() / f"{stem}.toml")
+    path = config_dir() / f"{stem}.toml"
+    if scheme is None:
+        cfg = cfgmod.load(path)
+    else:
+        table = dict(cfgmod.read_toml(path))
+        if table.get("scheme") != scheme:
+            table["scheme"] = scheme
+            table.pop("gains", None)
+        cfg = cfgmod.from_table(table, f"{path} (as {scheme})")
     spec = cfg.spec
     if horizon is not None:
         n = max(1, round(horizon / spec.dt))
