@@ -43,3 +43,53 @@ def pi_step(
     u1 = g.kp_v * e_v + g.ki_v * s.i_v
     u2 = g.kp_w * e_w + g.ki_w * s.i_w
     return PIState(s.i_v + e_v * dt, s.i_w + e_w * dt), (u1, u2)
+
+
+@pytree_dataclass
+class PIDGains:
+    """Conventional PID gains per channel: the baseline of chapter 3.1's iPID.
+
+    The defaults give the nominal DC-servo channel (notes 2b, v' = k1 u1 + k2 v) the iPID's
+    closed-loop poles, a double pole at -omega_c = -10 rad/s, with a derivative term that adds
+    10 % to the channel's inertia: (1 + k1 kd) s^2 + (k1 kp - k2) s + k1 ki = 1.1 (s + 10)^2,
+    so kd = 0.1/k1, kp = (22 + k2)/k1, ki = 110/k1 with k1 = 0.2888, k2 = -5.775 (and k3 =
+    1.2688, k4 = -7.613 for omega). What separates it from the iPID is what it lacks: no F_hat,
+    no alpha^-1 scaling, no theta_d' feedforward. As for the iPID, the backward-difference
+    derivative adds a discrete mode z = -k1 kd (z = -k3 kd for omega): keep k1 kd < 1.
+    """
+
+    kp_v: float = leaf(56.2, "proportional gain of the linear-velocity loop", ge=0, unit="V s/m")
+    ki_v: float = leaf(381.0, "integral gain of the linear-velocity loop", ge=0, unit="V/m")
+    kd_v: float = leaf(0.346, "derivative gain of the linear-velocity loop", ge=0, unit="V s^2/m")
+    kp_w: float = leaf(11.3, "proportional gain of the angular-velocity loop", ge=0, unit="V s/rad")
+    ki_w: float = leaf(86.7, "integral gain of the angular-velocity loop", ge=0, unit="V/rad")
+    kd_w: float = leaf(
+        0.0788, "derivative gain of the angular-velocity loop", ge=0, unit="V s^2/rad"
+    )
+
+
+class PIDState(NamedTuple):
+    """Integrals of the velocity errors, the previous errors, whether they exist."""
+
+    i_v: Array
+    i_w: Array
+    e_v: Array
+    e_w: Array
+    primed: Array
+
+
+def pid_init(zero: Array) -> PIDState:
+    return PIDState(zero, zero, zero, zero, zero)
+
+
+def pid_step(
+    g: PIDGains, s: PIDState, v_c: Array, w_c: Array, v: Array, w: Array, dt: float
+) -> tuple[PIDState, tuple[Array, Array]]:
+    """u = kp e + ki (integral of e) + kd e', e = command - measured; the integral by forward
+    Euler, e' by the backward difference (e_k - e_{k-1})/dt (zero at the first sample)."""
+    e_v, e_w = v_c - v, w_c - w
+    de_v, de_w = s.primed * (e_v - s.e_v) / dt, s.primed * (e_w - s.e_w) / dt
+    u1 = g.kp_v * e_v + g.ki_v * s.i_v + g.kd_v * de_v
+    u2 = g.kp_w * e_w + g.ki_w * s.i_w + g.kd_w * de_w
+    new = PIDState(s.i_v + e_v * dt, s.i_w + e_w * dt, e_v, e_w, 1.0 + 0.0 * s.primed)
+    return new, (u1, u2)
