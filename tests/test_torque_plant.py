@@ -103,8 +103,8 @@ S0 = (0.2, -0.1, 0.4, 0.3, -0.2)
 @pytest.mark.parametrize("d", [0.1, -0.15, 0.0])
 def test_reduced_model_matches_constrained_lagrangian(d):
     """float64, RK4 at h = 1 ms: pose and (v, omega) within 1e-11 (measured 7e-13 at d = 0.1)
-    of the DAE solution over 2 s
-    of random held torques (with an input fault); the DAE's lateral velocity stays ~0."""
+    of the DAE solution over 2 s of random held torques (with an input fault); the DAE's
+    lateral velocity stays ~0."""
     model = dataclasses.replace(TorqueDrive(), d=d)
     want = scipy_run(model, S0)
     got = jax_run(model, S0, substeps=40)
