@@ -1,0 +1,147 @@
+"""`nwmr reproduce ch3_1`: section 3.1.3, MFC-iPID with a fault observer against its baselines.
+
+Runs `configs/ch3_1_case1.toml` (figure-eight, no fault, nominal plant) and
+`configs/ch3_1_case2.toml` (chapter 3.1's fault from t = 8 s, Delta_v = 0.25 v sin t,
+Delta_omega = 0.3 omega, 10 % mass and inertia error) for
+
+- `mfc_ipid`: the proposed (offset-point law, IFO compensation (3.71), iPID (3.10));
+- `offset_ipid`: the same without the fault observer;
+- `offset_pid`: the same outer law, no observer, conventional PID inner loop;
+
+each at its default gains (one compilation per scheme: case 1 carries a zero fault window so
+that both cases have the same structure), and writes
+
+- `ch3_1_metrics.csv`: per case and scheme, MSE, MAE, RMSE, IAE, ISE and the max after
+  `metrics.t_settle` of the Euclidean position error and of theta_e, the control effort, and
+  for the schemes with a fault observer the detection delays of Delta_v and Delta_omega
+  (first |estimate| > `metrics.detect_threshold` after the onset; empty where the case has no
+  fault or the scheme no observer, inf where never detected);
+- `fig3_4_case1_errors.png`, `fig3_6_case2_errors.png`: x_e, y_e, theta_e of the three;
+- `fig3_5_case1_paths.png`, `fig3_9_case2_paths.png`: the paths against the reference;
+- `fig3_8_fault_estimates.png`: Delta_v, Delta_omega and the IFO's estimates (case 2).
+
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from .reproduce import _run, estimate_figure
+
+STEMS = ("ch3_1_case1", "ch3_1_case2")
+SCHEMES = ("mfc_ipid", "offset_ipid", "offset_pid")
+CASES = (("case 1", "ch3_1_case1"), ("case 2", "ch3_1_case2"))
+METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
+
+
+def has_fault(scenario) -> bool:
+    """Whether any fault window of `scenario` changes anything (not only its timing)."""
+    from .faults import FaultWindow
+
+    timing = dict(t_on=0.0, t_off=math.inf, v_freq=0.0, v_phase=0.0, w_freq=0.0, w_phase=0.0)
+    return any(dataclasses.replace(f, **timing) != FaultWindow() for f in scenario.faults)
+
+
+def metrics_row(case: str, stem: str, scheme: str, cfg, m: dict) -> dict:
+    """One row of `ch3_1_metrics.csv` from a run's metrics."""
+    row = {"case": case, "config": f"configs/{stem}.toml", "scheme": scheme}
+    for sig in ("pos", "theta_e"):
+        row.update({f"{sig}_{k}": m[f"{sig}_{k}"] for k in METRICS})
+    row["effort"] = m["effort"]
+    row["diverged"] = bool(m["diverged"])
+    fault = has_fault(cfg.scenario)
+    for n in ("dv", "dw"):
+        key = f"{n}_delay"
+        row[f"{key}_s"] = m[key] if fault and key in m else math.nan
+    row["detect_threshold"] = cfg.scenario.metrics.detect_threshold
+    return row
+
+
+def run(out: Path, horizon: float | None = None) -> list[Path]:
+    from .results import write_csv
+
+    rows, traj, onset = [], {}, {}
+    for case, stem in CASES:
+        for scheme in SCHEMES:
+            cfg, spec, m, tr = _run(stem, horizon, scheme)
+            traj[case, scheme] = tr
+            rows.append(metrics_row(case, stem, scheme, cfg, m))
+            faults = cfg.scenario.faults if has_fault(cfg.scenario) else ()
+            onset[case] = min((f.t_on for f in faults), default=None)
+    written = [write_csv(pd.DataFrame(rows), out / "ch3_1_metrics.csv")]
+    for case, fig_e, fig_p, n_e, n_p in (
+        ("case 1", "fig3_4_case1_errors.png", "fig3_5_case1_paths.png", "3.4", "3.5"),
+        ("case 2", "fig3_6_case2_errors.png", "fig3_9_case2_paths.png", "3.6", "3.9"),
+    ):
+        runs = {s: traj[case, s] for s in SCHEMES}
+        title = f"Fig. {n_e}: section 3.1.3 {case}, tracking errors"
+        written.append(errors_figure(runs, out / fig_e, title, onset[case]))
+        title = f"Fig. {n_p}: section 3.1.3 {case}, paths"
+        written.append(paths_figure(runs, out / fig_p, title))
+    written.append(
+        estimate_figure(
+            traj["case 2", SCHEMES[0]],
+            ("dv", "dw"),
+            out / "fig3_8_fault_estimates.png",
+            "Fig. 3.8: faults of case 2 and their IFO estimates (MFC-iPID)",
+        )
+    )
+    return written
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    from .results import atomic_write
+
+    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return out
+
+
+def errors_figure(
+    runs: dict[str, pd.DataFrame], path: Path, title: str, onset: float | None = None
+) -> Path:
+    """x_e, y_e, theta_e of each scheme, one panel each; a dotted line at the fault onset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    for i, (col, label) in enumerate(
+        (("x_e", "$x_e$ [m]"), ("y_e", "$y_e$ [m]"), ("theta_e", r"$\theta_e$ [rad]"))
+    ):
+        for j, (name, tr) in enumerate(runs.items()):
+            ax[i].plot(tr.t, tr[col], f"C{j}", lw=1.5 if j == 0 else 1.0, label=name)
+        if onset is not None:
+            ax[i].axvline(onset, color="k", ls=":", lw=1)
+        ax[i].set(ylabel=label)
+        ax[i].grid(alpha=0.3)
+    ax[0].legend(loc="best")
+    ax[-1].set(xlabel="t [s]")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def paths_figure(runs: dict[str, pd.DataFrame], path: Path, title: str) -> Path:
+    """The paths of each scheme against the reference."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+    first = next(iter(runs.values()))
+    ax.plot(first.x_ref, first.y_ref, "k--", lw=1.2, label="reference")
+    for j, (name, tr) in enumerate(runs.items()):
+        ax.plot(tr.x, tr.y, f"C{j}", lw=1.0, label=name)
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title=title)
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
