@@ -5,6 +5,7 @@
     nwmr keys                                         every config key with default and range
     nwmr sweep SPEC [--out DIR] [--chunk N] [--resume] Monte-Carlo sweep of a spec (sweeps/)
     nwmr plot DIR                                     redraw a sweep's figures from its files
+    nwmr tune SPEC [--out DIR] [--steps N]            tune gains by autodiff (tunes/)
     nwmr bench [--out DIR] [--sizes ...]              robot-steps/s of every scheme, vs NumPy
     nwmr reproduce ch2 [--out DIR] [--horizon T]      the dissertation's figures and tables
 
@@ -87,6 +88,16 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("dir", help="a sweep's output folder")
     pl.add_argument("--metrics", nargs="+", help="metrics to plot (default: the spec's)")
     pl.set_defaults(func=cmd_plot)
+
+    tu = sub.add_parser("tune", help="tune a scheme's gains by gradient descent (optax)")
+    tu.add_argument("spec", help="tune spec TOML file (see tunes/)")
+    tu.add_argument("--out", help="output folder (default: results/<spec name>)")
+    tu.add_argument("--steps", type=int, help="optimizer steps (overrides the spec's)")
+    tu.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    tu.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
+    tu.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tu.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    tu.set_defaults(func=cmd_tune)
 
     b = sub.add_parser("bench", help="robot-steps/s per scheme, batch size, devices, dtype")
     b.add_argument("--out", help="also write bench.csv and bench.json here")
@@ -322,6 +333,43 @@ def cmd_plot(args) -> int:
             raise ConfigError(f"--metrics {m}: unknown metric; allowed: {', '.join(met.names())}")
     written = _sweep_figures(out, metrics, man["plots"]["bins"])
     print(f"wrote {len(written)} figures to {out}/")
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from . import tune
+    from .config import ConfigError
+
+    spec = tune.load_spec(args.spec)
+    if args.steps is not None:
+        if not 1 <= args.steps <= 100000:
+            raise ConfigError(f"--steps {args.steps}: out of range; allowed: [1, 100000]")
+        spec = spec.with_overrides(steps=args.steps)
+    out = _out_dir(args.out, args.spec)
+    import jax
+
+    print(
+        f"{spec.source}: {len(spec.keys)} gains of {spec.config.spec.scheme}, "
+        f"{spec.n_total} draw(s) x {spec.config.spec.n_steps} steps, {spec.optimizer} "
+        f"{spec.settings.steps} steps, {jax.local_device_count()} {jax.default_backend()} "
+        f"device(s)"
+    )
+    result = tune.tune(spec, progress=not args.no_progress)
+    man = tune.write_outputs(spec, result, out, plot=not args.no_plot)
+    width = max(len(k) for k in spec.keys)
+    for g in man["gains"]:
+        print(f"  {g['key']:<{width}}  {g['initial']:>12.6g} -> {g['final']:<12.6g} {g['unit']}")
+    if man["rejected_steps"]:
+        print(
+            f"warning: {len(man['rejected_steps'])} step(s) rejected (non-finite objective or "
+            f"gradient: a draw diverged), at {man['rejected_steps']}",
+            file=sys.stderr,
+        )
+    print(
+        f"\nobjective {man['initial_objective']:.6g} -> {man['final_objective']:.6g} "
+        f"(best at step {man['best_step']}) in {man['wall_s']:.1f} s "
+        f"(compile {man['compile_s']:.1f} s); wrote {out}/"
+    )
     return 0
 
 
