@@ -9,10 +9,12 @@ step (all its internal states feed those samples)."""
 
 import dataclasses
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 from numpy_doa_smc import closed_loop
 
@@ -147,3 +149,57 @@ def test_torque_scheme_needs_the_torque_model():
     assert config.from_table(table, "cfg.toml").scenario.model.d == 0.0
     with pytest.raises(config.ConfigError, match="model.kind = 'torque': scheme 'kanayama_pi'"):
         config.from_table({"scheme": "kanayama_pi", "model": {"kind": "torque"}}, "cfg.toml")
+
+
+@pytest.fixture(scope="module")
+def ch3_2_out(tmp_path_factory):
+    from nwmr_jax import reproduce_ch3_2
+
+    out = tmp_path_factory.mktemp("ch3_2") / "results"
+    return out, reproduce_ch3_2.run(out, horizon=2.0)
+
+
+def test_reproduce_ch3_2_writes_the_table_and_figures(ch3_2_out, doa_recorded):
+    """2 s run: the files, the columns, the numbers of a direct rollout of configs/ch3_2.toml
+    (doa_smc; the same values reach the table for every scheme through the same code), and
+    the printed values of Tables 3.5-3.6 beside them."""
+    out, written = ch3_2_out
+    names = [
+        "table3_5_3_6.csv",
+        "fig3_11_tracking_errors.png",
+        "fig3_12_torques.png",
+        "fig3_13_velocities.png",
+        "fig3_14_trajectories.png",
+    ]
+    assert [p.name for p in written] == names
+    for name in names[1:]:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(out.glob(".*.tmp"))  # atomic writes left no temporaries
+    df = pd.read_csv(out / "table3_5_3_6.csv")
+    stats = ["MSE", "MAE", "RMSE", "IAE", "ISE"]
+    assert list(df.columns) == [
+        "scheme",
+        "scheme_id",
+        "signal",
+        "metric",
+        "horizon_s",
+        *stats,
+        *(f"{s}_printed" for s in stats),
+    ]
+    assert list(zip(df.scheme, df.signal, strict=True)) == [
+        (s, sig) for s in ("DOA-SMC", "B-SMC", "HiGO-SMC") for sig in ("direction", "euclidean")
+    ]
+    assert (df.horizon_s == 2.0).all()
+    cfg = config.load(Path(__file__).resolve().parents[1] / "configs" / "ch3_2.toml")
+    assert cfg.spec == SimSpec("doa_smc", DT, 45000, record_every=EVERY)
+    m, _ = doa_recorded(cfg.scenario)  # the 2 s spec: a direct rollout of the same scenario
+    for _, row in df[df.scheme_id == "doa_smc"].iterrows():
+        for s in stats:
+            want = float(m[f"{row.metric}_{s.lower()}"])
+            assert row[s] == pytest.approx(want, rel=1e-12), (row.signal, s)
+    # the summary's text quotes the printed direction RMSE and IAE of DOA-SMC and B-SMC
+    direction = df[df.signal == "direction"].set_index("scheme")
+    assert direction.loc["DOA-SMC", ["RMSE_printed", "IAE_printed"]].tolist() == [0.2176, 1.7231]
+    assert direction.loc["B-SMC", ["RMSE_printed", "IAE_printed"]].tolist() == [0.2216, 2.7377]
+    # the schemes differ: the table is not one run copied three times
+    assert df[df.signal == "direction"].IAE.nunique() == 3

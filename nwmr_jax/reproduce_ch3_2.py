@@ -1,0 +1,220 @@
+"""`nwmr reproduce ch3_2`: section 3.2.3, DOA-SMC against B-SMC and HiGO-SMC.
+
+Runs `configs/ch3_2.toml` once per scheme (`doa_smc`, `b_smc`, `higo_smc`: the config's
+scheme key is replaced, everything else is shared; one compilation per scheme) and writes
+
+- `table3_5_3_6.csv`: per scheme and signal ("direction" = theta_e, "euclidean" =
+  ||(x_e, y_e)||, the metrics `theta_e_*` and `pos_*`) MSE, MAE, RMSE, IAE, ISE of this run,
+  beside the values printed in Tables 3.5-3.6 (`nwmr_jax/data/dissertation_tables.csv`, the
+  HiGO-SMC Euclidean row there repeats B-SMC's, probably a copy error of the original);
+- `fig3_11_tracking_errors.png`: x_e, y_e, theta_e of the three schemes;
+- `fig3_12_torques.png`: the wheel torques tau_R, tau_L;
+- `fig3_13_velocities.png`: v_d - v, omega_d - omega (reference minus the drive's
+  velocities), x, y and theta against the reference;
+- `fig3_14_trajectories.png`: the paths against the figure-eight.
+
+Fault and disturbance windows are shaded. Every file is written atomically; the horizon is
+checked before anything runs. MSE = ISE / T and MAE = IAE / T with T the run's horizon, so a
+shortened run's numbers are not comparable with the printed ones (T = 45 s, notes 14).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+STEMS = ("ch3_2",)
+SCHEMES = (("DOA-SMC", "doa_smc"), ("B-SMC", "b_smc"), ("HiGO-SMC", "higo_smc"))
+SIGNALS = (("direction", "theta_e"), ("euclidean", "pos"))
+STATS = ("MSE", "MAE", "RMSE", "IAE", "ISE")
+TABLE = "3.5-3.6"
+COLORS = {"doa_smc": "C3", "b_smc": "C0", "higo_smc": "C2"}
+
+
+def printed_tables() -> pd.DataFrame:
+    """The dissertation's Tables 3.5-3.6 and 4.3 as printed (package data)."""
+    with resources.files("nwmr_jax").joinpath("data/dissertation_tables.csv").open() as fh:
+        return pd.read_csv(fh)
+
+
+def run_scheme(stem: str, scheme: str, horizon: float | None):
+    """`reproduce._run` for `stem` with its scheme replaced by `scheme` (the same cache, so a
+    scheme compiles once per horizon): (cfg, spec, metrics, trajectory)."""
+    import jax
+
+    from . import config as cfgmod
+    from . import reproduce as rp
+    from .results import signals_frame
+    from .sim import make_rollout
+
+    path = rp.config_dir() / f"{stem}.toml"
+    cfg = cfgmod.from_table({**cfgmod.read_toml(path), "scheme": scheme}, str(path))
+    spec = cfg.spec
+    if horizon is not None:
+        n = max(1, round(horizon / spec.dt))
+        n -= n % spec.record_every
+        spec = dataclasses.replace(spec, n_steps=max(n, spec.record_every))
+    if spec not in rp._COMPILED:
+        rp._COMPILED[spec] = jax.jit(make_rollout(spec, record=True))
+    m, sig = rp._COMPILED[spec](cfg.scenario)
+    metrics = {k: float(np.asarray(v)) for k, v in m.items()}
+    return cfg, spec, metrics, signals_frame(sig)
+
+
+def table_rows(label: str, scheme: str, metrics: dict, horizon: float, printed) -> list[dict]:
+    """The rows of `table3_5_3_6.csv` for one scheme."""
+    rows = []
+    for signal, name in SIGNALS:
+        row = {"scheme": label, "scheme_id": scheme, "signal": signal, "metric": name}
+        row["horizon_s"] = horizon
+        for s in STATS:
+            row[s] = metrics[f"{name}_{s.lower()}"]
+        ref = printed[(printed.scheme == label) & (printed.signal == signal)]
+        for s in STATS:
+            row[f"{s}_printed"] = float(ref[s].iloc[0]) if len(ref) else float("nan")
+        rows.append(row)
+    return rows
+
+
+def run(out: Path, horizon: float | None = None) -> list[Path]:
+    """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
+    from . import reproduce as rp
+    from .config import ConfigError
+    from .results import write_csv
+
+    if horizon is not None and not horizon > 0:
+        raise ConfigError(f"--horizon {horizon!r}: must be > 0")
+    for stem in STEMS:
+        if not (rp.config_dir() / f"{stem}.toml").is_file():
+            raise ConfigError(f"{rp.config_dir() / stem}.toml: missing; reproduce needs it")
+    out = Path(out)
+    printed = printed_tables()
+    printed = printed[printed.table == TABLE]
+    rows, runs, cfg = [], {}, None
+    for label, scheme in SCHEMES:
+        cfg, spec, metrics, traj = run_scheme(STEMS[0], scheme, horizon)
+        runs[scheme] = (label, traj)
+        rows += table_rows(label, scheme, metrics, spec.horizon, printed)
+    windows = _windows(cfg.scenario)
+    return [
+        write_csv(pd.DataFrame(rows), out / "table3_5_3_6.csv"),
+        _errors_figure(runs, windows, out / "fig3_11_tracking_errors.png"),
+        _torque_figure(runs, windows, out / "fig3_12_torques.png"),
+        _velocity_figure(runs, windows, out / "fig3_13_velocities.png"),
+        _trajectory_figure(runs, out / "fig3_14_trajectories.png"),
+    ]
+
+
+def _windows(p) -> list[tuple[float, float, str]]:
+    spans = [(float(f.t_on), float(f.t_off), "C1") for f in p.faults]
+    return spans + [(float(d.t_on), float(d.t_off), "C7") for d in p.disturbances]
+
+
+def _figure(rows: int, cols: int, size):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(rows, cols, figsize=size, constrained_layout=True, squeeze=False)
+    return plt, fig, ax
+
+
+def _save(plt, fig, path: Path, title: str) -> Path:
+    from .results import atomic_write
+
+    fig.suptitle(title)
+    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return out
+
+
+def _shade(a, windows, t_end: float) -> None:
+    for t_on, t_off, color in windows:
+        if t_on < t_end:
+            a.axvspan(t_on, min(t_off, t_end), color=color, alpha=0.08, lw=0)
+
+
+def _time_panels(runs, windows, path, title, panels) -> Path:
+    plt, fig, ax = _figure(len(panels), 1, (10, 2.6 * len(panels)))
+    for a, (ylabel, value) in zip(ax[:, 0], panels, strict=True):
+        t_end = 0.0
+        for scheme, (label, traj) in runs.items():
+            a.plot(traj.t, value(traj), COLORS[scheme], lw=1, label=label)
+            t_end = max(t_end, float(traj.t.iloc[-1]))
+        _shade(a, windows, t_end)
+        a.set(xlabel="t [s]", ylabel=ylabel)
+        a.grid(alpha=0.3)
+        a.legend(loc="best")
+    return _save(plt, fig, path, title)
+
+
+def _errors_figure(runs, windows, path) -> Path:
+    return _time_panels(
+        runs,
+        windows,
+        path,
+        "Fig. 3.11: tracking errors (faults shaded orange, disturbance grey)",
+        [
+            ("$x_e$ [m]", lambda d: d.x_e),
+            ("$y_e$ [m]", lambda d: d.y_e),
+            (r"$\theta_e$ [rad]", lambda d: d.theta_e),
+        ],
+    )
+
+
+def _torque_figure(runs, windows, path) -> Path:
+    return _time_panels(
+        runs,
+        windows,
+        path,
+        "Fig. 3.12: wheel torques",
+        [(r"$\tau_R$ [N m]", lambda d: d.u1), (r"$\tau_L$ [N m]", lambda d: d.u2)],
+    )
+
+
+def _velocity_figure(runs, windows, path) -> Path:
+    plt, fig, ax = _figure(2, 2, (12, 7))
+    panels = [
+        (ax[0, 0], "$v_d - v$ [m/s]", lambda d: d.v_ref - d.v),
+        (ax[0, 1], r"$\omega_d - \omega$ [rad/s]", lambda d: d.omega_ref - d.omega),
+        (ax[1, 1], r"$\theta$ [rad]", lambda d: d.theta),
+    ]
+    for a, ylabel, value in panels:
+        for scheme, (label, traj) in runs.items():
+            a.plot(traj.t, value(traj), COLORS[scheme], lw=1, label=label)
+        a.set(xlabel="t [s]", ylabel=ylabel)
+    traj = next(iter(runs.values()))[1]
+    ax[1, 1].plot(traj.t, traj.theta_ref, "k--", lw=1, label="reference")
+    a = ax[1, 0]
+    a.plot(traj.t, traj.x_ref, "k--", lw=1, label="$x_d$, $y_d$")
+    a.plot(traj.t, traj.y_ref, "k--", lw=1)
+    for scheme, (label, tr) in runs.items():
+        a.plot(tr.t, tr.x, COLORS[scheme], lw=1, label=label)
+        a.plot(tr.t, tr.y, COLORS[scheme], lw=1, ls=":")
+    a.set(xlabel="t [s]", ylabel="x (solid), y (dotted) [m]")
+    t_end = float(traj.t.iloc[-1])
+    for a in ax.flat:
+        _shade(a, windows, t_end)
+        a.grid(alpha=0.3)
+        a.legend(loc="best")
+    return _save(plt, fig, path, "Fig. 3.13: velocity errors, position and heading")
+
+
+def _trajectory_figure(runs, path) -> Path:
+    plt, fig, ax = _figure(1, 1, (8, 6))
+    a = ax[0, 0]
+    traj = next(iter(runs.values()))[1]
+    a.plot(traj.x_ref, traj.y_ref, "k--", lw=1, label="reference")
+    for scheme, (label, tr) in runs.items():
+        a.plot(tr.x, tr.y, COLORS[scheme], lw=1.1, label=label)
+        a.plot(tr.x.iloc[0], tr.y.iloc[0], COLORS[scheme] + "o", ms=4)
+    a.set(xlabel="x [m]", ylabel="y [m]")
+    a.axis("equal")
+    a.grid(alpha=0.3)
+    a.legend(loc="best")
+    return _save(plt, fig, path, "Fig. 3.14: trajectory tracking with faults")
