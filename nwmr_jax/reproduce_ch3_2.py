@@ -189,7 +189,7 @@ def _velocity_figure(runs, windows, path) -> Path:
             a.plot(traj.t, value(traj), COLORS[scheme], lw=1, label=label)
         a.set(xlabel="t [s]", ylabel=ylabel)
     traj = next(iter(runs.values()))[1]
-    ax[1, 1].plot(traj.t, traj.theta_ref, "k--", lw=1, label="reference")
+    ax[1, 1].plot(traj.t, np.unwrap(traj.theta_ref), "k--", lw=1, label="reference")
     a = ax[1, 0]
     a.plot(traj.t, traj.x_ref, "k--", lw=1, label="$x_d$, $y_d$")
     a.plot(traj.t, traj.y_ref, "k--", lw=1)

@@ -34,8 +34,9 @@ from ..params import leaf, pytree_dataclass
 
 @pytree_dataclass
 class TorqueDrive:
-    """Differential drive with centre-of-mass offset (Fierro & Lewis); the inputs are wheel
-    torques tau_R, tau_L."""
+    """Differential drive with CoM offset d (Fierro & Lewis); the inputs are wheel torques.
+
+    (u1, u2) = (tau_R, tau_L); the pose is the wheel-axle centre (module docstring)."""
 
     m: float = leaf(69.263, "robot mass", gt=0, unit="kg")
     I: float = leaf(4.729, "yaw inertia about the centre of mass", gt=0, unit="kg m^2")
