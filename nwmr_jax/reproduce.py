@@ -31,6 +31,11 @@ CH2_RUNS = (  # label, config, the estimates of that observer
 # a function takes (out: Path, horizon: float | None) and returns the paths it wrote
 TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "ch2": ("nwmr_jax.reproduce:ch2", tuple(s for _, s, _ in CH2_RUNS), "section 2.3, observers"),
+    "ch3_1": (
+        "nwmr_jax.reproduce_ch3_1:run",
+        ("ch3_1_case1", "ch3_1_case2"),
+        "section 3.1.3, MFC-iPID vs iPID vs PID",
+    ),
     "ch3_3": (
         "nwmr_jax.reproduce_ch3_3:run",
         ("ch3_3_case1", "ch3_3_case2"),

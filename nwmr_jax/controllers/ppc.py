@@ -120,25 +120,48 @@ class GISMCState(NamedTuple):
     p0_b: Array
 
 
-def gismc_init(g: GISMCParams, pp: PPCParams, t0: Array, e, de) -> GISMCState:
-    """delta_0(0) = z*'(0) + 2 k0 z*(0) per channel (e, de: pairs (a, b)), so delta(0) = 0."""
+def _untransformed(e: Array, de: Array) -> Transformed:
+    """The identity in place of the funnel: z* = e, r = 1, Phi = 0."""
+    return Transformed(e, de, jnp.ones_like(e), jnp.zeros_like(e))
+
+
+def gismc_init(
+    g: GISMCParams, pp: PPCParams, t0: Array, e, de, prescribed: bool = True, glob: bool = True
+) -> GISMCState:
+    """delta_0(0) = z*'(0) + 2 k0 z*(0) per channel (e, de: pairs (a, b)), so delta(0) = 0;
+    without the global term (`glob=False`) p = 0. `prescribed=False` drops the funnel."""
     p0 = []
     for ei, dei in zip(e, de, strict=True):
-        tr = transformed(pp, t0, ei, dei)
-        p0.append(tr.dz + 2.0 * g.kappa0 * tr.z)
+        tr = transformed(pp, t0, ei, dei) if prescribed else _untransformed(ei, dei)
+        p0.append((tr.dz + 2.0 * g.kappa0 * tr.z) * (1.0 if glob else 0.0))
     zero = 0.0 * p0[0]
     return GISMCState(zero, zero, p0[0], p0[1])
 
 
 def gismc_step(
-    g: GISMCParams, pp: PPCParams, s: GISMCState, t: Array, e, de, dt: float
+    g: GISMCParams,
+    pp: PPCParams,
+    s: GISMCState,
+    t: Array,
+    e,
+    de,
+    dt: float,
+    prescribed: bool = True,
+    switch_gains=None,
 ) -> tuple[GISMCState, tuple[Array, Array], tuple[Array, Array]]:
     """The error accelerations (e_a'', e_b'') the law asks for, and the surfaces (delta_a,
-    delta_b); the integral of z* advances by forward Euler."""
+    delta_b); the integral of z* advances by forward Euler.
+
+    `prescribed=False`: the same sliding law on the raw error (z* = e, an integral sliding
+    mode; the baselines of Table 4.3). `switch_gains`: per-channel switching gains in place of
+    kappa_1 (an adaptive law's estimates)."""
     decay = jnp.exp(-g.lam_p * t)
+    k1s = (g.kappa1, g.kappa1) if switch_gains is None else switch_gains
     acc, deltas, zs = [], [], []
-    for ei, dei, integral, p0 in zip(e, de, (s.int_a, s.int_b), (s.p0_a, s.p0_b), strict=True):
-        tr = transformed(pp, t, ei, dei)
+    for ei, dei, integral, p0, k1 in zip(
+        e, de, (s.int_a, s.int_b), (s.p0_a, s.p0_b), k1s, strict=True
+    ):
+        tr = transformed(pp, t, ei, dei) if prescribed else _untransformed(ei, dei)
         pt = p0 * decay
         delta = tr.dz + 2.0 * g.kappa0 * tr.z + g.kappa0**2 * integral - pt
         rhs = (
@@ -147,7 +170,7 @@ def gismc_step(
             - g.kappa0**2 * tr.z
             - g.lam_p * pt
             - g.kappa2 * delta
-            - g.kappa1 * jnp.tanh(delta / g.phi)
+            - k1 * jnp.tanh(delta / g.phi)
         )
         acc.append(rhs / tr.r)
         deltas.append(delta)
