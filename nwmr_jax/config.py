@@ -118,7 +118,9 @@ def from_table(table: dict, source: str = "<config>") -> RunConfig:
     spec = _spec(sim, scheme_name, source)
 
     reference = _build_kind(table.get("reference", {}), "reference", REFERENCES, "figure8", source)
-    model = _build_kind(table.get("model", {}), "model", MODELS, "dc_servo", source)
+    # the default model is the first the scheme's plant accepts (dc_servo; torque for torque)
+    default_model = PLANTS[scheme.plant].models[0]
+    model = _build_kind(table.get("model", {}), "model", MODELS, default_model, source)
     sections = {
         name: build(cls, table.get(name, {}), name, source) for name, cls in SECTION_TYPES.items()
     }

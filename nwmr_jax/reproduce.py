@@ -36,6 +36,11 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
         ("ch3_1_case1", "ch3_1_case2"),
         "section 3.1.3, MFC-iPID vs iPID vs PID",
     ),
+    "ch3_2": (
+        "nwmr_jax.reproduce_ch3_2:run",
+        ("ch3_2",),
+        "section 3.2.3, DOA-SMC vs B-SMC and HiGO-SMC, Tables 3.5-3.6",
+    ),
     "ch3_3": (
         "nwmr_jax.reproduce_ch3_3:run",
         ("ch3_3_case1", "ch3_3_case2"),

@@ -20,7 +20,6 @@ shortened run's numbers are not comparable with the printed ones (T = 45 s, note
 
 from __future__ import annotations
 
-import dataclasses
 from importlib import resources
 from pathlib import Path
 
@@ -42,27 +41,10 @@ def printed_tables() -> pd.DataFrame:
 
 
 def run_scheme(stem: str, scheme: str, horizon: float | None):
-    """`reproduce._run` for `stem` with its scheme replaced by `scheme` (the same cache, so a
-    scheme compiles once per horizon): (cfg, spec, metrics, trajectory)."""
-    import jax
-
-    from . import config as cfgmod
+    """`reproduce._run` of `stem` as `scheme`: (cfg, spec, metrics, trajectory)."""
     from . import reproduce as rp
-    from .results import signals_frame
-    from .sim import make_rollout
 
-    path = rp.config_dir() / f"{stem}.toml"
-    cfg = cfgmod.from_table({**cfgmod.read_toml(path), "scheme": scheme}, str(path))
-    spec = cfg.spec
-    if horizon is not None:
-        n = max(1, round(horizon / spec.dt))
-        n -= n % spec.record_every
-        spec = dataclasses.replace(spec, n_steps=max(n, spec.record_every))
-    if spec not in rp._COMPILED:
-        rp._COMPILED[spec] = jax.jit(make_rollout(spec, record=True))
-    m, sig = rp._COMPILED[spec](cfg.scenario)
-    metrics = {k: float(np.asarray(v)) for k, v in m.items()}
-    return cfg, spec, metrics, signals_frame(sig)
+    return rp._run(stem, horizon, scheme)
 
 
 def table_rows(label: str, scheme: str, metrics: dict, horizon: float, printed) -> list[dict]:

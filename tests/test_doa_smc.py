@@ -138,7 +138,10 @@ def test_vmap_over_two_draws_equals_two_single_runs(doa_recorded):
 
 
 def test_torque_scheme_needs_the_torque_model():
-    table = {"scheme": "doa_smc"}
+    # without [model] a scheme gets the first model its plant accepts
+    assert type(config.from_table({"scheme": "doa_smc"}).scenario.model).__name__ == "TorqueDrive"
+    assert type(config.from_table({}).scenario.model).__name__ == "DCServo"
+    table = {"scheme": "doa_smc", "model": {"kind": "dc_servo"}}
     with pytest.raises(config.ConfigError) as exc:
         config.from_table(table, "cfg.toml")
     assert str(exc.value) == (
