@@ -2,7 +2,10 @@
 
 Additive disturbances D_v, D_omega of (2.30) are sums of windowed sinusoids with a bias,
 which covers (3.78), D = [6 sin(5t + pi/2), 5 cos(4t + pi)], and chapter 3.2's
-[3 sin t, 2 cos t] on [10, 35) s (cos x = sin(x + pi/2)).
+[3 sin t, 2 cos t] on [10, 35) s (cos x = sin(x + pi/2)). A window can also carry chapter 4's
+wheel slip (`slip_velocity`), which takes velocity from the pose instead of acceleration from
+the drive; its longitudinal force delta_sl (notes 13: a force and 0.2 delta_sl of yaw moment)
+is the window's v_/w_ terms divided by the mass and the inertia.
 
 `Uncertainty` moves the true plant away from the controllers' nominal model: chapter 3.2's
 m = 69.263 + 7 eta, I = 4.729 + 0.5 eta, and relative errors such as chapter 4's 10 %.
@@ -32,6 +35,13 @@ class DisturbanceWindow:
     w_freq: float = leaf(0.0, "D_omega angular frequency", ge=0, unit="rad/s")
     w_phase: float = leaf(0.0, "D_omega phase", unit="rad")
     w_bias: float = leaf(0.0, "D_omega constant part", unit="rad/s^2")
+    slip_beta: float = leaf(
+        0.0,
+        "wheel slip amplitude beta: varpi_R = beta sin(f t), varpi_L = beta cos(f t)",
+        ge=0,
+        unit="rad/s",
+    )
+    slip_freq: float = leaf(1.0, "wheel slip angular frequency f", ge=0, unit="rad/s")
 
 
 def lumped(
@@ -47,6 +57,32 @@ def lumped(
         d_v = d_v + on_d * (d.v_amp * jnp.sin(d.v_freq * t + d.v_phase) + d.v_bias)
         d_w = d_w + on_d * (d.w_amp * jnp.sin(d.w_freq * t + d.w_phase) + d.w_bias)
     return d_v, d_w
+
+
+def slip_velocity(
+    dists: tuple[DisturbanceWindow, ...],
+    t: Array,
+    r: Array,
+    h: Array,
+    on: tuple[Array, ...] | None = None,
+) -> tuple[Array, Array]:
+    """Body velocities lost to wheel slip, chapter 4's Stage II (notes 13, Wang & Low 2008).
+
+    The slip constraints A(q) q' = Delta_S give v = (r/2)(phi_R' + phi_L' - varpi_R -
+    varpi_L) and omega = (r/2h)(phi_R' - phi_L' - varpi_R + varpi_L): the pose moves with the
+    drive velocities less (r/2)(varpi_R + varpi_L) and (r/2h)(varpi_R - varpi_L), with
+    varpi_R = beta sin(f t), varpi_L = beta cos(f t) [rad/s] while the window is on.
+    """
+    if on is None:
+        on = tuple(jnp.where((t >= d.t_on) & (t < d.t_off), 1.0, 0.0) for d in dists)
+    s_v = jnp.zeros_like(t)
+    s_w = jnp.zeros_like(t)
+    for d, on_d in zip(dists, on, strict=True):
+        wr = d.slip_beta * jnp.sin(d.slip_freq * t)
+        wl = d.slip_beta * jnp.cos(d.slip_freq * t)
+        s_v = s_v + on_d * (0.5 * r * (wr + wl))
+        s_w = s_w + on_d * (0.5 * r / h * (wr - wl))
+    return s_v, s_w
 
 
 @pytree_dataclass

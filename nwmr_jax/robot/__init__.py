@@ -73,9 +73,13 @@ class PlantKind(NamedTuple):
     models: tuple[str, ...]
 
 
-def _realised_pose_rate(model, faults, t, s: PlantState, on_f=None):
+def _realised_pose_rate(model, faults, dists, t, s: PlantState, on=None):
+    """The pose moves with the drive velocities less the velocity faults (2.7)/(4.1) and the
+    wheel slip of the disturbance windows (notes 13)."""
+    on_f, on_d = (None, None) if on is None else on
     dv, dw = _faults.velocity_deviation(faults, t, s.v, s.w, model.h, on_f)
-    return unicycle(s.theta, s.v - dv, s.w - dw)
+    sv, sw = _dist.slip_velocity(dists, t, model.r, model.h, on_d)
+    return unicycle(s.theta, s.v - dv - sv, s.w - dw - sw)
 
 
 def _kinematic_hold(s: PlantState, u1: Array, u2: Array) -> PlantState:
@@ -83,7 +87,7 @@ def _kinematic_hold(s: PlantState, u1: Array, u2: Array) -> PlantState:
 
 
 def _kinematic_derivative(model, faults, dists, t, s: PlantState, u1, u2, on=None) -> PlantState:
-    dx, dy, dth = _realised_pose_rate(model, faults, t, s, None if on is None else on[0])
+    dx, dy, dth = _realised_pose_rate(model, faults, dists, t, s, on)
     zero = 0.0 * s.v
     return PlantState(dx, dy, dth, zero, zero)
 
@@ -97,7 +101,7 @@ def _velocity_derivative(model, faults, dists, t, s: PlantState, u1, u2, on=None
     u1f, u2f = _faults.motor_input(faults, t, u1, u2, on_f)
     d_v, d_w = _dist.lumped(dists, t, on_d)
     dv, dw = velocity_dynamics(model, s.v, s.w, u1f, u2f, d_v, d_w)
-    dx, dy, dth = _realised_pose_rate(model, faults, t, s, on_f)
+    dx, dy, dth = _realised_pose_rate(model, faults, dists, t, s, on)
     return PlantState(dx, dy, dth, dv, dw)
 
 
@@ -111,7 +115,7 @@ def _torque_derivative(model, faults, dists, t, s: PlantState, u1, u2, on=None) 
     tau_r, tau_l = _faults.motor_input(faults, t, u1, u2, on_f)
     d_v, d_w = _dist.lumped(dists, t, on_d)
     dv, dw = torque_dynamics(model, s.v, s.w, tau_r, tau_l, d_v, d_w)
-    dx, dy, dth = _realised_pose_rate(model, faults, t, s, on_f)
+    dx, dy, dth = _realised_pose_rate(model, faults, dists, t, s, on)
     return PlantState(dx, dy, dth, dv, dw)
 
 
