@@ -96,7 +96,13 @@ def _parser() -> argparse.ArgumentParser:
     tu.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     tu.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     tu.add_argument("--no-progress", action="store_true", help="no progress bar")
-    tu.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    tu.add_argument(
+        "--devices",
+        type=int,
+        default=1,
+        help="CPU devices to shard the draws over (default 1: a small batch's reverse pass "
+        "is bound by the per-step cost, not the batch width)",
+    )
     tu.set_defaults(func=cmd_tune)
 
     b = sub.add_parser("bench", help="robot-steps/s per scheme, batch size, devices, dtype")

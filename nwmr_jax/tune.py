@@ -48,12 +48,14 @@ in log-gain (0.05: about 5 % per step for a one-sided gain).
 
 The loop: `jit(value_and_grad(J))` of the batched objective in physical gains is compiled
 once (the batch axis sharded over the local devices, padded to a multiple of their number
-and masked); the chain rule through T and the optax update are a second, tiny jitted
-function. A draw that diverges makes J non-finite; such a step (or one with a non-finite
-gradient) is rejected: the accepted gains and the optimizer state stay as they were, the
-trial point moves halfway back to the accepted gains, and it is reported. Tuning stops after
-`optimizer.max_retries` consecutive rejections. The tuned gains are those of the lowest
-objective evaluated (the last update's point is evaluated too).
+and masked; `nwmr tune` asks for one CPU device unless --devices says more, since a small
+batch's reverse pass is bound by the per-step cost, not by the batch width); the chain rule
+through T and the optax update are a second, tiny jitted function. A draw that diverges
+makes J non-finite; such a step (or one with a non-finite gradient) is rejected: the
+accepted gains and the optimizer state stay as they were, the trial point moves halfway back
+to the accepted gains, and it is reported. Tuning stops after `optimizer.max_retries`
+consecutive rejections. The tuned gains are those of the lowest objective evaluated (the
+last update's point is evaluated too).
 """
 
 from __future__ import annotations
@@ -686,6 +688,7 @@ def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None) -> dict:
         "compile_s": compile_s,
         "run_s": run_s,
         "wall_s": time.perf_counter() - t_start,
+        "t_start": t_start,
         "devices": [str(d) for d in mesh.devices.flat],
         "vg": vg,
         "batch": batch,
@@ -733,7 +736,8 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
     head = [
         f"# Tuned by `nwmr tune {spec.source}` (nwmr_jax {__version__}): the base config",
         f"# {spec.base} with the spec's override and the tuned gains written in.",
-        f"# objective {init['objective']:.6g} -> {best['objective']:.6g} (step {best['step']})",
+        f"# objective {init['objective']:.6g} -> {best['objective']:.6g} "
+        f"(best at step {best['step']})",
     ]
     head += [f"#   {k}: {init[k]:.6g} -> {gains[k]:.6g}" for k in spec.keys]
     text = "\n".join(head) + "\n\n" + dumps_toml(table)
@@ -782,7 +786,8 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "stopped_early": result["stopped_early"],
         "compile_s": round(result["compile_s"], 3),
         "run_s": round(result["run_s"], 3),
-        "wall_s": round(result["wall_s"], 3),
+        "tune_s": round(result["wall_s"], 3),
+        "wall_s": round(time.perf_counter() - result["t_start"], 3),
         "figures": [Path(f).name for f in figures],
     }
     write_json(manifest, out / "manifest.json")
