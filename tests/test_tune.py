@@ -189,11 +189,19 @@ def test_parametrization_kinds_and_formulas():
     np.testing.assert_allclose(x, expect, rtol=1e-14)
 
 
-@pytest.mark.parametrize("dtype, rtol", [(np.float64, 1e-12), (np.float32, 2e-6)])
-def test_parametrization_round_trips_inside(dtype, rtol):
-    """x -> z -> x, also within 1e-6 of a bound (relative to the box or to 1)."""
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_parametrization_round_trips_inside(dtype):
+    """x -> z -> x, also within 1e-6 of a bound.
+
+    z is rounded to `dtype` (error eps |z|), which moves x by |dx/dz| eps |z| <= d eps |z|,
+    d the distance of x to its nearest finite bound (d = |x| for the identity), and the
+    forward map rounds once more (eps (|x| + |b|)): we allow 8 eps (d max(1, |z|) + |x| + |b|),
+    eps = 2.2e-16 in float64, 1.2e-7 in float32, so a value 1e-6 from its bound keeps its
+    distance to the bound to 1e-9 relative in float64.
+    """
     gains = _gains()
     tr = T.make_transform(gains, dtype)
+    eps = float(np.finfo(dtype).eps)
     inside = {
         "gt0": [1e-6, 0.1, 1.0, 118.0, 1e6],
         "ge2": [2.0 + 1e-6, 2.5, 1e4],
@@ -206,9 +214,12 @@ def test_parametrization_round_trips_inside(dtype, rtol):
         x = np.array([v[min(j, len(v) - 1)] for v in inside.values()])
         z = tr.inverse(x)
         back = np.asarray(tr.forward(jnp.asarray(z, dtype)), np.float64)
-        # float32: the error of z (eps |z|) times |dx/dz|, which is |x - bound| for log kinds
-        scale = np.maximum(np.abs(x), 1.0) * np.maximum(np.abs(z), 1.0)
-        assert np.all(np.abs(back - x) <= rtol * scale), (x, back)
+        for g, xi, zi, bi in zip(gains, x, z, back, strict=True):
+            ends = [b for b in (g.lo, g.hi) if math.isfinite(b)]
+            b = min(ends, key=lambda e: abs(xi - e)) if ends else 0.0
+            d = abs(xi - b) if ends else abs(xi)
+            tol = 8 * eps * (d * max(1.0, abs(zi)) + abs(xi) + abs(b))
+            assert abs(bi - xi) <= tol, (g.key, xi, bi, tol)
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
