@@ -34,7 +34,7 @@ from .metrics import MetricParams
 from .params import allowed_range, in_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
-from .schemes import SCHEMES
+from .schemes import CHECKS, SCHEMES
 from .sim import InitialCondition, Scenario, SimSpec
 
 
@@ -264,11 +264,17 @@ def _cross_checks(p: Scenario, spec: SimSpec, scheme, source: str) -> None:
                     f"{source}: faults.{i}: input faults (alpha_*, du_*) need a plant with "
                     f"motors; scheme {scheme.name!r} runs on the {plant.name} plant"
                 )
-        if p.disturbances:
-            raise ConfigError(
-                f"{source}: disturbances: act on the velocity dynamics; scheme "
-                f"{scheme.name!r} runs on the {plant.name} plant, which has none"
-            )
+        for i, d in enumerate(p.disturbances):
+            if (d.v_amp, d.v_bias, d.w_amp, d.w_bias) != (0.0, 0.0, 0.0, 0.0):
+                raise ConfigError(
+                    f"{source}: disturbances.{i}: v_amp, v_bias, w_amp, w_bias act on the "
+                    f"velocity dynamics; scheme {scheme.name!r} runs on the {plant.name} "
+                    f"plant, which has none (only slip_* act there)"
+                )
+    for check in CHECKS.get(scheme.name, ()):
+        problem = check(p)
+        if problem:
+            raise ConfigError(f"{source}: {problem}")
     if p.uncertainty.eta != 0.0 and not hasattr(p.model, "m"):
         raise ConfigError(
             f"{source}: uncertainty.eta = {p.uncertainty.eta!r}: acts on mass and inertia of "

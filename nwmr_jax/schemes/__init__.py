@@ -45,6 +45,9 @@ class Scheme(NamedTuple):
 
 
 SCHEMES: dict[str, Scheme] = {}
+# scheme name -> checks of a scenario's numbers the scheme needs, each returning an error text
+# (naming the key and the allowed range) or None; `config` runs them on every config
+CHECKS: dict[str, list[Callable[[Any], str | None]]] = {}
 
 
 def register(scheme: Scheme) -> Scheme:
