@@ -41,6 +41,11 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
         ("ch3_2",),
         "section 3.2.3, DOA-SMC vs B-SMC and HiGO-SMC, Tables 3.5-3.6",
     ),
+    "ch4": (
+        "nwmr_jax.reproduce_ch4:run",
+        ("ch4",),
+        "section 4.3.2, GISMC vs ASMC and SMC-IDO, Table 4.3",
+    ),
     "ch3_3": (
         "nwmr_jax.reproduce_ch3_3:run",
         ("ch3_3_case1", "ch3_3_case2"),
@@ -82,10 +87,10 @@ def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
 _COMPILED: dict = {}
 
 
-def _run(stem: str, horizon: float | None, scheme: str | None = None):
+def _run(stem: str, horizon: float | None, scheme: str | None = None, gains: dict | None = None):
     """Run `configs/<stem>.toml` recorded, optionally as another `scheme`: the config's
-    `[gains]` belong to its own scheme, so another scheme runs at its default gains.
-    Returns (config, spec, metrics as floats, signals frame)."""
+    `[gains]` belong to its own scheme, so another scheme runs at its default gains, or at
+    `gains` (a `[gains]` table) when given. Returns (config, spec, metrics, signals frame)."""
     import jax
 
     from . import config as cfgmod
@@ -93,14 +98,16 @@ def _run(stem: str, horizon: float | None, scheme: str | None = None):
     from .sim import make_rollout
 
     path = config_dir() / f"{stem}.toml"
-    if scheme is None:
+    if scheme is None and gains is None:
         cfg = cfgmod.load(path)
     else:
         table = dict(cfgmod.read_toml(path))
-        if table.get("scheme") != scheme:
+        if scheme is not None and table.get("scheme") != scheme:
             table["scheme"] = scheme
             table.pop("gains", None)
-        cfg = cfgmod.from_table(table, f"{path} (as {scheme})")
+        if gains is not None:
+            table["gains"] = gains
+        cfg = cfgmod.from_table(table, f"{path} (as {table.get('scheme')})")
     spec = cfg.spec
     if horizon is not None:
         n = max(1, round(horizon / spec.dt))

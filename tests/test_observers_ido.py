@@ -95,7 +95,7 @@ def test_vmap_over_gains_equals_loop():
     t = np.arange(400) * DT
     z3a, z3b = 3.0 * np.sin(2 * t), 1.0 + 0 * t
     xis = jnp.array([60.0, 100.0, 150.0])
-    axes = ido.IDOParams(0, *(None,) * 7)
+    axes = ido.IDOParams(0, *(None,) * 8)
     batched = jax.jit(jax.vmap(_observe, in_axes=(axes, None, None, None, None)))(
         ido.IDOParams(xi=xis), *_plant(t, z3a, z3b)
     )

@@ -17,7 +17,8 @@ Resolutions (notes 10):
       beta_hat' = (alpha1 / xi) (sum_i sigma_d,i tanh(sigma_d,i) - k_l beta_hat),
   projected onto [0, beta_max] (leakage k_l keeps it bounded).
 - Alarm (4.22): F_D = 1 while ||LPF(z3_hat)|| > threshold has held for `alarm_hold` seconds
-  (a debounced (4.22), not latched: it falls back when the estimate does).
+  (a debounced (4.22), not latched: it falls back when the estimate does), and not before
+  `alarm_after` seconds from the start (the start-up transient of a closed loop).
 
 Discretisation: forward Euler, z_hat+ = z_hat + dt f(z_hat, z1_k, u_k), then the projection
 of beta_hat. Not RK4 with the measurement held: the intra-step error z1_hat(t) - z1(t_k) then
@@ -52,6 +53,9 @@ class IDOParams:
     )
     alarm_tau: float = leaf(0.02, "time constant of the alarm's LPF of z3_hat", gt=0, unit="s")
     alarm_hold: float = leaf(0.1, "the excess must hold this long before F_D = 1", ge=0, unit="s")
+    alarm_after: float = leaf(
+        0.0, "F_D stays 0 this long after the start (the start-up transient)", ge=0, unit="s"
+    )
 
 
 class IDOState(NamedTuple):
@@ -66,6 +70,7 @@ class IDOState(NamedTuple):
     fb: Array
     t_over: Array
     alarm: Array
+    age: Array  # time since init
 
 
 class OutputMeas(NamedTuple):
@@ -77,7 +82,7 @@ class OutputMeas(NamedTuple):
 
 def init(params: IDOParams, meas: OutputMeas, z2a: Array = 0.0, z2b: Array = 0.0) -> IDOState:
     zero = 0.0 * meas.a
-    return IDOState(meas.a + zero, meas.b + zero, z2a + zero, z2b + zero, *(zero,) * 7)
+    return IDOState(meas.a + zero, meas.b + zero, z2a + zero, z2b + zero, *(zero,) * 8)
 
 
 def estimate(params: IDOParams, state: IDOState) -> dict[str, Array]:
@@ -122,5 +127,6 @@ def step(
     over = jnp.sqrt(fa**2 + fb**2) > params.alarm_threshold
     t_over = jnp.where(over, state.t_over + dt, 0.0)
     # half a step of slack: t_over is a sum of dt's, compared against the hold time
-    alarm = jnp.where(over & (t_over >= params.alarm_hold - 0.5 * dt), 1.0, 0.0)
-    return IDOState(*x[:6], beta, fa, fb, t_over, alarm)
+    armed = state.age >= params.alarm_after - 0.5 * dt
+    alarm = jnp.where(armed & over & (t_over >= params.alarm_hold - 0.5 * dt), 1.0, 0.0)
+    return IDOState(*x[:6], beta, fa, fb, t_over, alarm, state.age + dt)

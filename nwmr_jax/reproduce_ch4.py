@@ -1,0 +1,120 @@
+"""`nwmr reproduce ch4`: section 4.3.2, GISMC against ASMC and SMC-IDO (Table 4.3).
+
+Runs `configs/ch4.toml` (45 s, Stage I model error, Stage II slip and slip force from 15 s,
+Stage III velocity faults from 25 s) for `gismc`, `asmc` and `smc_ido` at their default gains
+(but the IDO alarm's threshold and arming time, `IDO_ALARM`) and writes
+
+- `table4_3.csv`: per scheme, MSE, MAE, RMSE, IAE, ISE of the Euclidean tracking error (the
+  `pos_*` metrics; the axle centre against the reference, notes 14) beside the values printed
+  in Table 4.3 (`nwmr_jax/data/dissertation_tables.csv`), and the CoM error's largest excess
+  over the funnel (negative: inside it all along) for the prescribed-performance scheme;
+- `fig4_3_errors.png`: x_e, y_e, theta_e of the three;
+- `fig4_4_ido_gain.png`: the IDO's adaptive gain beta_hat (gismc, smc_ido);
+- `fig4_5_ido_estimate.png`: the IDO's z3_hat in both CoM channels and its fault alarm F_D
+  (the table's `alarm_delay_s`: from the Stage III fault to the first F_D = 1);
+- `fig4_8_paths.png`: the paths against the reference.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .reproduce import _run
+from .reproduce_ch3_2 import printed_tables
+from .reproduce_ch3_3 import _save, errors_figure, paths_figure
+
+STEMS = ("ch4",)
+# the fault alarm (4.22) tied to the scenario (notes 10): 1.5 x the largest ||LPF(z3_hat)||
+# of Stage II (0.120 for gismc, measured), armed after the start-up transient
+IDO_ALARM = {"ido": {"alarm_threshold": 0.18, "alarm_after": 2.0}}
+SCHEMES = (("GISMC", "gismc"), ("ASMC", "asmc"), ("SMC-IDO", "smc_ido"))
+INDICES = ("MSE", "MAE", "RMSE", "IAE", "ISE")
+
+
+def funnel_excess(cfg, traj: pd.DataFrame) -> float:
+    """max over t and both CoM channels of |e_c| - rho(t) (< 0: inside the funnel)."""
+    from .controllers.ppc import funnel
+
+    d = float(cfg.scenario.model.d)
+    ex = traj.x + d * np.cos(traj.theta) - traj.x_ref - d * np.cos(traj.theta_ref)
+    ey = traj.y + d * np.sin(traj.theta) - traj.y_ref - d * np.sin(traj.theta_ref)
+    rho = np.asarray(funnel(cfg.scenario.gains.ppc, np.asarray(traj.t)))[0]
+    return float(np.max(np.maximum(np.abs(ex), np.abs(ey)) - rho))
+
+
+def _alarm_delay(cfg, traj: pd.DataFrame) -> float:
+    """First F_D = 1 at or after the fault onset, minus the onset (inf: never raised), at the
+    recording's resolution (`sim.record_every` steps); an alarm before the onset counts as a
+    false alarm and gives -inf."""
+    onset = min(float(f.t_on) for f in cfg.scenario.faults)
+    up = np.asarray(traj.t[traj.ido_alarm_hat > 0.5])
+    if up.size and up[0] < onset:
+        return float("-inf")
+    return float(up[0] - onset) if up.size else float("inf")
+
+
+def run(out: Path, horizon: float | None = None) -> list[Path]:
+    from .results import write_csv
+
+    out = Path(out)
+    printed = printed_tables()
+    printed = printed[printed.table == "4.3"]
+    rows, traj = [], {}
+    for label, scheme in SCHEMES:
+        cfg, spec, m, tr = _run(STEMS[0], horizon, scheme, None if scheme == "asmc" else IDO_ALARM)
+        traj[scheme] = tr
+        ref = printed[printed.scheme == label]
+        row = {"scheme": label, "key": scheme, "signal": "euclidean", "horizon_s": spec.horizon}
+        for i in INDICES:
+            row[i] = m[f"pos_{i.lower()}"]
+            row[f"{i}_printed"] = float(ref[i].iloc[0]) if len(ref) else float("nan")
+        row["pos_max_after_settle"] = m["pos_max"]
+        row["funnel_excess_m"] = funnel_excess(cfg, tr) if scheme == "gismc" else float("nan")
+        row["alarm_delay_s"] = _alarm_delay(cfg, tr) if "ido_alarm_hat" in tr else float("nan")
+        row["diverged"] = bool(m["diverged"])
+        rows.append(row)
+    runs = {s: traj[s] for _, s in SCHEMES}
+    return [
+        write_csv(pd.DataFrame(rows), out / "table4_3.csv"),
+        errors_figure(runs, out / "fig4_3_errors.png", "Fig. 4.3: tracking errors"),
+        _ido_gain_figure(traj, out / "fig4_4_ido_gain.png"),
+        _ido_estimate_figure(traj["gismc"], out / "fig4_5_ido_estimate.png"),
+        paths_figure(runs, out / "fig4_8_paths.png", "Fig. 4.8: paths"),
+    ]
+
+
+def _ido_gain_figure(traj, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.5), constrained_layout=True)
+    for j, s in enumerate(("gismc", "smc_ido")):
+        ax.plot(traj[s].t, traj[s].ido_beta_hat, f"C{j}", lw=1.2, label=s)
+    ax.set(xlabel="t [s]", ylabel=r"$\hat\beta_{IDO}$", title="Fig. 4.4: adaptive gain of the IDO")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _ido_estimate_figure(tr: pd.DataFrame, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    ax[0].plot(tr.t, tr.z3a_hat, "C3", lw=1.1)
+    ax[0].set(ylabel=r"$\hat z_{3,x}$ [m/s$^2$]")
+    ax[1].plot(tr.t, tr.z3b_hat, "C3", lw=1.1)
+    ax[1].set(ylabel=r"$\hat z_{3,y}$ [m/s$^2$]")
+    ax[2].step(tr.t, tr.ido_alarm_hat, "k", lw=1.2, where="post")
+    ax[2].set(ylabel="alarm $F_D$ (4.22)", xlabel="t [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle("Fig. 4.5: lumped disturbance (faults, slip, model error) from the IDO, gismc")
+    return _save(fig, path)
