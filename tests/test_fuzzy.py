@@ -48,11 +48,13 @@ def samples():
 def test_exact_centroid_matches_dense_numpy_mamdani(gain, samples):
     table = fuzzy.rule_table(gain)
     f = jax.jit(lambda e, de: fuzzy.centroid(fuzzy.clip_levels(gain, e, de)))
+    fast = jax.jit(lambda e, de: fuzzy.fast_centroid(gain, e, de))  # what `infer` runs
     for e_n, de_n in samples:
         got = float(f(e_n, de_n))
         # float64; the trapezoid rule on 200001 points is within ~1e-9 of the integral
         want = numpy_mamdani(table, e_n, de_n, 200_001)
         assert got == pytest.approx(want, abs=1e-8), (gain, e_n, de_n)
+        assert float(fast(e_n, de_n)) == pytest.approx(got, abs=1e-14), (gain, e_n, de_n)
         # the notes' 201-point centroid is an approximation of the same value
         assert abs(numpy_mamdani(table, e_n, de_n, 201) - got) < 1e-2
 

@@ -37,6 +37,7 @@ from .kinematic import KanayamaGains
 
 LABELS = ("NL", "NB", "NM", "NS", "Z", "PS", "PM", "PB", "PL")
 CENTRES = np.linspace(-1.0, 1.0, 9)
+_THIRD = 1.0 / 3.0
 HALF_WIDTH = 0.25
 
 # rows: de = NL .. PL; columns: e = NL .. PL (Tables 3.7, 3.8, 3.9 as printed)
@@ -85,48 +86,102 @@ def rule_table(gain: str) -> np.ndarray:
     return table
 
 
-def _cells_by_label(table: np.ndarray) -> np.ndarray:
-    """For each output label, the flat indices of its rule cells, padded with 81 (a zero)."""
-    flat = table.reshape(-1)
-    cells = [np.flatnonzero(flat == label) for label in range(9)]
-    width = max(1, max(len(c) for c in cells))
-    out = np.full((9, width), 81, dtype=np.int32)
-    for label, c in enumerate(cells):
-        out[label, : len(c)] = c
-    return out
+def _packed_cells(table: np.ndarray) -> np.ndarray:
+    """For each cell (j0, i0) of the 8 x 8 grid of input cells, the labels of its 4 rules
+    (j0, i0), (j0, i0 + 1), (j0 + 1, i0), (j0 + 1, i0 + 1) packed 4 bits each: one gather per
+    inference instead of four."""
+    t = table.astype(np.int32)
+    return (t[:-1, :-1] | t[:-1, 1:] << 4 | t[1:, :-1] << 8 | t[1:, 1:] << 12).reshape(-1)
 
 
-_CELLS = {g: _cells_by_label(rule_table(g)) for g in _TABLES}
+_PACKED = {g: _packed_cells(rule_table(g)) for g in _TABLES}
 
 
-def memberships(x: Array) -> Array:
-    """Degrees of the 9 input sets for x already in [-1, 1] (a partition of unity), shape (9,)."""
-    return jnp.maximum(0.0, 1.0 - jnp.abs(x - CENTRES) / HALF_WIDTH)
+def _fired(gain: str, e_n: Array, de_n: Array):
+    """The (at most) 4 rules that fire: their output labels and strengths.
+
+    The input sets are a partition of unity with at most two neighbours non-zero, so only the
+    4 rules of the cell (j0, i0) .. (j0 + 1, i0 + 1) fire: their labels come from the table
+    (one gather of the cell's packed labels), their strengths from the two fractional
+    positions. Written on scalars (one array per quantity after vmap), which is what makes it
+    cheap in the batched closed loop.
+    """
+    fe, fd = (e_n + 1.0) * 4.0, (de_n + 1.0) * 4.0
+    i0 = jnp.clip(jnp.floor(fe), 0.0, 7.0)
+    j0 = jnp.clip(jnp.floor(fd), 0.0, 7.0)
+    ae, ad = fe - i0, fd - j0  # degree of the upper neighbour of each input
+    packed = jnp.asarray(_PACKED[gain])[(j0 * 8 + i0).astype(jnp.int32)]
+    labels = tuple((packed >> shift) & 15 for shift in (0, 4, 8, 12))
+    strengths = (
+        jnp.minimum(1.0 - ad, 1.0 - ae),
+        jnp.minimum(1.0 - ad, ae),
+        jnp.minimum(ad, 1.0 - ae),
+        jnp.minimum(ad, ae),
+    )
+    return labels, strengths
 
 
-def clip_levels(gain: str, e_n: Array, de_n: Array) -> Array:
-    """Each output label's clip level: the max over its rules of min(mu_de, mu_e), shape (9,)."""
-    w = jnp.minimum(memberships(de_n)[:, None], memberships(e_n)[None, :]).reshape(81)
-    w = jnp.concatenate([w, jnp.zeros((1,), w.dtype)])
-    return jnp.max(w[_CELLS[gain]], axis=1)
+def _level(labels, strengths, label) -> Array:
+    """The clip level of output label `label`: the max strength of the fired rules with it."""
+    w = [jnp.where(lab == label, st, 0.0 * st) for lab, st in zip(labels, strengths, strict=True)]
+    return jnp.maximum(jnp.maximum(w[0], w[1]), jnp.maximum(w[2], w[3]))
 
 
-def centroid(levels: Array) -> Array:
-    """Exact centroid of max_L min(levels[L], triangle_L(y)) over y in [-1, 1]."""
-    a, b = levels[:-1], levels[1:]
+def clip_levels(gain: str, e_n: Array, de_n: Array) -> tuple[Array, ...]:
+    """Each output label's clip level, the max over its rules of min(mu_de, mu_e): 9 scalars."""
+    labels, strengths = _fired(gain, e_n, de_n)
+    return tuple(_level(labels, strengths, label) for label in range(9))
+
+
+def _segment(a: Array, b: Array) -> tuple[Array, Array]:
+    """int_0^1 f ds and int_0^1 s f ds of f = max(min(a, 1 - s), min(b, s))."""
     # crossing of min(a, 1 - s) (non-increasing) and min(b, s) (non-decreasing) on [0, 1]
     s_x = jnp.where(a <= b, jnp.minimum(a, 0.5), jnp.maximum(1.0 - b, 0.5))
-    # [0, s_x]: min(a, 1 - s) = a up to p = 1 - a, then 1 - s
-    p = jnp.clip(1.0 - a, 0.0, s_x)
-    i0 = a * p + (s_x - p) - (s_x**2 - p**2) / 2
-    i1 = a * p**2 / 2 + (s_x**2 - p**2) / 2 - (s_x**3 - p**3) / 3
+    # [0, s_x]: min(a, 1 - s) = a up to p = 1 - a, then 1 - s;
     # [s_x, 1]: min(b, s) = s up to q = b, then b
+    p = jnp.clip(1.0 - a, 0.0, s_x)
     q = jnp.clip(b, s_x, 1.0)
-    i0 = i0 + (q**2 - s_x**2) / 2 + b * (1.0 - q)
-    i1 = i1 + (q**3 - s_x**3) / 3 + b * (1.0 - q**2) / 2
-    # back to y = c_L + 0.25 s (dy = 0.25 ds); the common factor 0.25 cancels in the ratio
-    area = jnp.sum(i0)
-    moment = jnp.sum(CENTRES[:-1] * i0 + HALF_WIDTH * i1)
+    s2, p2, q2 = s_x * s_x, p * p, q * q
+    # (products by 1/2 and 1/3: a vector division costs many multiplications)
+    i0 = a * p + (s_x - p) + 0.5 * (q2 - 2.0 * s2 + p2) + b * (1.0 - q)
+    i1 = 0.5 * (a * p2 + s2 - p2 + b * (1.0 - q2)) + _THIRD * (q2 * q - 2.0 * s2 * s_x + p2 * p)
+    return i0, i1
+
+
+def centroid(levels) -> Array:
+    """Exact centroid of max_L min(levels[L], triangle_L(y)) over y in [-1, 1] (9 levels)."""
+    area = moment = 0.0
+    for seg in range(8):
+        i0, i1 = _segment(levels[seg], levels[seg + 1])
+        # back to y = c_L + 0.25 s (dy = 0.25 ds); the common factor 0.25 cancels in the ratio
+        area = area + i0
+        moment = moment + float(CENTRES[seg]) * i0 + HALF_WIDTH * i1
+    return moment / jnp.where(area > 0, area, 1.0)
+
+
+# the fired labels of a cell span at most SPAN labels (2 for k_x, 3 for k_y and k_theta), so
+# the aggregate is zero outside the SPAN + 2 segments from the lowest fired label - 1 on
+SPAN = max(
+    int((b.max(0) - b.min(0)).max())
+    for t in (rule_table(g) for g in _TABLES)
+    for b in [np.stack([t[:-1, :-1], t[:-1, 1:], t[1:, :-1], t[1:, 1:]])]
+)
+
+
+def fast_centroid(gain: str, e_n: Array, de_n: Array) -> Array:
+    """`centroid(clip_levels(...))` over only the segments the fired rules reach."""
+    labels, strengths = _fired(gain, e_n, de_n)
+    low = jnp.minimum(jnp.minimum(labels[0], labels[1]), jnp.minimum(labels[2], labels[3]))
+    first = low - 1  # the segment [c_low - 1, c_low] carries low's left half
+    lv = [_level(labels, strengths, first + k) for k in range(SPAN + 3)]
+    area = moment = 0.0
+    for k in range(SPAN + 2):
+        seg = first + k
+        valid = (seg >= 0) & (seg <= 7)  # segments outside [-1, 1] do not count
+        i0, i1 = _segment(lv[k], lv[k + 1])
+        i0, i1 = jnp.where(valid, i0, 0.0), jnp.where(valid, i1, 0.0)
+        area = area + i0
+        moment = moment + (-1.0 + HALF_WIDTH * seg.astype(i0.dtype)) * i0 + HALF_WIDTH * i1
     return moment / jnp.where(area > 0, area, 1.0)
 
 
@@ -134,7 +189,7 @@ def infer(gain: str, e: Array, de: Array, e_scale: Array, de_scale: Array) -> Ar
     """Mamdani output u in [-1, 1] of `gain`'s table for error e and its rate de."""
     e_n = jnp.clip(e / e_scale, -1.0, 1.0)
     de_n = jnp.clip(de / de_scale, -1.0, 1.0)
-    return centroid(clip_levels(gain, e_n, de_n))
+    return fast_centroid(gain, e_n, de_n)
 
 
 @pytree_dataclass

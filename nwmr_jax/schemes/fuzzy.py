@@ -59,6 +59,8 @@ def _step(gains, model, limits, cstate, meas, ref, t, dt):
     em = _error_meas(meas, ref)
     f_v, f_w = _ifo.estimate(gains.observer, cstate.obs, em, dt)
     rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
+    # the errors and rates feed the three inferences, the jvp and the observers: compute once
+    em, rates = materialize((em, rates), t)
     target = _fuzzy.targets(gains.fuzzy, gains.kinematic, (em.x_e, em.y_e, em.theta_e), rates)
     target = materialize(target, t)
     k_rates = _fuzzy.rates(gains.fuzzy, cstate.fuzzy, target)
