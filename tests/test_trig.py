@@ -1,6 +1,8 @@
 """`trig.cos_sin`: the float32 polynomial against float64 NumPy, and the float32 closed loop
 (which runs on it) against the float64 one (which runs on jnp.sin / jnp.cos)."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -56,8 +58,9 @@ def test_float64_is_jnp_sin_cos():
 
 
 def _trig_calls(f, *args) -> int:
+    """The number of sin / cos equations in f's jaxpr."""
     jaxpr = str(jax.make_jaxpr(f)(*args))
-    return jaxpr.count(" sin ") + jaxpr.count(" cos ")
+    return len(re.findall(r"= (?:sin|cos) ", jaxpr))
 
 
 def test_float32_closed_loop_matches_float64():
