@@ -159,13 +159,15 @@ def centroid(levels) -> Array:
     return moment / jnp.where(area > 0, area, 1.0)
 
 
-# the fired labels of a cell span at most SPAN labels (2 for k_x, 3 for k_y and k_theta), so
-# the aggregate is zero outside the SPAN + 2 segments from the lowest fired label - 1 on
-SPAN = max(
-    int((b.max(0) - b.min(0)).max())
-    for t in (rule_table(g) for g in _TABLES)
-    for b in [np.stack([t[:-1, :-1], t[:-1, 1:], t[1:, :-1], t[1:, 1:]])]
-)
+def _span(table: np.ndarray) -> int:
+    b = np.stack([table[:-1, :-1], table[:-1, 1:], table[1:, :-1], table[1:, 1:]])
+    return int((b.max(0) - b.min(0)).max())
+
+
+# the labels fired in one input cell span at most SPAN[gain] labels (2 for k_x, 3 for k_y and
+# k_theta), so the aggregate is zero outside the SPAN + 2 segments from the lowest fired
+# label - 1 on
+SPAN = {g: _span(rule_table(g)) for g in _TABLES}
 
 
 def fast_centroid(gain: str, e_n: Array, de_n: Array) -> Array:
@@ -173,9 +175,10 @@ def fast_centroid(gain: str, e_n: Array, de_n: Array) -> Array:
     labels, strengths = _fired(gain, e_n, de_n)
     low = jnp.minimum(jnp.minimum(labels[0], labels[1]), jnp.minimum(labels[2], labels[3]))
     first = low - 1  # the segment [c_low - 1, c_low] carries low's left half
-    lv = [_level(labels, strengths, first + k) for k in range(SPAN + 3)]
+    span = SPAN[gain]
+    lv = [_level(labels, strengths, first + k) for k in range(span + 3)]
     area = moment = 0.0
-    for k in range(SPAN + 2):
+    for k in range(span + 2):
         seg = first + k
         valid = (seg >= 0) & (seg <= 7)  # segments outside [-1, 1] do not count
         i0, i1 = _segment(lv[k], lv[k + 1])
@@ -187,8 +190,9 @@ def fast_centroid(gain: str, e_n: Array, de_n: Array) -> Array:
 
 def infer(gain: str, e: Array, de: Array, e_scale: Array, de_scale: Array) -> Array:
     """Mamdani output u in [-1, 1] of `gain`'s table for error e and its rate de."""
-    e_n = jnp.clip(e / e_scale, -1.0, 1.0)
-    de_n = jnp.clip(de / de_scale, -1.0, 1.0)
+    # (by the reciprocal of the unbatched scale: a vector division costs many products)
+    e_n = jnp.clip(e * (1.0 / e_scale), -1.0, 1.0)
+    de_n = jnp.clip(de * (1.0 / de_scale), -1.0, 1.0)
     return fast_centroid(gain, e_n, de_n)
 
 
