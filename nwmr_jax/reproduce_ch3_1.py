@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .reproduce import _run, estimate_figure
+from .reproduce import _run, errors_figure, estimate_figure, paths_figure
 
 STEMS = ("ch3_1_case1", "ch3_1_case2")
 SCHEMES = ("mfc_ipid", "offset_ipid", "offset_pid")
@@ -92,56 +92,3 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
         )
     )
     return written
-
-
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    from .results import atomic_write
-
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out
-
-
-def errors_figure(
-    runs: dict[str, pd.DataFrame], path: Path, title: str, onset: float | None = None
-) -> Path:
-    """x_e, y_e, theta_e of each scheme, one panel each; a dotted line at the fault onset."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
-    for i, (col, label) in enumerate(
-        (("x_e", "$x_e$ [m]"), ("y_e", "$y_e$ [m]"), ("theta_e", r"$\theta_e$ [rad]"))
-    ):
-        for j, (name, tr) in enumerate(runs.items()):
-            ax[i].plot(tr.t, tr[col], f"C{j}", lw=1.5 if j == 0 else 1.0, label=name)
-        if onset is not None:
-            ax[i].axvline(onset, color="k", ls=":", lw=1)
-        ax[i].set(ylabel=label)
-        ax[i].grid(alpha=0.3)
-    ax[0].legend(loc="best")
-    ax[-1].set(xlabel="t [s]")
-    fig.suptitle(title)
-    return _save(fig, path)
-
-
-def paths_figure(runs: dict[str, pd.DataFrame], path: Path, title: str) -> Path:
-    """The paths of each scheme against the reference."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
-    first = next(iter(runs.values()))
-    ax.plot(first.x_ref, first.y_ref, "k--", lw=1.2, label="reference")
-    for j, (name, tr) in enumerate(runs.items()):
-        ax.plot(tr.x, tr.y, f"C{j}", lw=1.0, label=name)
-    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title=title)
-    ax.legend(loc="best")
-    ax.grid(alpha=0.3)
-    return _save(fig, path)

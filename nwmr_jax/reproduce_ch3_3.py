@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .reproduce import _run, estimate_figure
+from .reproduce import _run, errors_figure, estimate_figure, paths_figure
 
 STEMS = ("ch3_3_case1", "ch3_3_case2")
 SCHEMES = ("fuzzy_ifo_smc_eso", "kanayama_smc_eso", "kanayama_pi")
@@ -35,11 +35,12 @@ METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 def run(out: Path, horizon: float | None = None) -> list[Path]:
     from .results import write_csv
 
-    rows, traj = [], {}
+    rows, traj, onset = [], {}, {}
     for case, stem in CASES:
         for scheme in SCHEMES:
             cfg, spec, m, tr = _run(stem, horizon, scheme)
             traj[case, scheme] = tr
+            onset[case] = min((float(f.t_on) for f in cfg.scenario.faults), default=None)
             row = {"case": case, "config": f"configs/{stem}.toml", "scheme": scheme}
             for sig in ("pos", "theta_e"):
                 row.update({f"{sig}_{k}": m[f"{sig}_{k}"] for k in METRICS})
@@ -52,7 +53,8 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
         ("case 2", "fig3_24_case2_errors.png", "fig3_26_case2_paths.png"),
     ):
         runs = {s: traj[case, s] for s in SCHEMES}
-        written.append(errors_figure(runs, out / fig_e, f"Section 3.3.3 {case}: tracking errors"))
+        title = f"Section 3.3.3 {case}: tracking errors"
+        written.append(errors_figure(runs, out / fig_e, title, onset[case]))
         written.append(paths_figure(runs, out / fig_p, f"Section 3.3.3 {case}: paths"))
     written.append(
         estimate_figure(
@@ -71,50 +73,3 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
         )
     )
     return written
-
-
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    from .results import atomic_write
-
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out
-
-
-def errors_figure(runs: dict[str, pd.DataFrame], path: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
-    for i, (col, label) in enumerate(
-        (("x_e", "$x_e$ [m]"), ("y_e", "$y_e$ [m]"), ("theta_e", r"$\theta_e$ [rad]"))
-    ):
-        for j, (name, tr) in enumerate(runs.items()):
-            ax[i].plot(tr.t, tr[col], f"C{j}", lw=1.1 if j else 1.5, label=name)
-        ax[i].set(ylabel=label)
-        ax[i].grid(alpha=0.3)
-    ax[0].legend(loc="best")
-    ax[-1].set(xlabel="t [s]")
-    fig.suptitle(title)
-    return _save(fig, path)
-
-
-def paths_figure(runs: dict[str, pd.DataFrame], path: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 6), constrained_layout=True)
-    first = next(iter(runs.values()))
-    ax.plot(first.x_ref, first.y_ref, "k--", lw=1.2, label="reference")
-    for j, (name, tr) in enumerate(runs.items()):
-        ax.plot(tr.x, tr.y, f"C{j}", lw=1.1, label=name)
-    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title=title)
-    ax.legend(loc="best")
-    ax.grid(alpha=0.3)
-    return _save(fig, path)

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .reproduce import _run
+from .reproduce import _run, errors_figure, paths_figure
+from .reproduce import save_figure as _save
 from .reproduce_ch3_2 import printed_tables
-from .reproduce_ch3_3 import _save, errors_figure, paths_figure
 
 STEMS = ("ch4",)
 # the fault alarm (4.22) tied to the scenario (notes 10): 1.5 x the largest ||LPF(z3_hat)||
@@ -79,7 +79,12 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     runs = {s: traj[s] for _, s in SCHEMES}
     return [
         write_csv(pd.DataFrame(rows), out / "table4_3.csv"),
-        errors_figure(runs, out / "fig4_3_errors.png", "Fig. 4.3: tracking errors"),
+        errors_figure(
+            runs,
+            out / "fig4_3_errors.png",
+            "Fig. 4.3: tracking errors",
+            onset=min((float(f.t_on) for f in cfg.scenario.faults), default=None),
+        ),
         _ido_gain_figure(traj, out / "fig4_4_ido_gain.png"),
         _ido_estimate_figure(traj["gismc"], out / "fig4_5_ido_estimate.png"),
         paths_figure(runs, out / "fig4_8_paths.png", "Fig. 4.8: paths"),

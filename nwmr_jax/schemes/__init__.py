@@ -286,27 +286,25 @@ def _smc_eso_step(gains, model, limits, cstate, meas, ref, t, dt):
     rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
     (v_c, w_c), (dv_c, dw_c) = jax.jvp(command, tuple(em), (*rates, ref.dv, ref.dw))
     v_c, w_c, dv_c, dw_c = materialize((v_c, w_c, dv_c, dw_c), t)
+    smc, eso, (u1, u2), est = smc_eso_inner(gains, model, cstate, meas, (v_c, w_c, dv_c, dw_c), dt)
+    new = SMCESOState(smc, _ifo.step(gains.observer, cstate.obs, em, (v_c, w_c), dt), eso)
+    return new, Command(u1, u2, v_c, w_c), {"dv": f_v, "dw": f_w, **est}
+
+
+def smc_eso_inner(gains, model, cstate, meas, command, dt):
+    """The inner loop of section 3.3: the PI-surface SMC (3.54) on the command (v_c, w_c) and
+    its rates, fed the ESO's D_hat, then the ESO update with the saturated inputs. `gains`
+    has `smc` and `eso`, `cstate` has `smc` and `eso`. Returns (smc, eso, (u1, u2), ESO
+    estimates)."""
     est = _eso.estimate(gains.eso, cstate.eso)
     k = model.coefficients()
     smc, (u1, u2) = pi_smc_step(
-        gains.smc,
-        cstate.smc,
-        k,
-        (v_c, w_c, dv_c, dw_c),
-        meas.v,
-        meas.w,
-        (est["Dv"], est["Dw"]),
-        dt,
+        gains.smc, cstate.smc, k, command, meas.v, meas.w, (est["Dv"], est["Dw"]), dt
     )
     u1, u2 = model.saturate(u1, u2)
     vm = _eso.VelocityMeas(meas.v, meas.w)
     a = (k[0] * u1 + k[1] * meas.v, k[2] * u2 + k[3] * meas.w)
-    new = SMCESOState(
-        smc,
-        _ifo.step(gains.observer, cstate.obs, em, (v_c, w_c), dt),
-        _eso.step(gains.eso, cstate.eso, vm, a, dt),
-    )
-    return new, Command(u1, u2, v_c, w_c), {"dv": f_v, "dw": f_w, **est}
+    return smc, _eso.step(gains.eso, cstate.eso, vm, a, dt), (u1, u2), est
 
 
 register(

@@ -17,13 +17,13 @@ import jax
 from ..barrier import materialize
 from ..controllers import fuzzy as _fuzzy
 from ..controllers.kinematic import KanayamaGains
-from ..controllers.pi_smc import PISMCGains, PISMCState, pi_smc_init, pi_smc_step
+from ..controllers.pi_smc import PISMCGains, PISMCState, pi_smc_init
 from ..observers import eso as _eso
 from ..observers import fo as _fo
 from ..observers import ifo as _ifo
 from ..params import group, leaf, pytree_dataclass
 from ..robot import error_dynamics
-from . import Command, Scheme, _compensated_command, _error_meas, register
+from . import Command, Scheme, _compensated_command, _error_meas, register, smc_eso_inner
 
 
 @pytree_dataclass
@@ -74,25 +74,11 @@ def _step(gains, model, limits, cstate, meas, ref, t, dt):
         command, (*em, *cstate.fuzzy), (*rates, ref.dv, ref.dw, *k_rates)
     )
     v_c, w_c, dv_c, dw_c = materialize((v_c, w_c, dv_c, dw_c), t)
-    est = _eso.estimate(gains.eso, cstate.eso)
-    k = model.coefficients()
-    smc, (u1, u2) = pi_smc_step(
-        gains.smc,
-        cstate.smc,
-        k,
-        (v_c, w_c, dv_c, dw_c),
-        meas.v,
-        meas.w,
-        (est["Dv"], est["Dw"]),
-        dt,
-    )
-    u1, u2 = model.saturate(u1, u2)
-    vm = _eso.VelocityMeas(meas.v, meas.w)
-    a = (k[0] * u1 + k[1] * meas.v, k[2] * u2 + k[3] * meas.w)
+    smc, eso, (u1, u2), est = smc_eso_inner(gains, model, cstate, meas, (v_c, w_c, dv_c, dw_c), dt)
     new = FuzzySMCESOState(
         smc,
         _ifo.step(gains.observer, cstate.obs, em, (v_c, w_c), dt),
-        _eso.step(gains.eso, cstate.eso, vm, a, dt),
+        eso,
         _fuzzy.lag(gains.fuzzy, cstate.fuzzy, target, dt),
     )
     return new, Command(u1, u2, v_c, w_c), {"dv": f_v, "dw": f_w, **est}
