@@ -51,7 +51,11 @@ def init(zero: Array) -> dict[str, Array]:
 
 
 def errors(x_e: Array, y_e: Array, theta_e: Array) -> dict[str, Array]:
-    return {"x_e": x_e, "y_e": y_e, "theta_e": theta_e, "pos": jnp.sqrt(x_e**2 + y_e**2)}
+    """The error signals; pos = |(x_e, y_e)| with derivative 0 where it is 0 (the zero sample
+    of step -1 made forward-mode derivatives of every pos_* metric NaN)."""
+    r2 = x_e**2 + y_e**2
+    pos = jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)
+    return {"x_e": x_e, "y_e": y_e, "theta_e": theta_e, "pos": pos}
 
 
 def update(
