@@ -278,7 +278,7 @@ def _cross_checks(p: Scenario, spec: SimSpec, scheme, source: str) -> None:
     if p.uncertainty.eta != 0.0 and not hasattr(p.model, "m"):
         raise ConfigError(
             f"{source}: uncertainty.eta = {p.uncertainty.eta!r}: acts on mass and inertia of "
-            f"model.kind = 'dc_servo'; use mass_rel / inertia_rel for this model"
+            f"model.kind = 'dc_servo' or 'torque'; use mass_rel / inertia_rel for this model"
         )
     if p.metrics.t_settle >= spec.horizon:
         raise ConfigError(

@@ -90,7 +90,9 @@ class Uncertainty:
     """How the true plant differs from the nominal model the controllers use."""
 
     eta: float = leaf(0.0, "chapter 3.2's eta: m += m_per_eta*eta, I += I_per_eta*eta", ge=0, le=1)
-    m_per_eta: float = leaf(7.0, "mass added per unit eta (dc_servo model)", unit="kg")
-    I_per_eta: float = leaf(0.5, "inertia added per unit eta (dc_servo model)", unit="kg m^2")
+    m_per_eta: float = leaf(7.0, "mass added per unit eta (dc_servo and torque models)", unit="kg")
+    I_per_eta: float = leaf(
+        0.5, "inertia added per unit eta (dc_servo and torque models)", unit="kg m^2"
+    )
     mass_rel: float = leaf(0.0, "relative mass error (theta1 for pioneer)", gt=-1, lt=10)
     inertia_rel: float = leaf(0.0, "relative inertia error (theta2 for pioneer)", gt=-1, lt=10)

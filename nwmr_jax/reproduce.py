@@ -115,6 +115,7 @@ def _run(stem: str, horizon: float | None, scheme: str | None = None, gains: dic
         spec = dataclasses.replace(spec, n_steps=max(n, spec.record_every))
     if spec not in _COMPILED:  # runs that differ only in numbers share one compilation
         _COMPILED[spec] = jax.jit(make_rollout(spec, record=True))
+    print(f"  {path.name} as {spec.scheme}: {spec.n_steps} steps ...", file=sys.stderr, flush=True)
     m, sig = _COMPILED[spec](cfg.scenario)
     metrics = {k: float(np.asarray(v)) for k, v in m.items()}
     return cfg, spec, metrics, signals_frame(sig)
