@@ -122,7 +122,16 @@ def test_grid_and_overrides_are_read(tmp_path):
     assert s.grid_draws[0].values == (0.0, 0.5, 1.0)
 
 
-@pytest.mark.parametrize("name", ["quickstart", "ch3_2_fault_magnitude", "ch4_eps_beta"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "quickstart",
+        "ch3_1_fault_magnitude",
+        "ch3_2_fault_magnitude",
+        "ch3_3_disturbance",
+        "ch4_eps_beta",
+    ],
+)
 def test_shipped_specs_are_valid(name):
     s = mc.load_spec(ROOT / "sweeps" / f"{name}.toml")
     assert s.n_total >= 100 and len(s.schemes) >= 2
