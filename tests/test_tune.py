@@ -378,6 +378,9 @@ def test_shipped_spec_is_valid():
     s = T.load_spec(ROOT / "tunes" / "kanayama_pi.toml")
     assert s.config.spec.scheme == "kanayama_pi" and set(s.keys) == set(KEYS)
     assert s.n_total == 8 and all(T.differentiable(m) for m in s.objective)
+    g = T.load_spec(ROOT / "tunes" / "gismc.toml")
+    assert g.config.spec.scheme == "gismc" and g.n_total == 4
+    assert "gains.ppc.c" in g.keys and all(T.differentiable(m) for m in g.objective)
 
 
 # --- bad specs -----------------------------------------------------------------------------
