@@ -7,7 +7,8 @@
     nwmr plot DIR                                     redraw a sweep's figures from its files
     nwmr tune SPEC [--out DIR] [--steps N]            tune gains by autodiff (tunes/)
     nwmr bench [--out DIR] [--sizes ...]              robot-steps/s of every scheme, vs NumPy
-    nwmr reproduce ch2 [--out DIR] [--horizon T]      the dissertation's figures and tables
+    nwmr reproduce NAME [--out DIR] [--horizon T]     the dissertation's figures and tables
+                                                      (ch2, ch3_1, ch3_2, ch3_3, ch4)
 
 On the CPU, XLA runs one device per core only if told how many: before jax is imported,
 `nwmr` adds --xla_force_host_platform_device_count=<usable cores> to XLA_FLAGS, unless

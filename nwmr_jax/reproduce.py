@@ -41,15 +41,15 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
         ("ch3_2",),
         "section 3.2.3, DOA-SMC vs B-SMC and HiGO-SMC, Tables 3.5-3.6",
     ),
-    "ch4": (
-        "nwmr_jax.reproduce_ch4:run",
-        ("ch4",),
-        "section 4.3.2, GISMC vs ASMC and SMC-IDO, Table 4.3",
-    ),
     "ch3_3": (
         "nwmr_jax.reproduce_ch3_3:run",
         ("ch3_3_case1", "ch3_3_case2"),
         "section 3.3.3, FB-IFO-SMC-ESO vs SMC-ESO vs PI",
+    ),
+    "ch4": (
+        "nwmr_jax.reproduce_ch4:run",
+        ("ch4",),
+        "section 4.3.2, GISMC vs ASMC and SMC-IDO, Table 4.3",
     ),
 }
 
