@@ -40,13 +40,6 @@ def printed_tables() -> pd.DataFrame:
         return pd.read_csv(fh)
 
 
-def run_scheme(stem: str, scheme: str, horizon: float | None):
-    """`reproduce._run` of `stem` as `scheme`: (cfg, spec, metrics, trajectory)."""
-    from . import reproduce as rp
-
-    return rp._run(stem, horizon, scheme)
-
-
 def table_rows(label: str, scheme: str, metrics: dict, horizon: float, printed) -> list[dict]:
     """The rows of `table3_5_3_6.csv` for one scheme."""
     rows = []
@@ -65,20 +58,15 @@ def table_rows(label: str, scheme: str, metrics: dict, horizon: float, printed) 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
     """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
     from . import reproduce as rp
-    from .config import ConfigError
     from .results import write_csv
 
-    if horizon is not None and not horizon > 0:
-        raise ConfigError(f"--horizon {horizon!r}: must be > 0")
-    for stem in STEMS:
-        if not (rp.config_dir() / f"{stem}.toml").is_file():
-            raise ConfigError(f"{rp.config_dir() / stem}.toml: missing; reproduce needs it")
+    rp.check("ch3_2", horizon)
     out = Path(out)
     printed = printed_tables()
     printed = printed[printed.table == TABLE]
     rows, runs, cfg = [], {}, None
     for label, scheme in SCHEMES:
-        cfg, spec, metrics, traj = run_scheme(STEMS[0], scheme, horizon)
+        cfg, spec, metrics, traj = rp._run(STEMS[0], horizon, scheme)
         runs[scheme] = (label, traj)
         rows += table_rows(label, scheme, metrics, spec.horizon, printed)
     windows = _windows(cfg.scenario)
@@ -107,12 +95,10 @@ def _figure(rows: int, cols: int, size):
 
 
 def _save(plt, fig, path: Path, title: str) -> Path:
-    from .results import atomic_write
+    from .reproduce import save_figure
 
     fig.suptitle(title)
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def _shade(a, windows, t_end: float) -> None:
