@@ -75,16 +75,17 @@ def measure(scheme: str, n: int, steps: int, devices) -> dict:
     import jax
 
     from . import config
-    from . import montecarlo as mc
+    from .batch import batched_scenario, make_batch
+    from .sim import float_dtype
 
     cfg = config.from_table(bench_table(scheme, steps), "<bench>")
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-    dtype = np.dtype(mc.float_dtype())
+    dtype = np.dtype(float_dtype())
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     vals = {k: jax.device_put(v, row) for k, v in draws(n, dtype).items()}
-    p = mc.batched_scenario(cfg.scenario, vals)
+    p = batched_scenario(cfg.scenario, vals)
     t0 = time.perf_counter()
-    compiled = mc.make_batch(cfg, DRAWN, mesh).lower(p).compile()
+    compiled = make_batch(cfg, DRAWN, mesh).lower(p).compile()
     t1 = time.perf_counter()
     jax.block_until_ready(compiled(p))
     t2 = time.perf_counter()

@@ -262,11 +262,12 @@ def cmd_keys(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from . import montecarlo as mc
+    from . import sweep as sw
+    from . import sweep_spec
     from .config import ConfigError
 
-    mc.init_distributed()
-    spec = mc.load_spec(args.spec)
+    sw.init_distributed()
+    spec = sweep_spec.load_spec(args.spec)
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError(f"--chunk {args.chunk}: must be >= 1")
     out = _out_dir(args.out, args.spec)
@@ -277,7 +278,7 @@ def cmd_sweep(args) -> int:
         f"({', '.join(spec.schemes)}), {jax.local_device_count()} {jax.default_backend()} "
         f"device(s), {jax.process_count()} process(es)"
     )
-    man = mc.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
+    man = sw.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
     if man is None:
         print(f"process {jax.process_index()}: chunks written to {out}/chunks")
         return 0

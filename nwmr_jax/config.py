@@ -21,9 +21,7 @@ Layout of a scenario file (every table optional, defaults shown by `nwmr keys`):
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -31,15 +29,12 @@ from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
 from .metrics import MetricParams
-from .params import allowed_range, in_range, leaf
+from .params import allowed_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES
 from .sim import InitialCondition, Scenario, SimSpec
-
-
-class ConfigError(ValueError):
-    """A configuration problem, as one line naming the file, the key and what is allowed."""
+from .specs import ConfigError, check_keys, check_value, read_toml, suggest
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,30 +82,13 @@ def load(path: str | Path) -> RunConfig:
     return from_table(read_toml(path), str(path))
 
 
-def read_toml(path: str | Path) -> dict:
-    src = str(path)
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{src}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{src}: is a directory, not a TOML file") from None
-    except OSError as exc:
-        raise ConfigError(f"{src}: cannot be read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{src}: not valid TOML ({exc})") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{src}: not valid TOML (not UTF-8 text)") from None
-
-
 def from_table(table: dict, source: str = "<config>") -> RunConfig:
     """Validate a parsed TOML table; raise `ConfigError` on the first problem."""
-    _check_keys(table, TOP_KEYS, "", source)
+    check_keys(table, TOP_KEYS, "", source)
     scheme_name = table.get("scheme", DEFAULT_SCHEME)
     if not isinstance(scheme_name, str) or scheme_name not in SCHEMES:
         raise ConfigError(
-            f"{source}: scheme = {scheme_name!r}: unknown scheme{_suggest(scheme_name, SCHEMES)}; "
+            f"{source}: scheme = {scheme_name!r}: unknown scheme{suggest(scheme_name, SCHEMES)}; "
             f"allowed: {', '.join(sorted(SCHEMES))}"
         )
     scheme = SCHEMES[scheme_name]
@@ -150,7 +128,7 @@ def build(cls: type, table: Any, path: str, source: str) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: {path} = {table!r}: must be a table of keys")
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    _check_keys(table, fields, path, source)
+    check_keys(table, fields, path, source)
     kwargs = {}
     for key, value in table.items():
         f = fields[key]
@@ -159,7 +137,7 @@ def build(cls: type, table: Any, path: str, source: str) -> Any:
         if dataclasses.is_dataclass(default):
             kwargs[key] = build(type(default), value, kp, source)
         else:
-            kwargs[key] = _value(value, default, f.metadata, kp, source)
+            kwargs[key] = check_value(value, default, f.metadata, kp, source)
     return cls(**kwargs)
 
 
@@ -171,38 +149,6 @@ def _default(f: dataclasses.Field) -> Any:
     return None
 
 
-def _value(value: Any, default: Any, meta: dict, kp: str, source: str) -> Any:
-    allowed = allowed_range(meta)
-    if isinstance(default, int) and not isinstance(default, bool):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{source}: {kp} = {value!r}: must be an integer; allowed: {allowed}")
-        if not in_range(value, meta):
-            raise ConfigError(f"{source}: {kp} = {value!r}: out of range; allowed: {allowed}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{source}: {kp} = {value!r}: must be a number; allowed: {allowed}")
-        if not in_range(float(value), meta):
-            raise ConfigError(f"{source}: {kp} = {value!r}: out of range; allowed: {allowed}")
-        return float(value)
-    raise ConfigError(f"{source}: {kp}: this key cannot be set from a config file")
-
-
-def _check_keys(table: dict, known, path: str, source: str) -> None:
-    for key in table:
-        if key not in known:
-            kp = f"{path}.{key}" if path else key
-            raise ConfigError(
-                f"{source}: {kp}: unknown key{_suggest(key, known)}; "
-                f"allowed here: {', '.join(sorted(known))}"
-            )
-
-
-def _suggest(word: Any, options) -> str:
-    close = difflib.get_close_matches(str(word), list(options), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
 def _build_kind(table: Any, path: str, registry: dict, default: str, source: str) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: {path} = {table!r}: must be a table of keys")
@@ -210,7 +156,7 @@ def _build_kind(table: Any, path: str, registry: dict, default: str, source: str
     kind = table.pop("kind", default)
     if not isinstance(kind, str) or kind not in registry:
         raise ConfigError(
-            f"{source}: {path}.kind = {kind!r}: unknown{_suggest(kind, registry)}; "
+            f"{source}: {path}.kind = {kind!r}: unknown{suggest(kind, registry)}; "
             f"allowed: {', '.join(registry)}"
         )
     return build(registry[kind], table, path, source)

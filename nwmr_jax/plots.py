@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from .results import atomic_write  # noqa: E402
+from .results import save_figure  # noqa: E402
 
 
 def run_figure(traj: pd.DataFrame, path: str | Path, title: str = "") -> Path:
@@ -46,9 +46,7 @@ def run_figure(traj: pd.DataFrame, path: str | Path, title: str = "") -> Path:
     a.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 SCATTER_MAX = 20000
@@ -89,7 +87,7 @@ def sweep_figures(
         e.set(xlabel=m, ylabel="fraction of draws <= x", title=f"ECDF of {m}", ylim=(0, 1.02))
         for a in (h, e):
             a.grid(alpha=0.3)
-        written.append(_save(fig, out / f"dist_{m}.png"))
+        written.append(save_figure(fig, out / f"dist_{m}.png"))
         p = most_influential(sens, m)
         if p is None:
             continue
@@ -104,11 +102,5 @@ def sweep_figures(
         a.set(xlabel=p, ylabel=m, title=f"{m} vs its most influential draw")
         a.legend(loc="best", fontsize=8, markerscale=3)
         a.grid(alpha=0.3)
-        written.append(_save(fig, out / f"vs_{m}.png"))
+        written.append(save_figure(fig, out / f"vs_{m}.png"))
     return written
-
-
-def _save(fig, path: Path) -> Path:
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out

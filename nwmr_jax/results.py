@@ -36,6 +36,16 @@ def _umask() -> int:
     return mask
 
 
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Write matplotlib Figure `fig` as a PNG at `path` atomically, then close it."""
+    import matplotlib.pyplot as plt
+
+    try:
+        return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
+    finally:
+        plt.close(fig)
+
+
 def write_parquet(df: pd.DataFrame, path: str | Path) -> Path:
     return atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
 

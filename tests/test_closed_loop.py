@@ -13,7 +13,7 @@ from nwmr_jax.disturbances import DisturbanceWindow, Uncertainty
 from nwmr_jax.faults import FaultWindow
 from nwmr_jax.metrics import MetricParams
 from nwmr_jax.references import Circle, Figure8
-from nwmr_jax.schemes import KanayamaPIGains
+from nwmr_jax.schemes.ch2 import KanayamaPIGains
 from nwmr_jax.sim import InitialCondition, Scenario, SimSpec, make_rollout
 
 DT, N = 1e-3, 6000  # 6 s: faults and disturbances switch on inside the horizon

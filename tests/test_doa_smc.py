@@ -156,7 +156,7 @@ def test_torque_scheme_needs_the_torque_model():
 
 @pytest.fixture(scope="module")
 def ch3_2_out(tmp_path_factory):
-    from nwmr_jax import reproduce_ch3_2
+    from nwmr_jax.reproduce import ch3_2 as reproduce_ch3_2
 
     out = tmp_path_factory.mktemp("ch3_2") / "results"
     return out, reproduce_ch3_2.run(out, horizon=2.0)

@@ -118,7 +118,7 @@ def test_without_spread_it_is_kanayama_smc_eso():
         cfg.scenario, gains=dataclasses.replace(g, fuzzy=fuzzy.FuzzyParams(spread=0.0))
     )
     _, s_f = jax.jit(make_rollout(spec, record=True))(p)
-    from nwmr_jax.schemes import SMCESOGains
+    from nwmr_jax.schemes.ch3_3 import SMCESOGains
 
     base = SMCESOGains(
         kinematic=g.kinematic, observer=g.observer, compensate=g.compensate, smc=g.smc, eso=g.eso

@@ -20,7 +20,7 @@ from nwmr_jax.disturbances import DisturbanceWindow, Uncertainty
 from nwmr_jax.faults import FaultWindow
 from nwmr_jax.metrics import MetricParams
 from nwmr_jax.references import Figure8
-from nwmr_jax.schemes.mfc import MFCIPIDGains
+from nwmr_jax.schemes.ch3_1 import MFCIPIDGains
 from nwmr_jax.sim import InitialCondition, Scenario, SimSpec, make_rollout
 
 # --- (3.5) on the kinematic plant: e1' = -K e1 ------------------------------------------

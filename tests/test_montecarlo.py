@@ -1,7 +1,7 @@
 """Monte-Carlo sweeps: determinism over chunk sizes and devices, resume, statistics, divergence.
 
 All sweeps here are tiny (40 draws of 100 steps, float64); every scheme compiles once per
-chunk size and device set for the whole module (montecarlo's executable cache).
+chunk size and device set for the whole module (batch.compile_batch's executable cache).
 """
 
 from __future__ import annotations
@@ -19,8 +19,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nwmr_jax import montecarlo as mc
 from nwmr_jax import stats as st
+from nwmr_jax.specs import ConfigError
+from nwmr_jax.sweep import sweep as run_study
+from nwmr_jax.sweep_spec import load_spec as load_sweep_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = [
@@ -96,17 +98,17 @@ def spec_path(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def runs(spec_path, tmp_path_factory) -> dict[str, Path]:
     """The same sweep with chunk 64 (one chunk), chunk 7, and chunk 7 interrupted + resumed."""
-    spec = mc.load_spec(spec_path)
+    spec = load_sweep_spec(spec_path)
     root = tmp_path_factory.mktemp("runs")
     out = {"c64": root / "c64", "c7": root / "c7", "resumed": root / "resumed"}
-    mc.sweep(spec, out["c64"], progress=False)
-    mc.sweep(spec, out["c7"], chunk=7, progress=False)
-    assert mc.sweep(spec, out["resumed"], chunk=7, progress=False, stop_after=2) is None
+    run_study(spec, out["c64"], progress=False)
+    run_study(spec, out["c7"], chunk=7, progress=False)
+    assert run_study(spec, out["resumed"], chunk=7, progress=False, stop_after=2) is None
     chunks = sorted((out["resumed"] / "chunks").glob("chunk_*.parquet"))
     assert len(chunks) == 2 and not (out["resumed"] / "draws.parquet").exists()
     # what a kill during an atomic write leaves behind: a temporary file, never a chunk
     (out["resumed"] / "chunks" / ".chunk_000002.parquet.x.tmp").write_bytes(b"partial")
-    man = mc.sweep(spec, out["resumed"], chunk=7, resume=True, progress=False)
+    man = run_study(spec, out["resumed"], chunk=7, resume=True, progress=False)
     assert man["chunks_run"] == man["n_chunks"] - 2
     return out
 
@@ -130,9 +132,9 @@ def test_resume_equals_uninterrupted(runs):
 
 
 def test_resume_refuses_a_different_sweep(runs, spec_path):
-    spec = mc.load_spec(spec_path)
-    with pytest.raises(mc.ConfigError, match="different sweep"):
-        mc.sweep(spec, runs["c7"], chunk=5, resume=True, progress=False)
+    spec = load_sweep_spec(spec_path)
+    with pytest.raises(ConfigError, match="different sweep"):
+        run_study(spec, runs["c7"], chunk=5, resume=True, progress=False)
 
 
 def test_common_random_numbers_and_keying(runs):

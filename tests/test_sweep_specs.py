@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from nwmr_jax import montecarlo as mc
 from nwmr_jax.cli import main
+from nwmr_jax.sweep_spec import load_spec as load_sweep_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "configs" / "figure8_faults.toml").as_posix()
@@ -116,7 +116,7 @@ def test_grid_and_overrides_are_read(tmp_path):
     grid = '[[draw]]\nkey = "uncertainty.eta"\ndist = "grid"\nlow = 0.0\nhigh = 1.0\nnum = 3\n'
     over = "[override]\nsim.horizon = 2.0\nmetrics.t_settle = 1.0\n"
     path.write_text(spec(GOOD_DRAW + grid + over))
-    s = mc.load_spec(path)
+    s = load_sweep_spec(path)
     assert s.grid_shape == (3,) and s.n_total == 24
     assert s.configs["kanayama_pi"].spec.n_steps == 2000
     assert s.grid_draws[0].values == (0.0, 0.5, 1.0)
@@ -133,5 +133,5 @@ def test_grid_and_overrides_are_read(tmp_path):
     ],
 )
 def test_shipped_specs_are_valid(name):
-    s = mc.load_spec(ROOT / "sweeps" / f"{name}.toml")
+    s = load_sweep_spec(ROOT / "sweeps" / f"{name}.toml")
     assert s.n_total >= 100 and len(s.schemes) >= 2

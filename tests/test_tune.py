@@ -107,17 +107,18 @@ def test_gradient_matches_central_differences(spec, compiled):
 
 def test_objective_is_the_weighted_mean_of_rollout_metrics(spec, compiled):
     """J from the batched objective equals the weighted mean of per-draw rollouts run one by
-    one (no vmap, no masks) with the same drawn values (montecarlo's DrawTable)."""
-    from nwmr_jax import montecarlo as mc
+    one (no vmap, no masks) with the same drawn values (draws.DrawTable)."""
+    from nwmr_jax.batch import batched_scenario
+    from nwmr_jax.draws import DrawTable
     from nwmr_jax.sim import make_rollout
 
     vg, batch, x0 = compiled
     (j0, (terms, _)), _ = vg(x0, batch.values, batch.mask)
-    vals = mc.DrawTable(spec.sweep).values(np.arange(spec.n_total))
+    vals = DrawTable(spec.sweep).values(np.arange(spec.n_total))
     rollout = jax.jit(make_rollout(spec.config.spec))
     per_draw = []
     for d in range(spec.n_total):
-        p = mc.batched_scenario(spec.config.scenario, {k: v[d] for k, v in vals.items()})
+        p = batched_scenario(spec.config.scenario, {k: v[d] for k, v in vals.items()})
         per_draw.append(rollout(p)[0])
     expect = sum(w * np.mean([float(m[k]) for m in per_draw]) for k, w in spec.objective.items())
     assert float(j0) == pytest.approx(expect, rel=1e-12)
@@ -355,7 +356,7 @@ def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(tmp_path, spe
     assert again["objective"] == pytest.approx(man["final_objective"], rel=1e-12)
     best = hist.loc[hist.objective.idxmin()]
     for g in man["gains"]:
-        value = T._leaf_value(tuned.scenario, g["key"])
+        value = T.leaf_value(tuned.scenario, g["key"])
         assert value == g["final"] == pytest.approx(best[g["key"]], rel=1e-15)
         assert value != g["initial"]
 

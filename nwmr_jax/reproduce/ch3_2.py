@@ -57,16 +57,17 @@ def table_rows(label: str, scheme: str, metrics: dict, horizon: float, printed) 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
     """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
-    from . import reproduce as rp
-    from .results import write_csv
+    from ..results import write_csv
+    from . import check
+    from .common import run_config
 
-    rp.check("ch3_2", horizon)
+    check("ch3_2", horizon)
     out = Path(out)
     printed = printed_tables()
     printed = printed[printed.table == TABLE]
     rows, runs, cfg = [], {}, None
     for label, scheme in SCHEMES:
-        cfg, spec, metrics, traj = rp._run(STEMS[0], horizon, scheme)
+        cfg, spec, metrics, traj = run_config(STEMS[0], horizon, scheme)
         runs[scheme] = (label, traj)
         rows += table_rows(label, scheme, metrics, spec.horizon, printed)
     windows = _windows(cfg.scenario)
@@ -95,7 +96,7 @@ def _figure(rows: int, cols: int, size):
 
 
 def _save(plt, fig, path: Path, title: str) -> Path:
-    from .reproduce import save_figure
+    from ..results import save_figure
 
     fig.suptitle(title)
     return save_figure(fig, path)

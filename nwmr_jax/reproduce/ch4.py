@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .reproduce import _run, errors_figure, paths_figure
-from .reproduce import save_figure as _save
-from .reproduce_ch3_2 import printed_tables
+from ..results import save_figure as _save
+from .ch3_2 import printed_tables
+from .common import errors_figure, paths_figure, run_config
 
 STEMS = ("ch4",)
 # the fault alarm (4.22) tied to the scenario (notes 10): 1.5 x the largest ||LPF(z3_hat)||
@@ -36,7 +36,7 @@ INDICES = ("MSE", "MAE", "RMSE", "IAE", "ISE")
 
 def funnel_excess(cfg, traj: pd.DataFrame) -> float:
     """max over t and both CoM channels of |e_c| - rho(t) (< 0: inside the funnel)."""
-    from .controllers.ppc import funnel
+    from ..controllers.ppc import funnel
 
     d = float(cfg.scenario.model.d)
     ex = traj.x + d * np.cos(traj.theta) - traj.x_ref - d * np.cos(traj.theta_ref)
@@ -57,14 +57,16 @@ def _alarm_delay(cfg, traj: pd.DataFrame) -> float:
 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
-    from .results import write_csv
+    from ..results import write_csv
 
     out = Path(out)
     printed = printed_tables()
     printed = printed[printed.table == "4.3"]
     rows, traj = [], {}
     for label, scheme in SCHEMES:
-        cfg, spec, m, tr = _run(STEMS[0], horizon, scheme, None if scheme == "asmc" else IDO_ALARM)
+        cfg, spec, m, tr = run_config(
+            STEMS[0], horizon, scheme, None if scheme == "asmc" else IDO_ALARM
+        )
         traj[scheme] = tr
         ref = printed[printed.scheme == label]
         row = {"scheme": label, "key": scheme, "signal": "euclidean", "horizon_s": spec.horizon}

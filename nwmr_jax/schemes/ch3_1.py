@@ -43,17 +43,11 @@ from ..barrier import materialize
 from ..controllers.ipid import IPIDGains, IPIDState, f_hat, ipid_init, ipid_step
 from ..controllers.offset_point import OffsetPointGains, offset_point_law, offset_reference
 from ..controllers.pid import PIDGains, PIDState, pid_init, pid_step
-from ..observers import fo as _fo
 from ..observers import ifo as _ifo
 from ..params import group, leaf, pytree_dataclass
-from ..robot import tracking_error
 from ..trig import cos_sin
 from . import Command, Scheme, register
-
-
-def _error_meas(meas, ref) -> _fo.ErrorMeas:
-    x_e, y_e, th_e = tracking_error(meas.x, meas.y, meas.theta, ref.x, ref.y, ref.theta)
-    return _fo.ErrorMeas(x_e, y_e, th_e, ref.v, ref.w)
+from .common import error_meas
 
 
 def _outer(g: OffsetPointGains, limits, meas, ref, c, f_v, f_w):
@@ -202,12 +196,12 @@ class MFCIPIDState(NamedTuple):
 
 def _mfc_ipid_init(gains, model, limits, meas, ref, dt) -> MFCIPIDState:
     return MFCIPIDState(
-        ipid_init(gains.inner, meas.v, meas.w), _ifo.init(gains.observer, _error_meas(meas, ref))
+        ipid_init(gains.inner, meas.v, meas.w), _ifo.init(gains.observer, error_meas(meas, ref))
     )
 
 
 def _mfc_ipid_step(gains, model, limits, cstate, meas, ref, t, dt):
-    em = _error_meas(meas, ref)
+    em = error_meas(meas, ref)
     f_v, f_w = _ifo.estimate(gains.observer, cstate.obs, em, dt)
     (v_c, w_c), (dv_c, dw_c) = _outer(
         gains.kinematic, limits, meas, ref, gains.compensate, f_v, f_w

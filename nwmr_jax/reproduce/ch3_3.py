@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .reproduce import _run, errors_figure, estimate_figure, paths_figure
+from .common import errors_figure, estimate_figure, paths_figure, run_config
 
 STEMS = ("ch3_3_case1", "ch3_3_case2")
 SCHEMES = ("fuzzy_ifo_smc_eso", "kanayama_smc_eso", "kanayama_pi")
@@ -33,12 +33,12 @@ METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
-    from .results import write_csv
+    from ..results import write_csv
 
     rows, traj, onset = [], {}, {}
     for case, stem in CASES:
         for scheme in SCHEMES:
-            cfg, spec, m, tr = _run(stem, horizon, scheme)
+            cfg, spec, m, tr = run_config(stem, horizon, scheme)
             traj[case, scheme] = tr
             onset[case] = min((float(f.t_on) for f in cfg.scenario.faults), default=None)
             row = {"case": case, "config": f"configs/{stem}.toml", "scheme": scheme}

@@ -51,7 +51,8 @@ from ..observers import fo as _fo
 from ..observers import higo as _higo
 from ..params import group, leaf, pytree_dataclass
 from ..robot import error_dynamics
-from . import Command, Scheme, _compensated_command, _error_meas, register
+from . import Command, Scheme, register
+from .common import compensated_command, error_meas
 
 
 @pytree_dataclass
@@ -93,7 +94,7 @@ def _command_and_rate(g: KanayamaGains, limits, em, c, f_v, f_w, v, w, ref, t):
 
     def command(x_e, y_e, th_e, v_d, w_d):
         e = _fo.ErrorMeas(x_e, y_e, th_e, v_d, w_d)
-        return _compensated_command(g, limits, e, c, f_v, f_w)
+        return compensated_command(g, limits, e, c, f_v, f_w)
 
     rates = error_dynamics(em.x_e, em.y_e, em.theta_e, v, w, ref.v, ref.w)
     (v_c, w_c), (dv_c, dw_c) = jax.jvp(command, tuple(em), (*rates, ref.dv, ref.dw))
@@ -103,13 +104,13 @@ def _command_and_rate(g: KanayamaGains, limits, em, c, f_v, f_w, v, w, ref, t):
 def _observer_smc_scheme(name: str, gains_cls: type, with_fo: bool, doc: str) -> Scheme:
     def init(gains, model, limits, meas, ref, dt):
         zero = 0.0 * meas.x
-        fo = _fo.init(gains.observer, _error_meas(meas, ref)) if with_fo else ()
+        fo = _fo.init(gains.observer, error_meas(meas, ref)) if with_fo else ()
         return DOASMCState(
             _higo.init(gains.higo, _pose(meas)), fo, adaptive_smc_init(gains.smc, zero)
         )
 
     def step(gains, model, limits, cstate, meas, ref, t, dt):
-        em = _error_meas(meas, ref)
+        em = error_meas(meas, ref)
         est = _higo.estimate(gains.higo, cstate.higo)
         if with_fo:
             f_v, f_w = _fo.estimate(gains.observer, cstate.fo, em, dt)
@@ -154,7 +155,7 @@ def _b_smc_init(gains, model, limits, meas, ref, dt):
 
 
 def _b_smc_step(gains, model, limits, cstate, meas, ref, t, dt):
-    em = _error_meas(meas, ref)
+    em = error_meas(meas, ref)
     v_c, w_c, dv_c, dw_c = _command_and_rate(
         gains.kinematic, limits, em, 0.0, 0.0, 0.0, meas.v, meas.w, ref, t
     )

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from .results import atomic_write  # noqa: E402
+from ..results import save_figure  # noqa: E402
 
 
 def tune_figures(spec, tuned_cfg, hist: pd.DataFrame, out: str | Path) -> list[Path]:
@@ -53,14 +53,14 @@ def history_figure(spec, hist: pd.DataFrame, path: Path) -> Path:
         b.set_yscale("log")
     b.legend(loc="best", fontsize=8)
     b.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def compare_figure(spec, tuned_cfg, hist: pd.DataFrame, path: Path) -> Path:
     import jax
 
-    from .results import signals_frame
-    from .sim import make_rollout
+    from ..results import signals_frame
+    from ..sim import make_rollout
 
     rollout = jax.jit(make_rollout(spec.config.spec, record=True))
     before = signals_frame(rollout(spec.config.scenario)[1])
@@ -101,10 +101,4 @@ def compare_figure(spec, tuned_cfg, hist: pd.DataFrame, path: Path) -> Path:
     a.legend(loc="best", fontsize=8)
     a.grid(alpha=0.3, axis="y")
     fig.suptitle(f"{spec.config.spec.scheme}: {spec.source}")
-    return _save(fig, path)
-
-
-def _save(fig, path: Path) -> Path:
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .reproduce import _run, errors_figure, estimate_figure, paths_figure
+from .common import errors_figure, estimate_figure, paths_figure, run_config
 
 STEMS = ("ch3_1_case1", "ch3_1_case2")
 SCHEMES = ("mfc_ipid", "offset_ipid", "offset_pid")
@@ -41,7 +41,7 @@ METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 def has_fault(scenario) -> bool:
     """Whether any fault window of `scenario` changes anything (not only its timing)."""
-    from .faults import FaultWindow
+    from ..faults import FaultWindow
 
     timing = dict(t_on=0.0, t_off=math.inf, v_freq=0.0, v_phase=0.0, w_freq=0.0, w_phase=0.0)
     return any(dataclasses.replace(f, **timing) != FaultWindow() for f in scenario.faults)
@@ -63,12 +63,12 @@ def metrics_row(case: str, stem: str, scheme: str, cfg, m: dict) -> dict:
 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
-    from .results import write_csv
+    from ..results import write_csv
 
     rows, traj, onset = [], {}, {}
     for case, stem in CASES:
         for scheme in SCHEMES:
-            cfg, spec, m, tr = _run(stem, horizon, scheme)
+            cfg, spec, m, tr = run_config(stem, horizon, scheme)
             traj[case, scheme] = tr
             rows.append(metrics_row(case, stem, scheme, cfg, m))
             faults = cfg.scenario.faults if has_fault(cfg.scenario) else ()

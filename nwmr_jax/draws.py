@@ -1,0 +1,144 @@
+"""Draws: distributions and common random numbers keyed by (seed, replicate, key path).
+
+Draw index d is grid cell d // n_draws and replicate r = d % n_draws; the random values of
+draw d come from `jax.random` keyed by (seed, r, key path) through `fold_in`, so (1) every
+scheme sees the same values (common random numbers: comparisons are paired), (2) every grid
+cell sees the same random values, (3) a draw is the same whatever the chunk size or device
+count: random values are computed in fixed blocks of `SAMPLE_BLOCK` replicates aligned to the
+replicate index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import zlib
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .sim import float_dtype
+
+if TYPE_CHECKING:
+    from .sweep_spec import SweepSpec
+
+SAMPLE_BLOCK = 1024
+
+
+@dataclasses.dataclass(frozen=True)
+class Draw:
+    """One drawn key: its distribution and the allowed range of the field it sets."""
+
+    key: str
+    dist: str
+    args: dict
+    values: tuple[float, ...] = ()
+    weights: tuple[float, ...] = ()
+
+    @property
+    def is_grid(self) -> bool:
+        return self.dist == "grid"
+
+    @property
+    def salt(self) -> int:
+        return zlib.crc32(self.key.encode())
+
+    def support(self) -> tuple[float, float]:
+        a = self.args
+        if self.dist in ("uniform", "truncnormal"):
+            return a["low"], a["high"]
+        if self.dist == "normal":
+            return -math.inf, math.inf
+        if self.dist == "lognormal":
+            return 0.0, math.inf
+        return min(self.values), max(self.values)
+
+    def typical(self) -> float:
+        a = self.args
+        if self.dist in ("normal", "truncnormal"):
+            return min(max(a["mean"], a.get("low", -math.inf)), a.get("high", math.inf))
+        if self.dist == "lognormal":
+            return math.exp(a["mu"])
+        lo, hi = self.support()
+        return 0.5 * (lo + hi)
+
+    def sample(self, key: jax.Array, dtype) -> jax.Array:
+        """One value from `key` (pure JAX; vmapped over replicates)."""
+        a = self.args
+        if self.dist == "uniform":
+            return jax.random.uniform(key, (), dtype, a["low"], a["high"])
+        if self.dist == "normal":
+            return a["mean"] + a["std"] * jax.random.normal(key, (), dtype)
+        if self.dist == "lognormal":
+            return jnp.exp(a["mu"] + a["sigma"] * jax.random.normal(key, (), dtype))
+        if self.dist == "truncnormal":
+            lo = (a["low"] - a["mean"]) / a["std"]
+            hi = (a["high"] - a["mean"]) / a["std"]
+            z = jax.random.truncated_normal(key, lo, hi, (), dtype)
+            return jnp.clip(a["mean"] + a["std"] * z, a["low"], a["high"])
+        if self.dist == "choice":
+            values = jnp.asarray(self.values, dtype)
+            p = jnp.asarray(self.weights, dtype)
+            return values[jax.random.choice(key, len(self.values), (), p=p / jnp.sum(p))]
+        raise ValueError(f"{self.dist} is not a random distribution")
+
+
+# --- sampling ----------------------------------------------------------------------------------
+
+
+def _sampler(draws: tuple[Draw, ...]) -> Callable:
+    """`sample(key, replicates) -> {key path: values}`: jit(vmap) over replicate indices."""
+    dtype = float_dtype()
+
+    def one(key, r):
+        k = jax.random.fold_in(key, r)
+        return {d.key: d.sample(jax.random.fold_in(k, d.salt), dtype) for d in draws}
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+
+class DrawTable:
+    """The drawn values of any draw index, computed in blocks aligned to the replicate index."""
+
+    def __init__(self, spec: SweepSpec):
+        self.spec = spec
+        self._sample = _sampler(spec.random_draws) if spec.random_draws else None
+        self._key = jax.random.key(spec.settings.seed)
+        self._blocks: dict[int, dict[str, np.ndarray]] = {}
+        dtype = np.dtype(float_dtype())
+        grids = spec.grid_draws
+        self._grid = [np.asarray(d.values, dtype) for d in grids]
+
+    def _block(self, b: int) -> dict[str, np.ndarray]:
+        if b not in self._blocks:
+            if len(self._blocks) > 8:
+                self._blocks.clear()
+            r = jnp.arange(b * SAMPLE_BLOCK, (b + 1) * SAMPLE_BLOCK, dtype=jnp.uint32)
+            self._blocks[b] = {k: np.asarray(v) for k, v in self._sample(self._key, r).items()}
+        return self._blocks[b]
+
+    def values(self, draw_index: np.ndarray) -> dict[str, np.ndarray]:
+        """{key path: value per draw index}, in the spec's draw order."""
+        n = self.spec.settings.n_draws
+        idx = np.asarray(draw_index, np.int64)
+        rep, cell = idx % n, idx // n
+        out: dict[str, np.ndarray] = {}
+        if self._sample is not None:
+            blocks = rep // SAMPLE_BLOCK
+            cols: dict[str, np.ndarray] = {}
+            for b in np.unique(blocks):
+                sel = blocks == b
+                blk = self._block(int(b))
+                for k, v in blk.items():
+                    cols.setdefault(k, np.empty(len(idx), v.dtype))[sel] = v[
+                        rep[sel] - b * SAMPLE_BLOCK
+                    ]
+            out.update(cols)
+        if self._grid:
+            pos = np.unravel_index(cell, self.spec.grid_shape)
+            for d, g, p in zip(self.spec.grid_draws, self._grid, pos, strict=True):
+                out[d.key] = g[p]
+        return {k: out[k] for k in self.spec.keys}

@@ -1,0 +1,73 @@
+"""`nwmr reproduce NAME`: the dissertation's figures and tables from committed configs.
+
+One module per section of the dissertation (`ch2`, `ch3_1`, `ch3_2`, `ch3_3`, `ch4`), each with
+a `run(out, horizon)` that writes that section's tables (CSV, beside the printed values where
+the summary prints any) and figures (PNG); `common` holds the recorded run of a committed
+config and the figure helpers they share. Every file is written atomically; arguments are
+checked before anything runs.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# name -> (module:function, the configs/ stems it runs, a line for `nwmr reproduce --help`);
+# a function takes (out: Path, horizon: float | None) and returns the paths it wrote
+TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
+    "ch2": (
+        "nwmr_jax.reproduce.ch2:run",
+        ("ch2_fo", "ch2_fo_naive", "ch2_ifo", "ch2_eso"),
+        "section 2.3, observers",
+    ),
+    "ch3_1": (
+        "nwmr_jax.reproduce.ch3_1:run",
+        ("ch3_1_case1", "ch3_1_case2"),
+        "section 3.1.3, MFC-iPID vs iPID vs PID",
+    ),
+    "ch3_2": (
+        "nwmr_jax.reproduce.ch3_2:run",
+        ("ch3_2",),
+        "section 3.2.3, DOA-SMC vs B-SMC and HiGO-SMC, Tables 3.5-3.6",
+    ),
+    "ch3_3": (
+        "nwmr_jax.reproduce.ch3_3:run",
+        ("ch3_3_case1", "ch3_3_case2"),
+        "section 3.3.3, FB-IFO-SMC-ESO vs SMC-ESO vs PI",
+    ),
+    "ch4": (
+        "nwmr_jax.reproduce.ch4:run",
+        ("ch4",),
+        "section 4.3.2, GISMC vs ASMC and SMC-IDO, Table 4.3",
+    ),
+}
+
+
+def config_dir() -> Path:
+    """The committed configs/: beside the package in a clone or an editable install, else
+    where `pip install .` puts them (`<prefix>/share/nwmr_jax/configs`)."""
+    beside = Path(__file__).resolve().parent.parent.parent / "configs"
+    if beside.is_dir():
+        return beside
+    return Path(sys.prefix) / "share" / "nwmr_jax" / "configs"
+
+
+def check(name: str, horizon: float | None) -> None:
+    from ..specs import ConfigError  # not at import: the CLI reads TARGETS before jax loads
+
+    if name not in TARGETS:
+        raise ConfigError(f"reproduce {name!r}: unknown target; allowed: {', '.join(TARGETS)}")
+    if horizon is not None and not horizon > 0:
+        raise ConfigError(f"--horizon {horizon!r}: must be > 0")
+    for stem in TARGETS[name][1]:
+        if not (config_dir() / f"{stem}.toml").is_file():
+            raise ConfigError(f"{config_dir() / stem}.toml: missing; reproduce needs it")
+
+
+def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
+    """Check `name`'s arguments and configs, then run it; returns the files written."""
+    import importlib
+
+    check(name, horizon)
+    module, func = TARGETS[name][0].split(":")
+    return getattr(importlib.import_module(module), func)(out, horizon)

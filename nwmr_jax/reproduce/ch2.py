@@ -1,0 +1,72 @@
+"""`nwmr reproduce ch2`: section 2.3, the fault observers FO / IFO and the ESO.
+
+Runs `configs/ch2_fo.toml` (FO, zeta(0) = -p(z(0))), `ch2_fo_naive.toml` (FO, zeta(0) = 0),
+`ch2_ifo.toml` (IFO compensating (3.71)) on chapter 3.1's fault, and `ch2_eso.toml` (ESO in
+the SMC inner loop under (3.78)), then writes
+
+- `fig2_3_fo.png`, `fig2_4_ifo.png`: Delta_v, Delta_omega and their FO / IFO estimates;
+- `fig2_5_eso_disturbance.png`, `fig2_6_eso_velocity.png`: D and v, omega with the ESO's;
+- `ch2_observers.csv`: per observer and estimated signal, the peak error in the first second,
+  the RMS error after `metrics.est_settle` and, for faults, the detection delay.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from . import check
+from .common import estimate_figure, run_config
+
+CH2_RUNS = (  # label, config, the estimates of that observer
+    ("FO", "ch2_fo", ("dv", "dw")),
+    ("FO naive init", "ch2_fo_naive", ("dv", "dw")),
+    ("IFO", "ch2_ifo", ("dv", "dw")),
+    ("ESO", "ch2_eso", ("v", "w", "Dv", "Dw")),
+)
+
+
+def run(out: Path, horizon: float | None = None) -> list[Path]:
+    """Run the four chapter-2 configs and write the figures and `ch2_observers.csv`."""
+    from .. import metrics as met
+    from ..results import write_csv
+
+    check("ch2", horizon)
+    rows, runs = [], {}
+    for label, stem, names in CH2_RUNS:
+        cfg, spec, metrics, traj = run_config(stem, horizon)
+        runs[label] = traj
+        for n in names:
+            row = {
+                "observer": label,
+                "config": f"configs/{stem}.toml",
+                "scheme": spec.scheme,
+                "signal": n,
+                "peak_error_first_s": metrics[f"{n}_est_peak"],
+                "rms_error_after_settle": metrics[f"{n}_est_rms"],
+                "t_settle_s": cfg.scenario.metrics.est_settle,
+            }
+            if n in met.FAULT_ESTIMATES:
+                row["detection_delay_s"] = metrics[f"{n}_delay"]
+                row["detect_threshold"] = cfg.scenario.metrics.detect_threshold
+            rows.append(row)
+    written = [
+        estimate_figure(
+            runs["FO"], ("dv", "dw"), out / "fig2_3_fo.png", "Fig. 2.3: fault estimation, FO"
+        ),
+        estimate_figure(
+            runs["IFO"], ("dv", "dw"), out / "fig2_4_ifo.png", "Fig. 2.4: fault estimation, IFO"
+        ),
+        estimate_figure(
+            runs["ESO"],
+            ("Dv", "Dw"),
+            out / "fig2_5_eso_disturbance.png",
+            "Fig. 2.5: disturbances from the ESO, (3.78)",
+        ),
+        estimate_figure(
+            runs["ESO"], ("v", "w"), out / "fig2_6_eso_velocity.png", "Fig. 2.6: ESO velocities"
+        ),
+    ]
+    written.append(write_csv(pd.DataFrame(rows), out / "ch2_observers.csv"))
+    return written

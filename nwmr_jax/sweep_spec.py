@@ -1,0 +1,431 @@
+"""Sweep specs: a TOML study (base scenario, schemes, what to draw) -> a validated `SweepSpec`.
+
+A sweep spec (`sweeps/*.toml`) names a base scenario, the schemes to compare and what to
+draw. Every draw is a numeric scenario key by its dotted path ("faults.0.w_a",
+"uncertainty.eta", "gains.kinematic.k_x", "initial.dx") with a distribution:
+
+    uniform(low, high)              [low, high)
+    normal(mean, std)               the whole real line
+    truncnormal(mean, std, low, high)   normal conditioned on [low, high]
+    lognormal(mu, sigma)            exp(N(mu, sigma)): (0, inf)
+    choice(values, weights)         one of `values`, with probabilities `weights` (default equal)
+    grid(values) or grid(low, high, num)   every value: a grid axis
+
+Random draws are sampled `n_draws` times; grid axes are crossed with each other and with the
+random draws, so a spec with grids of sizes g1, g2 runs g1 * g2 * n_draws draws (how the
+values are drawn: `draws`).
+
+Ranges: a distribution whose support leaves the allowed range of its key is rejected when the
+spec is read (a value is never silently clipped): normal only for keys that allow any real
+number, lognormal only for keys that allow every positive number; otherwise use uniform or
+truncnormal. Cross-field rules of configs (t_on < t_off, t_settle < horizon, eta needs the
+dc_servo model) are checked at the ends of each support.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import config as _cfg
+from . import metrics as _metrics
+from .config import RunConfig
+from .draws import Draw
+from .params import allowed_range, in_range, leaf
+from .schemes import SCHEMES
+from .sim import Scenario
+from .specs import (
+    ConfigError,
+    check_keys,
+    check_value,
+    fmt,
+    merge,
+    number,
+    read_toml,
+    set_path,
+    suggest,
+)
+
+DIST_KEYS = {
+    "uniform": ({"low", "high"}, set()),
+    "normal": ({"mean", "std"}, set()),
+    "truncnormal": ({"mean", "std", "low", "high"}, set()),
+    "lognormal": ({"mu", "sigma"}, set()),
+    "choice": ({"values"}, {"weights"}),
+    "grid": (set(), {"values", "low", "high", "num"}),
+}
+DIST_DOCS = {
+    "uniform": "low, high: uniform on [low, high)",
+    "normal": "mean, std: normal (only for keys that allow any real number)",
+    "truncnormal": "mean, std, low, high: normal conditioned on [low, high]",
+    "lognormal": "mu, sigma: exp(N(mu, sigma)) (only for keys that allow every positive value)",
+    "choice": "values [, weights]: one of the values, with probabilities (default equal)",
+    "grid": "values, or low, high, num: every value (num points from low to high inclusive)",
+}
+DRAW_KEYS = {"key", "dist"} | {k for req, opt in DIST_KEYS.values() for k in req | opt}
+DEFAULT_PLOT_METRICS = ("pos_rmse", "theta_e_rmse", "pos_max", "effort")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSettings:
+    """The numeric top-level keys of a sweep spec."""
+
+    n_draws: int = leaf(100, "random draws (per grid cell when there are grid axes)", ge=1)
+    seed: int = leaf(0, "seed of jax.random: same seed, same draws", ge=0, le=2**31 - 1)
+    chunk: int = leaf(
+        4096, "draws per batch (rounded up to a multiple of the device count)", ge=1, le=2**22
+    )
+    bootstrap: int = leaf(
+        200, "bootstrap resamples for the confidence intervals (0: none)", ge=0, le=100000
+    )
+    confidence: float = leaf(0.95, "level of the confidence intervals", gt=0, lt=1)
+
+
+SPEC_KEYS = {
+    "base": "the base scenario file, relative to the spec file",
+    "schemes": "schemes to compare (default: the base config's scheme)",
+    "override": "a table merged into the base scenario (e.g. override.sim.horizon = 10)",
+    "scheme_override": "per-scheme tables merged into the base, e.g. [scheme_override.kanayama]",
+    "draw": "array of draws ([[draw]]): key, dist and its parameters",
+    "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
+    **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
+}
+PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep spec."""
+
+    source: str
+    table: dict
+    base: str
+    configs: dict[str, RunConfig]
+    draws: tuple[Draw, ...]
+    settings: SweepSettings
+    plot_metrics: tuple[str, ...]
+    bins: int
+
+    @property
+    def schemes(self) -> tuple[str, ...]:
+        return tuple(self.configs)
+
+    @property
+    def random_draws(self) -> tuple[Draw, ...]:
+        return tuple(d for d in self.draws if not d.is_grid)
+
+    @property
+    def grid_draws(self) -> tuple[Draw, ...]:
+        return tuple(d for d in self.draws if d.is_grid)
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        return tuple(len(d.values) for d in self.grid_draws)
+
+    @property
+    def n_total(self) -> int:
+        return self.settings.n_draws * math.prod(self.grid_shape)
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return tuple(d.key for d in self.draws)
+
+    def with_overrides(self, **kw) -> SweepSpec:
+        return dataclasses.replace(self, settings=dataclasses.replace(self.settings, **kw))
+
+
+# --- reading and validating a spec ---------------------------------------------------------
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep spec; raise `ConfigError` (one line) on the first problem."""
+    return spec_from_table(read_toml(path), str(path), Path(path).parent)
+
+
+def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSpec:
+    check_keys(table, SPEC_KEYS, "", source)
+    base = table.get("base")
+    if not isinstance(base, str):
+        raise ConfigError(
+            f"{source}: base = {base!r}: must name the base scenario file (relative to the spec)"
+        )
+    base_path = Path(root) / base
+    try:
+        base_table = read_toml(base_path)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: base = {base!r}: {exc}") from None
+    override = table.get("override", {})
+    if not isinstance(override, dict):
+        raise ConfigError(f"{source}: override = {override!r}: must be a table of keys")
+    base_table = merge(base_table, override)
+
+    schemes = table.get("schemes", [base_table.get("scheme", _cfg.DEFAULT_SCHEME)])
+    if isinstance(schemes, str):
+        schemes = [schemes]
+    if not isinstance(schemes, list) or not schemes:
+        raise ConfigError(f"{source}: schemes = {schemes!r}: must be a non-empty array of names")
+    for i, name in enumerate(schemes):
+        if not isinstance(name, str) or name not in SCHEMES:
+            raise ConfigError(
+                f"{source}: schemes.{i} = {name!r}: unknown scheme"
+                f"{suggest(name, SCHEMES)}; allowed: {', '.join(sorted(SCHEMES))}"
+            )
+    if len(set(schemes)) != len(schemes):
+        raise ConfigError(f"{source}: schemes = {schemes!r}: a scheme is listed twice")
+    per_scheme = table.get("scheme_override", {})
+    if not isinstance(per_scheme, dict):
+        raise ConfigError(f"{source}: scheme_override = {per_scheme!r}: must be a table")
+    for name in per_scheme:
+        if name not in schemes:
+            raise ConfigError(
+                f"{source}: scheme_override.{name}: not one of the compared schemes "
+                f"{', '.join(schemes)}"
+            )
+
+    tables, configs = {}, {}
+    for name in schemes:
+        t = merge(base_table, per_scheme.get(name, {}))
+        t["scheme"] = name
+        tables[name] = t
+        configs[name] = _cfg.from_table(t, f"{base_path} (scheme {name})")
+    specs = {c.spec for c in configs.values()}
+    if len({(s.dt, s.n_steps) for s in specs}) > 1:
+        raise ConfigError(f"{source}: scheme_override: every scheme must run the same dt, horizon")
+
+    settings = _settings(table, source)
+    draws = tuple(
+        _draw(d, f"draw.{i}", configs, source) for i, d in enumerate(_draw_array(table, source))
+    )
+    seen = set()
+    for i, d in enumerate(draws):
+        if d.key in seen:
+            raise ConfigError(f"{source}: draw.{i}.key = {d.key!r}: drawn twice")
+        seen.add(d.key)
+    _cross_check(draws, tables, source)
+    plot_metrics, bins = _plots(table.get("plots", {}), source)
+    return SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
+
+
+def _settings(table: dict, source: str) -> SweepSettings:
+    kwargs = {}
+    for f in dataclasses.fields(SweepSettings):
+        if f.name in table:
+            kwargs[f.name] = check_value(table[f.name], f.default, f.metadata, f.name, source)
+    return SweepSettings(**kwargs)
+
+
+def _draw_array(table: dict, source: str) -> list:
+    value = table.get("draw", [])
+    if not isinstance(value, list) or not all(isinstance(w, dict) for w in value):
+        raise ConfigError(
+            f"{source}: draw: must be an array of tables, written [[draw]]; got {value!r}"
+        )
+    return value
+
+
+def resolve(scenario: Scenario, key: Any, kp: str, source: str) -> dict:
+    """The field metadata of the scenario leaf at dotted path `key`; ConfigError if none."""
+    if not isinstance(key, str) or not key:
+        raise ConfigError(f"{source}: {kp} = {key!r}: must be a dotted key path, e.g. 'initial.dx'")
+    head = key.split(".")[0]
+    if head in ("sim", "scheme"):
+        raise ConfigError(
+            f"{source}: {kp} = {key!r}: `{head}` is the static structure of a run and cannot "
+            f"be drawn; use `override` or one sweep per value"
+        )
+    node: Any = scenario
+    meta: dict | None = None
+    done = []
+    for part in key.split("."):
+        here = ".".join(done) or "the top level"
+        if isinstance(node, tuple):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ConfigError(
+                    f"{source}: {kp} = {key!r}: {here} has {len(node)} window(s) in the base "
+                    f"config; allowed indices: 0..{len(node) - 1}"
+                    if node
+                    else f"{source}: {kp} = {key!r}: the base config has no {here} windows"
+                )
+            node = node[int(part)]
+        elif dataclasses.is_dataclass(node):
+            fields = {f.name: f for f in dataclasses.fields(node)}
+            if part not in fields:
+                raise ConfigError(
+                    f"{source}: {kp} = {key!r}: unknown key{suggest(part, fields)} in "
+                    f"{here}; allowed here: {', '.join(sorted(fields))}"
+                )
+            meta = fields[part].metadata
+            node = getattr(node, part)
+        else:
+            raise ConfigError(f"{source}: {kp} = {key!r}: {here} is a number, it has no keys")
+        done.append(part)
+    if dataclasses.is_dataclass(node) or isinstance(node, tuple) or meta is None:
+        raise ConfigError(f"{source}: {kp} = {key!r}: is a group of keys, not a number")
+    return dict(meta)
+
+
+def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Draw:
+    check_keys(d, DRAW_KEYS, path, source)
+    key = d.get("key")
+    metas = [resolve(c.scenario, key, f"{path}.key", source) for c in configs.values()]
+    dist = d.get("dist")
+    if not isinstance(dist, str) or dist not in DIST_KEYS:
+        raise ConfigError(
+            f"{source}: {path}.dist = {dist!r}: unknown distribution"
+            f"{suggest(dist, DIST_KEYS)}; allowed: {', '.join(DIST_KEYS)}"
+        )
+    required, optional = DIST_KEYS[dist]
+    params = {k: v for k, v in d.items() if k not in ("key", "dist")}
+    for k in params:
+        if k not in required | optional:
+            raise ConfigError(
+                f"{source}: {path}.{k}: not a parameter of dist = {dist!r}; "
+                f"{dist} takes {DIST_DOCS[dist]}"
+            )
+    for k in sorted(required):
+        if k not in params:
+            raise ConfigError(f"{source}: {path}: dist = {dist!r} needs {k}; {DIST_DOCS[dist]}")
+    args, values, weights = {}, (), ()
+    if dist in ("choice", "grid") and "values" in params:
+        raw = params["values"]
+        if not isinstance(raw, list) or not raw:
+            raise ConfigError(f"{source}: {path}.values = {raw!r}: must be a non-empty array")
+        values = tuple(number(v, f"{path}.values.{j}", source) for j, v in enumerate(raw))
+    if dist == "grid":
+        if values and set(params) - {"values"}:
+            raise ConfigError(f"{source}: {path}: a grid takes either values or low, high, num")
+        if not values:
+            for k in ("low", "high", "num"):
+                if k not in params:
+                    raise ConfigError(f"{source}: {path}: dist = 'grid' needs values or {k}")
+            num = params["num"]
+            if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+                raise ConfigError(f"{source}: {path}.num = {num!r}: must be an integer >= 1")
+            lo, hi = (number(params[k], f"{path}.{k}", source) for k in ("low", "high"))
+            _ordered(lo, hi, path, source)
+            values = tuple(float(v) for v in np.linspace(lo, hi, num))
+    else:
+        args = {
+            k: number(v, f"{path}.{k}", source)
+            for k, v in params.items()
+            if k not in ("values", "weights")
+        }
+    if dist == "choice":
+        w = params.get("weights", [1.0] * len(values))
+        if not isinstance(w, list) or len(w) != len(values):
+            raise ConfigError(
+                f"{source}: {path}.weights = {w!r}: must be an array of {len(values)} numbers"
+            )
+        weights = tuple(number(v, f"{path}.weights.{j}", source) for j, v in enumerate(w))
+        if min(weights) < 0 or sum(weights) <= 0:
+            raise ConfigError(f"{source}: {path}.weights = {w!r}: must be >= 0 with a positive sum")
+    if "low" in args and "high" in args:
+        _ordered(args["low"], args["high"], path, source)
+    for k in ("std", "sigma"):
+        if k in args and not args[k] > 0:
+            raise ConfigError(f"{source}: {path}.{k} = {args[k]!r}: must be > 0")
+    if dist == "truncnormal" and (
+        args["low"] > args["mean"] + 8 * args["std"]
+        or args["high"] < args["mean"] - 8 * args["std"]
+    ):
+        raise ConfigError(
+            f"{source}: {path}: [low, high] lies more than 8 std from the mean; "
+            "use a uniform distribution"
+        )
+    draw = Draw(key, dist, args, values, weights)
+    lo, hi = draw.support()
+    for m in metas:
+        ok = _support_inside(draw, lo, hi, m)
+        if not ok:
+            hint = (
+                "; use truncnormal or uniform to stay inside"
+                if dist in ("normal", "lognormal")
+                else ""
+            )
+            raise ConfigError(
+                f"{source}: {path}: {key} drawn from {dist} has support "
+                f"[{fmt(lo)}, {fmt(hi)}], which leaves the key's allowed range "
+                f"{allowed_range(m)}{hint}"
+            )
+    return draw
+
+
+def _support_inside(draw: Draw, lo: float, hi: float, meta: dict) -> bool:
+    if draw.dist == "lognormal":  # support (0, inf): fine for >= 0, > 0 and unbounded keys
+        lower_ok = all(meta.get(k) is None or meta[k] <= 0 for k in ("gt", "ge"))
+        return lower_ok and meta.get("lt") is None and meta.get("le") is None
+    if draw.dist in ("choice", "grid"):
+        return all(in_range(v, meta) for v in draw.values)
+    return all(
+        math.isinf(v) and meta.get(k1) is None and meta.get(k2) is None or in_range(v, meta)
+        for v, k1, k2 in ((lo, "gt", "ge"), (hi, "lt", "le"))
+    )
+
+
+def _ordered(lo: float, hi: float, path: str, source: str) -> None:
+    if not lo < hi:
+        raise ConfigError(
+            f"{source}: {path}.low = {fmt(lo)}: must be below {path}.high = {fmt(hi)}"
+        )
+
+
+def _cross_check(draws: tuple[Draw, ...], tables: dict, source: str) -> None:
+    """Config cross-checks with each draw at the ends of its support (finite ends only)."""
+    for i, d in enumerate(draws):
+        lo, hi = d.support()
+        for value in (lo, hi, d.typical()):
+            if math.isinf(value):
+                continue
+            for name, t in tables.items():
+                try:
+                    _cfg.from_table(set_path(t, d.key, value), "")
+                except ConfigError as exc:
+                    raise ConfigError(
+                        f"{source}: draw.{i}: {d.key} = {fmt(value)} (an end of its support) "
+                        f"makes scheme {name}'s scenario invalid:{str(exc)[1:]}"
+                    ) from None
+    by_key = {d.key: d for d in draws}
+    for d in draws:
+        if d.key.endswith(".t_on"):
+            off = by_key.get(d.key[: -len("t_on")] + "t_off")
+            if off is not None and not d.support()[1] < off.support()[0]:
+                raise ConfigError(
+                    f"{source}: {d.key} and {off.key}: the supports overlap, so t_on < t_off "
+                    "can fail; every draw must have t_on < t_off"
+                )
+
+
+def _plots(table: Any, source: str) -> tuple[tuple[str, ...], int]:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: plots = {table!r}: must be a table")
+    check_keys(table, PLOT_KEYS, "plots", source)
+    names = _metrics.names()
+    ms = table.get("metrics", list(DEFAULT_PLOT_METRICS))
+    if not isinstance(ms, list):
+        raise ConfigError(f"{source}: plots.metrics = {ms!r}: must be an array of metric names")
+    for j, m in enumerate(ms):
+        if m not in names or m == "diverged":
+            raise ConfigError(
+                f"{source}: plots.metrics.{j} = {m!r}: unknown metric{suggest(m, names)}; "
+                f"allowed: {', '.join(n for n in names if n != 'diverged')}"
+            )
+    bins = table.get("bins", 40)
+    if isinstance(bins, bool) or not isinstance(bins, int) or not 1 <= bins <= 1000:
+        raise ConfigError(f"{source}: plots.bins = {bins!r}: must be an integer in [1, 1000]")
+    return tuple(ms), bins
+
+
+# --- describing -------------------------------------------------------------------------------
+
+
+def describe(spec: SweepSpec) -> list[dict]:
+    return [
+        {"key": d.key, "dist": d.dist, **d.args}
+        | ({"values": list(d.values)} if d.values else {})
+        | ({"weights": list(d.weights)} if d.weights else {})
+        for d in spec.draws
+    ]

@@ -1,0 +1,171 @@
+"""The loop: optax updates in the unconstrained coordinates, rejected steps, the best gains."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..batch import local_mesh
+from ..config import RunConfig
+from ..sim import float_dtype
+from ..specs import ConfigError
+from .objective import make_batch, make_value_and_grad
+from .param import Transform, make_transform
+from .spec import OptimizerSettings, TuneSpec, leaf_value
+
+# --- the optimizer step --------------------------------------------------------------------
+
+
+class TuneState(NamedTuple):
+    z: jax.Array  # the trial point (evaluated next)
+    opt: Any  # the optax state
+    z_good: jax.Array  # the accepted point the trial point came from
+    fails: jax.Array  # consecutive rejected steps
+
+
+def make_optimizer(name: str, s: OptimizerSettings):
+    import optax
+
+    if name == "adam":
+        tx = optax.adam(s.learning_rate)
+    elif name == "sgd":
+        tx = optax.sgd(s.learning_rate, momentum=s.momentum or None)
+    else:
+        tx = optax.rmsprop(s.learning_rate)
+    return optax.chain(optax.clip_by_global_norm(s.clip), tx) if s.clip > 0 else tx
+
+
+def init_state(tx, z0: jax.Array) -> TuneState:
+    return TuneState(z0, tx.init(z0), z0, jnp.zeros((), jnp.int32))
+
+
+def make_update(tx, transform: Transform) -> Callable:
+    """`update(state, value, grad_x) -> (state, grad_z, ok)`, the chain rule through T and
+    the optax update; a non-finite value or gradient leaves the accepted gains and the
+    optimizer state unchanged and moves the trial point halfway back to the accepted one."""
+
+    def update(state: TuneState, value, grad_x):
+        z = state.z
+        _, dxdz = jax.jvp(transform.forward, (z,), (jnp.ones_like(z),))
+        gz = grad_x * dxdz
+        ok = jnp.isfinite(value) & jnp.all(jnp.isfinite(gz))
+        safe = jnp.where(ok, gz, 0.0)
+        upd, opt = tx.update(safe, state.opt, z)
+        z_next = jnp.where(ok, z + upd, 0.5 * (z + state.z_good))
+        opt = jax.tree.map(lambda new, old: jnp.where(ok, new, old), opt, state.opt)
+        z_good = jnp.where(ok, z, state.z_good)
+        fails = jnp.where(ok, 0, state.fails + 1)
+        return TuneState(z_next, opt, z_good, fails), gz, ok
+
+    return jax.jit(update)
+
+
+# --- the loop ------------------------------------------------------------------------------
+
+
+def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) -> dict:
+    """The objective (and its terms) of `spec` at the gains of `cfg` (default: the start)."""
+    mesh = local_mesh()
+    batch = batch or make_batch(spec, mesh)
+    vg = vg or make_value_and_grad(spec, batch, mesh)
+    scen = (cfg or spec.config).scenario
+    rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    x = jnp.asarray([leaf_value(scen, k) for k in spec.keys], float_dtype())
+    x = jax.device_put(x, rep)
+    (value, (terms, n_div)), _ = vg(x, batch.values, batch.mask)
+    return {
+        "objective": float(value),
+        "terms": {k: float(v) for k, v in terms.items()},
+        "n_diverged": int(n_div),
+    }
+
+
+def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None) -> dict:
+    """Run the optimizer; return the history and the best gains (nothing is written)."""
+    t_start = time.perf_counter()
+    dtype = float_dtype()
+    mesh = local_mesh()
+    batch = batch or make_batch(spec, mesh)
+    t0 = time.perf_counter()
+    vg = vg or make_value_and_grad(spec, batch, mesh)
+    rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    x0 = jax.device_put(jnp.asarray([g.start for g in spec.gains], dtype), rep)
+    if hasattr(vg, "lower"):  # compiled here, once, for the timing; reused for every step
+        vg = vg.lower(x0, batch.values, batch.mask).compile()
+    compile_s = time.perf_counter() - t0
+    transform = make_transform(spec.gains, dtype)
+    forward = jax.jit(transform.forward, out_shardings=rep)
+    tx = make_optimizer(spec.optimizer, spec.settings)
+    update = make_update(tx, transform)
+    z0 = jax.device_put(jnp.asarray(transform.inverse([g.start for g in spec.gains]), dtype), rep)
+    state = init_state(tx, z0)
+    s = spec.settings
+    rows, rejected = [], []
+    best = None
+    bar = _bar(progress, s.steps + 1)
+    t_run = time.perf_counter()
+    for k in range(s.steps + 1):
+        x = x0 if k == 0 else forward(state.z)  # the start exactly, not T(T^-1(start))
+        (value, (terms, n_div)), gx = vg(x, batch.values, batch.mask)
+        new, gz, ok = update(state, value, gx)
+        ok = bool(ok)
+        xs = np.asarray(x, np.float64)
+        gz_np = np.asarray(gz, np.float64)
+        row = {
+            "step": k,
+            "objective": float(value),
+            **{key: float(v) for key, v in zip(spec.keys, xs, strict=True)},
+            "grad_norm": float(np.sqrt(np.sum(gz_np**2))),
+            "accepted": ok,
+            "n_diverged": int(n_div),
+            **{f"term.{m}": float(v) for m, v in terms.items()},
+        }
+        rows.append(row)
+        if ok and (best is None or row["objective"] < best["objective"]):
+            best = row
+        if not ok:
+            rejected.append(k)
+            if k == 0:
+                if bar is not None:
+                    bar.close()
+                raise ConfigError(
+                    f"{spec.source}: the objective at the start gains is not finite "
+                    f"({int(n_div)} of {batch.n} draws diverged): start from gains that keep "
+                    "every draw bounded (override.gains...)"
+                )
+        if bar is not None:
+            bar.set_postfix_str(f"J={row['objective']:.5g} best={best['objective']:.5g}", False)
+            bar.update(1)
+        state = new
+        if int(state.fails) > s.max_retries:
+            break
+    if bar is not None:
+        bar.close()
+    run_s = time.perf_counter() - t_run
+    return {
+        "history": rows,
+        "rejected": rejected,
+        "stopped_early": len(rows) < s.steps + 1,
+        "initial": rows[0],
+        "best": best,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "wall_s": time.perf_counter() - t_start,
+        "t_start": t_start,
+        "devices": [str(d) for d in mesh.devices.flat],
+        "vg": vg,
+        "batch": batch,
+    }
+
+
+def _bar(progress: bool, total: int):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="step", desc="tune", dynamic_ncols=True)

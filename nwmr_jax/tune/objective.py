@@ -1,0 +1,85 @@
+"""The objective: the weighted metric means of a batch of draws, and its value and gradient."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..batch import batch_axes, batched_scenario, local_mesh
+from ..draws import DrawTable
+from ..sim import make_rollout
+from .param import set_gains
+from .spec import TuneSpec
+
+
+class Batch(NamedTuple):
+    """The drawn values of the objective's batch on the devices, and the mask of real draws."""
+
+    values: dict
+    mask: jax.Array
+    n: int
+
+
+def make_batch(spec: TuneSpec, mesh: jax.sharding.Mesh | None = None) -> Batch:
+    """The spec's draws (the sweep's common random numbers), padded to the device count."""
+    if not spec.sweep.draws:
+        return Batch({}, jnp.ones((1,), bool), 1)
+    mesh = mesh or local_mesh()
+    n_dev = mesh.devices.size
+    n = spec.sweep.n_total
+    size = n_dev * math.ceil(n / n_dev)
+    idx = np.minimum(np.arange(size), n - 1)  # pad with copies of the last draw, masked out
+    vals = DrawTable(spec.sweep).values(idx)
+    row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    on = {k: jax.device_put(v, row) for k, v in vals.items()}
+    return Batch(on, jax.device_put(np.arange(size) < n, row), n)
+
+
+def make_objective(spec: TuneSpec) -> Callable:
+    """`J(x, values, mask) -> (objective, (terms, n_diverged))`: pure, not jitted.
+
+    x: the tuned gains (physical units), in spec.keys order. terms: each objective metric's
+    mean over the real draws. The objective is NaN when a real draw diverged (its frozen
+    accumulators would otherwise reward divergence).
+    """
+    cfg = spec.config
+    rollout = make_rollout(cfg.spec, record=False)
+    keys, weights = spec.keys, spec.objective
+    drawn = spec.sweep.keys
+
+    def metrics_of(p):
+        return rollout(p)[0]
+
+    batched = jax.vmap(metrics_of, in_axes=(batch_axes(cfg.scenario, drawn),))
+
+    def objective(x, values, mask):
+        p = set_gains(cfg.scenario, keys, x)
+        if drawn:
+            m = batched(batched_scenario(p, values))
+        else:
+            m = jax.tree.map(lambda a: a[None], metrics_of(p))
+        n = jnp.sum(mask).astype(x.dtype)
+        terms = {k: jnp.sum(jnp.where(mask, m[k], 0.0)) / n for k in weights}
+        total = sum(w * terms[k] for k, w in weights.items())
+        n_div = jnp.sum(mask & m["diverged"])
+        total = jnp.where(n_div > 0, jnp.nan, total)
+        return total, (terms, n_div)
+
+    return objective
+
+
+def make_value_and_grad(spec: TuneSpec, batch: Batch, mesh=None) -> Callable:
+    """jit(value_and_grad(J)) of the batched objective, drawn values sharded over devices."""
+    mesh = mesh or local_mesh()
+    row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    vg = jax.value_and_grad(make_objective(spec), has_aux=True)
+    if not spec.sweep.draws:
+        return jax.jit(vg)
+    shard = {k: row for k in batch.values}
+    return jax.jit(vg, in_shardings=(rep, shard, row), out_shardings=rep)

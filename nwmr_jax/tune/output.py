@@ -1,0 +1,170 @@
+"""What a tune writes: tuned.toml (loadable as a config), history.csv, manifest, figures."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from .. import config as _cfg
+from ..sim import float_dtype
+from ..specs import set_path
+from ..sweep import versions
+from ..sweep_spec import describe
+from .spec import TuneSpec
+
+# --- outputs -------------------------------------------------------------------------------
+
+
+def tuned_table(spec: TuneSpec, gains: dict[str, float]) -> dict:
+    """The base config with the override and `gains` written in (a scenario table)."""
+    t = dict(spec.config.table)
+    t["scheme"] = spec.config.spec.scheme
+    for k, v in gains.items():
+        t = set_path(t, k, v)
+    return t
+
+
+def _short(v: float, dtype) -> float:
+    """The shortest decimal that reads back as the same `dtype` value."""
+    return float(str(np.dtype(dtype).type(v)))
+
+
+def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = True) -> dict:
+    """Write tuned.toml, history.csv, manifest.json (and figures); return the manifest."""
+    import pandas as pd
+
+    from .. import __version__
+    from ..results import atomic_write, write_csv, write_json
+
+    out = Path(out)
+    dtype = float_dtype()
+    best, init = result["best"], result["initial"]
+    gains = {k: _short(best[k], dtype) for k in spec.keys}
+    table = tuned_table(spec, gains)
+    cfg = _cfg.from_table(table, str(out / "tuned.toml"))  # it must load as a config
+    head = [
+        f"# Tuned by `nwmr tune {spec.source}` (nwmr_jax {__version__}): the base config",
+        f"# {spec.base} with the spec's override and the tuned gains written in.",
+        f"# objective {init['objective']:.6g} -> {best['objective']:.6g} "
+        f"(best at step {best['step']})",
+    ]
+    head += [f"#   {k}: {init[k]:.6g} -> {gains[k]:.6g}" for k in spec.keys]
+    text = "\n".join(head) + "\n\n" + dumps_toml(table)
+    atomic_write(out / "tuned.toml", lambda tmp: Path(tmp).write_text(text))
+    hist = pd.DataFrame(result["history"])
+    write_csv(hist, out / "history.csv")
+    figures = []
+    if plot:
+        from .plots import tune_figures
+
+        figures = tune_figures(spec, cfg, hist, out)
+    manifest = {
+        "spec": spec.source,
+        "spec_table": spec.table,
+        "base": spec.base,
+        "scheme": spec.config.spec.scheme,
+        "gains": [
+            {
+                "key": g.key,
+                "range": g.box(),
+                "parametrization": g.kind,
+                "initial": g.start,
+                "final": gains[g.key],
+                "unit": g.unit,
+            }
+            for g in spec.gains
+        ],
+        "objective": spec.objective,
+        "optimizer": {"name": spec.optimizer, **dataclasses.asdict(spec.settings)},
+        "draws": describe(spec.sweep),
+        "n_draws": spec.n_total,
+        "seed": spec.sweep.settings.seed,
+        "dt": spec.config.spec.dt,
+        "n_steps": spec.config.spec.n_steps,
+        "dtype": str(np.dtype(dtype)),
+        "versions": versions(__version__),
+        "devices": result["devices"],
+        "platform": jax.default_backend(),
+        "initial_objective": init["objective"],
+        "final_objective": best["objective"],
+        "initial_terms": {m: init[f"term.{m}"] for m in spec.objective},
+        "final_terms": {m: best[f"term.{m}"] for m in spec.objective},
+        "best_step": best["step"],
+        "evaluations": len(result["history"]),
+        "rejected_steps": result["rejected"],
+        "stopped_early": result["stopped_early"],
+        "compile_s": round(result["compile_s"], 3),
+        "run_s": round(result["run_s"], 3),
+        "tune_s": round(result["wall_s"], 3),
+        "wall_s": round(time.perf_counter() - result["t_start"], 3),
+        "figures": [Path(f).name for f in figures],
+    }
+    write_json(manifest, out / "manifest.json")
+    return manifest
+
+
+_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def dumps_toml(table: dict) -> str:
+    """A TOML document of `table` (nested tables, arrays of tables, numbers, strings, bools)."""
+    lines: list[str] = []
+    _emit(table, [], lines)
+    return "\n".join(lines).strip() + "\n"
+
+
+def _key(k: str) -> str:
+    return k if _BARE.match(k) else _string(k)
+
+
+def _string(s: str) -> str:
+    out = s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
+    return f'"{out}"'
+
+
+def _scalar(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return _string(v)
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_key(k)} = {_scalar(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, list):
+        return "[" + ", ".join(_scalar(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _is_table_array(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def _emit(table: dict, path: list[str], lines: list[str], header: str | None = None) -> None:
+    plain = {k: v for k, v in table.items() if not isinstance(v, dict) and not _is_table_array(v)}
+    subs = {k: v for k, v in table.items() if isinstance(v, dict)}
+    arrays = {k: v for k, v in table.items() if _is_table_array(v)}
+    if header is not None and (plain or not (subs or arrays)):
+        lines += ["", header]
+    lines += [f"{_key(k)} = {_scalar(v)}" for k, v in plain.items()]
+    for k, v in subs.items():
+        p = [*path, _key(k)]
+        _emit(v, p, lines, f"[{'.'.join(p)}]")
+    for k, v in arrays.items():
+        p = [*path, _key(k)]
+        for item in v:
+            lines += ["", f"[[{'.'.join(p)}]]"]
+            _emit(item, p, lines, header=None)

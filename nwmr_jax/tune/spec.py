@@ -1,0 +1,327 @@
+"""Tune specs: a TOML file (base scenario, gains and their boxes, objective, optimizer,
+draws) -> a validated `TuneSpec` (the format: the `nwmr_jax.tune` package docstring)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from ..batch import metric_order
+from ..config import RunConfig
+from ..params import allowed_range, in_range, leaf
+from ..schemes import SCHEMES
+from ..sim import make_rollout
+from ..specs import ConfigError, check_keys, check_value, fmt, number, read_toml, suggest
+from ..sweep_spec import SweepSpec, resolve
+from ..sweep_spec import spec_from_table as sweep_spec_from_table
+
+OPTIMIZERS = {
+    "adam": "optax.adam(learning_rate)",
+    "sgd": "optax.sgd(learning_rate, momentum) (momentum 0: plain gradient descent)",
+    "rmsprop": "optax.rmsprop(learning_rate)",
+}
+INTEGRAL_SUFFIXES = ("_ise", "_iae", "_mse", "_mae", "_rmse", "_est_rms")
+MAX_BATCH = 4096
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizerSettings:
+    """The [optimizer] table (besides `name`)."""
+
+    learning_rate: float = leaf(
+        0.05, "step size in the unconstrained coordinates (log / logit of each gain)", gt=0, le=10
+    )
+    steps: int = leaf(
+        50, "optimizer updates (the objective is evaluated steps + 1 times)", ge=1, le=100000
+    )
+    clip: float = leaf(
+        1.0, "clip the gradient to this global norm before the update (0: no clipping)", ge=0
+    )
+    momentum: float = leaf(0.0, "momentum of sgd (the other optimizers ignore it)", ge=0, lt=1)
+    max_retries: int = leaf(
+        8, "consecutive rejected (non-finite) steps before tuning stops", ge=0, le=60
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSettings:
+    """The numeric top-level keys of a tune spec."""
+
+    n_draws: int = leaf(
+        8, "random draws of the robust objective (with [[draw]])", ge=1, le=MAX_BATCH
+    )
+    seed: int = leaf(0, "seed of jax.random for the draws", ge=0, le=2**31 - 1)
+
+
+SPEC_KEYS = {
+    "base": "the base scenario file, relative to the spec file",
+    "scheme": "the scheme whose gains are tuned (default: the base config's scheme)",
+    "override": "a table merged into the base scenario (e.g. override.sim.horizon = 20)",
+    "gain": "array of tuned gains ([[gain]]): key, optional low and high",
+    "objective": "table of metric = weight: the objective is the weighted sum of draw means",
+    "optimizer": "name (adam, sgd, rmsprop), learning_rate, steps, clip, momentum, max_retries",
+    "draw": "array of draws ([[draw]]) in the sweep syntax: the robust objective's batch",
+    **{f.name: f.metadata["doc"] for f in dataclasses.fields(TuneSettings)},
+}
+GAIN_KEYS = {
+    "key": "dotted path of a gain, e.g. gains.kinematic.k_x",
+    "low": "lower end of the tuning box (default: the key's lower bound)",
+    "high": "upper end of the tuning box (default: the key's upper bound)",
+}
+OPTIMIZER_KEYS = {
+    "name": "adam, sgd or rmsprop",
+    **{f.name: f.metadata["doc"] for f in dataclasses.fields(OptimizerSettings)},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Gain:
+    """One tuned gain: its key path, its box [lo, hi] (open ends flagged) and its start."""
+
+    key: str
+    lo: float
+    hi: float
+    lo_open: bool
+    hi_open: bool
+    start: float
+    unit: str = ""
+
+    @property
+    def kind(self) -> str:
+        lo, hi = math.isfinite(self.lo), math.isfinite(self.hi)
+        return {
+            (True, True): "sigmoid",
+            (True, False): "log",
+            (False, True): "log_upper",
+            (False, False): "identity",
+        }[(lo, hi)]
+
+    def box(self) -> str:
+        left = "(" if self.lo_open else "["
+        right = ")" if self.hi_open else "]"
+        return f"{left}{fmt(self.lo)}, {fmt(self.hi)}{right}"
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSpec:
+    """A validated tune spec."""
+
+    source: str
+    table: dict
+    base: str
+    config: RunConfig  # the base scenario with the override (the tuned scheme)
+    gains: tuple[Gain, ...]
+    objective: dict[str, float]
+    optimizer: str
+    settings: OptimizerSettings
+    sweep: SweepSpec  # the draws (none: the base scenario alone)
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return tuple(g.key for g in self.gains)
+
+    @property
+    def n_total(self) -> int:
+        return self.sweep.n_total if self.sweep.draws else 1
+
+    def with_overrides(self, **kw) -> TuneSpec:
+        return dataclasses.replace(self, settings=dataclasses.replace(self.settings, **kw))
+
+
+# --- reading and validating a spec ---------------------------------------------------------
+
+
+def load_spec(path: str | Path) -> TuneSpec:
+    """Read and validate a tune spec; raise `ConfigError` (one line) on the first problem."""
+    return spec_from_table(read_toml(path), str(path), Path(path).parent)
+
+
+def spec_from_table(table: dict, source: str, root: Path | str = ".") -> TuneSpec:
+    check_keys(table, SPEC_KEYS, "", source)
+    scheme = table.get("scheme")
+    if scheme is not None and (not isinstance(scheme, str) or scheme not in SCHEMES):
+        raise ConfigError(
+            f"{source}: scheme = {scheme!r}: unknown scheme{suggest(scheme, SCHEMES)}; "
+            f"allowed: {', '.join(sorted(SCHEMES))}"
+        )
+    settings = {}
+    for f in dataclasses.fields(TuneSettings):
+        if f.name in table:
+            settings[f.name] = check_value(table[f.name], f.default, f.metadata, f.name, source)
+    draws = table.get("draw", [])
+    # the sweep reader validates base, override, scheme config, draws and their cross-rules
+    sweep_table = {k: table[k] for k in ("base", "override") if k in table}
+    if scheme is not None:
+        sweep_table["schemes"] = [scheme]
+    if "draw" in table:
+        sweep_table["draw"] = draws
+    sweep_table["n_draws"] = settings.get("n_draws", TuneSettings.n_draws)
+    sweep_table["seed"] = settings.get("seed", TuneSettings.seed)
+    sweep = sweep_spec_from_table(sweep_table, source, root)
+    if not sweep.draws and ("n_draws" in table or "seed" in table):
+        raise ConfigError(
+            f"{source}: n_draws / seed: only mean something with [[draw]] tables; without "
+            "them the objective is the base scenario's"
+        )
+    if sweep.n_total > MAX_BATCH:
+        raise ConfigError(
+            f"{source}: n_draws: the draws (grid cells x n_draws = {sweep.n_total}) make a "
+            f"batch above {MAX_BATCH}; robust tuning takes a small batch"
+        )
+    cfg = sweep.configs[sweep.schemes[0]]
+    gains = _gains(table, cfg, sweep, source)
+    objective = _objective(table.get("objective"), cfg, source)
+    name, opt = _optimizer(table.get("optimizer", {}), source)
+    return TuneSpec(source, table, table["base"], cfg, gains, objective, name, opt, sweep)
+
+
+def _gains(table: dict, cfg: RunConfig, sweep: SweepSpec, source: str) -> tuple[Gain, ...]:
+    raw = table.get("gain")
+    if raw is None:
+        raise ConfigError(
+            f"{source}: gain: no gains to tune; add [[gain]] tables with key = "
+            "'gains.<group>.<name>' (`nwmr keys` lists the scheme's gains)"
+        )
+    if not isinstance(raw, list) or not raw or not all(isinstance(g, dict) for g in raw):
+        raise ConfigError(
+            f"{source}: gain: must be a non-empty array of tables, written [[gain]]; got {raw!r}"
+        )
+    out, seen = [], set()
+    drawn = set(sweep.keys)
+    for i, g in enumerate(raw):
+        path = f"gain.{i}"
+        check_keys(g, GAIN_KEYS, path, source)
+        key = g.get("key")
+        if isinstance(key, str) and key.split(".")[0] != "gains":
+            raise ConfigError(
+                f"{source}: {path}.key = {key!r}: not a gain; only the scheme's gains "
+                "(keys under gains.) can be tuned, the rest of the scenario is given"
+            )
+        meta = resolve(cfg.scenario, key, f"{path}.key", source)
+        value = leaf_value(cfg.scenario, key)
+        if not isinstance(value, float):
+            raise ConfigError(
+                f"{source}: {path}.key = {key!r}: is not a real-valued gain and cannot be tuned"
+            )
+        if key in seen:
+            raise ConfigError(f"{source}: {path}.key = {key!r}: tuned twice")
+        if key in drawn:
+            raise ConfigError(f"{source}: {path}.key = {key!r}: is also drawn ([[draw]])")
+        seen.add(key)
+        out.append(_box(g, key, meta, value, path, source))
+    return tuple(out)
+
+
+def _box(g: dict, key: str, meta: dict, start: float, path: str, source: str) -> Gain:
+    lo = meta["gt"] if meta.get("gt") is not None else meta.get("ge")
+    hi = meta["lt"] if meta.get("lt") is not None else meta.get("le")
+    lo = -math.inf if lo is None else float(lo)
+    hi = math.inf if hi is None else float(hi)
+    lo_open = meta.get("gt") is not None or math.isinf(lo)
+    hi_open = meta.get("lt") is not None or math.isinf(hi)
+    for end in ("low", "high"):
+        if end not in g:
+            continue
+        v = number(g[end], f"{path}.{end}", source)
+        if math.isinf(v) or not (in_range(v, meta) or v in (lo, hi)):
+            raise ConfigError(
+                f"{source}: {path}.{end} = {g[end]!r}: must be a finite number in the allowed "
+                f"range of {key}, {allowed_range(meta)}"
+            )
+        if end == "low":
+            lo, lo_open = v, v == lo and lo_open
+        else:
+            hi, hi_open = v, v == hi and hi_open
+    if not lo < hi:
+        raise ConfigError(
+            f"{source}: {path}.low = {fmt(lo)}: must be below {path}.high = {fmt(hi)}"
+        )
+    gain = Gain(key, lo, hi, lo_open, hi_open, start, meta.get("unit", ""))
+    if not lo < start < hi:
+        where = "on" if start in (lo, hi) else "outside"
+        raise ConfigError(
+            f"{source}: {path}: {key} = {start!r} (its start, from the base config and override) "
+            f"lies {where} the tuning range {gain.box()}; the {gain.kind} parametrization needs "
+            f"a start strictly inside: set another start with override.{key}"
+        )
+    return gain
+
+
+def leaf_value(scenario: Any, key: str) -> Any:
+    node = scenario
+    for part in key.split("."):
+        node = node[int(part)] if isinstance(node, tuple) else getattr(node, part)
+    return node
+
+
+def metric_names(cfg: RunConfig) -> list[str]:
+    """The metrics the rollout of `cfg` returns (tracking, effort, and its estimates')."""
+    out = jax.eval_shape(make_rollout(cfg.spec), cfg.scenario)[0]
+    return metric_order(out)
+
+
+def differentiable(name: str) -> bool:
+    """Whether metric `name` is an integral of the run (a.e. differentiable in the gains)."""
+    return name == "effort" or name.endswith(INTEGRAL_SUFFIXES)
+
+
+def _objective(raw: Any, cfg: RunConfig, source: str) -> dict[str, float]:
+    if raw is None:
+        raise ConfigError(
+            f"{source}: objective: missing; add [objective] with metric = weight, e.g. "
+            "pos_ise = 1.0"
+        )
+    if not isinstance(raw, dict) or not raw:
+        raise ConfigError(
+            f"{source}: objective = {raw!r}: must be a non-empty table of metric = weight"
+        )
+    names = metric_names(cfg)
+    ok = [n for n in names if differentiable(n)]
+    out = {}
+    for m, w in raw.items():
+        if m not in names:
+            raise ConfigError(
+                f"{source}: objective.{m}: unknown metric{suggest(m, ok)} for scheme "
+                f"{cfg.spec.scheme!r}; allowed: {', '.join(ok)}"
+            )
+        if not differentiable(m):
+            why = (
+                "a detection delay is piecewise constant in the gains"
+                if m.endswith("_delay")
+                else "a divergence flag is not a number to minimize"
+                if m == "diverged"
+                else "a maximum has a gradient at one sample only"
+            )
+            raise ConfigError(
+                f"{source}: objective.{m}: not a differentiable metric ({why}); "
+                f"allowed: {', '.join(ok)}"
+            )
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 < w < math.inf:
+            raise ConfigError(
+                f"{source}: objective.{m} = {w!r}: a weight must be a number; allowed: > 0"
+            )
+        out[m] = float(w)
+    return out
+
+
+def _optimizer(raw: Any, source: str) -> tuple[str, OptimizerSettings]:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: optimizer = {raw!r}: must be a table of keys")
+    check_keys(raw, OPTIMIZER_KEYS, "optimizer", source)
+    name = raw.get("name", "adam")
+    if not isinstance(name, str) or name not in OPTIMIZERS:
+        raise ConfigError(
+            f"{source}: optimizer.name = {name!r}: unknown optimizer"
+            f"{suggest(name, OPTIMIZERS)}; allowed: {', '.join(OPTIMIZERS)}"
+        )
+    kwargs = {}
+    for f in dataclasses.fields(OptimizerSettings):
+        if f.name in raw:
+            kwargs[f.name] = check_value(
+                raw[f.name], f.default, f.metadata, f"optimizer.{f.name}", source
+            )
+    return name, OptimizerSettings(**kwargs)
