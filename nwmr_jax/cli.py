@@ -15,18 +15,27 @@ On the CPU, XLA runs one device per core only if told how many: before jax is im
 XLA_FLAGS already sets it; NWMR_CPU_DEVICES=N or `--devices N` choose N instead.
 
 A bad config prints one line, `error: <file>: <key> = <value>: <problem>; allowed: ...`,
-exits with status 2 and writes nothing.
+exits with status 2 and writes nothing. Every command checks its output folder (and takes
+its lock) and what it will need in memory before it compiles anything. Ctrl-C (SIGINT) or
+SIGTERM prints one line saying what was kept and how to go on, and exits with status 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 
 EXIT_CONFIG = 2
+EXIT_INTERRUPTED = 130
+MAX_DEVICES = 4096
+
+# what an interrupt keeps and how to go on: set by each command as it gets going
+_ON_INTERRUPT = {"note": "nothing was written"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,18 +44,43 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_CONFIG
-    set_cpu_devices(getattr(args, "devices", None))
-    if getattr(args, "x64", False):
-        import jax
+    from .specs import ConfigError, NwmrWarning
 
-        jax.config.update("jax_enable_x64", True)
-    from .config import ConfigError
-
+    _ON_INTERRUPT["note"] = "nothing was written"
+    old_term = signal.signal(signal.SIGTERM, _terminate)
+    old_show = warnings.showwarning
+    warnings.showwarning = _show_warning(old_show, NwmrWarning)
     try:
+        set_cpu_devices(getattr(args, "devices", None))
+        if getattr(args, "x64", False):
+            import jax
+
+            jax.config.update("jax_enable_x64", True)
         return args.func(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: {_ON_INTERRUPT['note']}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        warnings.showwarning = old_show
+
+
+def _terminate(signum, frame):
+    """SIGTERM ends a command like Ctrl-C: locks released, one line, exit 130."""
+    raise KeyboardInterrupt
+
+
+def _show_warning(fallback, category):
+    def show(message, cat, filename, lineno, file=None, line=None):
+        if issubclass(cat, category):
+            print(f"warning: {message}", file=sys.stderr)
+        else:
+            fallback(message, cat, filename, lineno, file, line)
+
+    return show
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -135,38 +169,78 @@ def set_cpu_devices(n: int | None = None) -> None:
     """Ask XLA for `n` CPU devices (default: usable cores) unless XLA_FLAGS already does.
 
     Works only before jax is imported; an explicit `n` (--devices) replaces a value in
-    XLA_FLAGS, NWMR_CPU_DEVICES replaces the default.
+    XLA_FLAGS, NWMR_CPU_DEVICES replaces the default. A bad --devices, NWMR_CPU_DEVICES or
+    XLA_FLAGS is a `ConfigError`; more devices than usable cores is a warning.
     """
+    from .specs import ConfigError, warn
+
     flag = "--xla_force_host_platform_device_count"
     flags = os.environ.get("XLA_FLAGS", "")
+    for token in flags.split():
+        name, _, value = token.partition("=")
+        if not name.startswith("--xla_") or (name == flag and not _count(value)):
+            raise ConfigError(
+                f"XLA_FLAGS={flags!r}: {token!r} is not an XLA flag"
+                + (f" ({flag} needs an integer >= 1)" if name == flag else " (--xla_...=value)")
+            )
+    if n is not None and not 1 <= n <= MAX_DEVICES:
+        raise ConfigError(f"--devices {n}: out of range; allowed: [1, {MAX_DEVICES}]")
+    env = os.environ.get("NWMR_CPU_DEVICES")
+    if env is not None and env.strip() != "" and not _count(env):
+        raise ConfigError(f"NWMR_CPU_DEVICES={env!r}: must be an integer in [1, {MAX_DEVICES}]")
     if "jax" in sys.modules or (flag in flags and n is None):
         return
+    cores = len(os.sched_getaffinity(0))
     if n is None:
-        n = int(os.environ.get("NWMR_CPU_DEVICES", "0")) or len(os.sched_getaffinity(0))
+        n = int(env) if env and env.strip() else cores
+    if n > cores:
+        warn(
+            f"{n} CPU devices on {cores} usable core(s): XLA runs one device per core, so the "
+            "extra devices only pad each batch"
+        )
     kept = " ".join(f for f in flags.split() if not f.startswith(flag))
-    os.environ["XLA_FLAGS"] = f"{kept} {flag}={max(1, n)}".strip()
+    os.environ["XLA_FLAGS"] = f"{kept} {flag}={n}".strip()
+
+
+def _count(text: str) -> bool:
+    """Whether `text` is a device count: an integer in [1, MAX_DEVICES]."""
+    try:
+        return 1 <= int(text) <= MAX_DEVICES
+    except ValueError:
+        return False
 
 
 def _out_dir(arg: str | None, config: str) -> Path:
-    from .config import ConfigError
+    """The command's output folder (default results/<stem>), created and checked writable."""
+    from .outdir import prepare
 
-    out = Path(arg) if arg else Path("results") / Path(config).stem
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a folder")
-    return out
+    return prepare(Path(arg) if arg else Path("results") / Path(config).stem)
 
 
 def cmd_run(args) -> int:
+    from . import config as cfgmod
+    from .budget import check, recorded_bytes
+    from .outdir import Lock
+
+    cfg = cfgmod.load(args.config)
+    check(
+        recorded_bytes(cfg),
+        f"{args.config}: the recorded trajectory of {cfg.spec.n_steps} steps",
+        "record fewer steps (sim.record_every) or a shorter sim.horizon",
+    )
+    out = _out_dir(args.out, args.config)
+    with Lock(out, "nwmr run"):
+        return _run(args, cfg, out)
+
+
+def _run(args, cfg, out: Path) -> int:
     import jax
     import numpy as np
 
-    from . import config as cfgmod
     from . import metrics as met
     from .results import signals_frame, write_json, write_parquet
     from .sim import float_dtype, make_rollout
 
-    cfg = cfgmod.load(args.config)
-    out = _out_dir(args.out, args.config)
     rollout = jax.jit(make_rollout(cfg.spec, record=True))
     t0 = time.perf_counter()
     compiled = rollout.lower(cfg.scenario).compile()
@@ -246,7 +320,16 @@ def cmd_keys(args) -> int:
     if not args.readme:
         print(ref)
         return 0
-    text = Path(args.readme).read_text()
+    try:
+        text = Path(args.readme).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"--readme {args.readme}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"--readme {args.readme}: is a folder, not a Markdown file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"--readme {args.readme}: not a text file (not UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"--readme {args.readme}: cannot be read ({exc.strerror})") from None
     if KEYS_BEGIN not in text or KEYS_END not in text:
         raise ConfigError(f"{args.readme}: has no {KEYS_BEGIN} ... {KEYS_END} block")
     head, rest = text.split(KEYS_BEGIN, 1)
@@ -265,25 +348,35 @@ def cmd_sweep(args) -> int:
     from . import sweep as sw
     from . import sweep_spec
     from .config import ConfigError
+    from .outdir import Lock
 
     sw.init_distributed()
     spec = sweep_spec.load_spec(args.spec)
-    if args.chunk is not None and args.chunk < 1:
-        raise ConfigError(f"--chunk {args.chunk}: must be >= 1")
-    out = _out_dir(args.out, args.spec)
+    if args.chunk is not None and not 1 <= args.chunk <= 2**22:
+        raise ConfigError(f"--chunk {args.chunk}: out of range; allowed: [1, {2**22}]")
+    sw.check_runnable(spec)
     import jax
 
-    print(
-        f"{spec.source}: {spec.n_total} draws x {len(spec.schemes)} schemes "
-        f"({', '.join(spec.schemes)}), {jax.local_device_count()} {jax.default_backend()} "
-        f"device(s), {jax.process_count()} process(es)"
+    print(sw.plan(spec, args.chunk), flush=True)
+    sw.check_sizes(spec, args.chunk)
+    out = _out_dir(args.out, args.spec)
+    if args.resume:
+        sw.check_resume(spec, out, args.chunk)
+    first = jax.process_index() == 0
+    again = f"nwmr sweep {args.spec} --out {out}" + (f" --chunk {args.chunk}" if args.chunk else "")
+    _ON_INTERRUPT["note"] = (
+        f"finished chunks are kept in {out}/chunks; resume with: {again} --resume"
     )
-    man = sw.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
-    if man is None:
-        print(f"process {jax.process_index()}: chunks written to {out}/chunks")
-        return 0
-    if not args.no_plot:
-        _sweep_figures(out, spec.plot_metrics, spec.bins)
+    with Lock(out, f"nwmr sweep {args.spec}") if first else _nothing():
+        man = sw.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
+        if man is None:
+            print(f"process {jax.process_index()}: chunks written to {out}/chunks")
+            return 0
+        _ON_INTERRUPT["note"] = (
+            f"the results are in {out}; redraw the figures with: nwmr plot {out}"
+        )
+        if not args.no_plot:
+            _sweep_figures(out, spec.plot_metrics, spec.bins)
     print(_summary_table(out, spec.plot_metrics))
     print(
         f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
@@ -293,17 +386,19 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _nothing():
+    import contextlib
+
+    return contextlib.nullcontext()
+
+
 def _sweep_figures(out: Path, metrics, bins: int) -> list:
-    import json
-
-    import pandas as pd
-
     from .plots import sweep_figures
+    from .sweep import SweepResult
 
-    man = json.loads((out / "manifest.json").read_text())
-    draws = pd.read_parquet(out / "draws.parquet")
-    sens = pd.read_csv(out / "sensitivity.csv")
-    return sweep_figures(draws, man["schemes"], list(metrics), sens, out, bins)
+    res = SweepResult.read(out)
+    return sweep_figures(res.draws, res.manifest["schemes"], list(metrics), res.sensitivity,
+                         out, bins)  # fmt: skip
 
 
 def _summary_table(out: Path, metrics) -> str:
@@ -324,22 +419,25 @@ def _summary_table(out: Path, metrics) -> str:
 
 
 def cmd_plot(args) -> int:
-    import json
-
-    from .config import ConfigError
+    from .outdir import Lock
+    from .sweep import SweepResult
 
     out = Path(args.dir)
-    for f in ("manifest.json", "draws.parquet", "sensitivity.csv"):
-        if not (out / f).is_file():
-            raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
-    man = json.loads((out / "manifest.json").read_text())
+    res = SweepResult.read(out)
+    man, draws, sens = res.manifest, res.draws, res.sensitivity
     metrics = args.metrics or man["plots"]["metrics"]
-    from . import metrics as met
+    from .config import ConfigError
 
+    have = [c for c in draws.columns if c not in ("draw", "scheme", "diverged", *man["drawn"])]
     for m in metrics:
-        if m not in met.names() or m == "diverged":
-            raise ConfigError(f"--metrics {m}: unknown metric; allowed: {', '.join(met.names())}")
-    written = _sweep_figures(out, metrics, man["plots"]["bins"])
+        if m not in have:
+            raise ConfigError(f"--metrics {m}: not a metric of {out}/draws.parquet; allowed: "
+                              f"{', '.join(have)}")  # fmt: skip
+    from .plots import sweep_figures
+
+    with Lock(out, "nwmr plot"):
+        written = sweep_figures(draws, man["schemes"], list(metrics), sens, out,
+                                man["plots"]["bins"])  # fmt: skip
     print(f"wrote {len(written)} figures to {out}/")
     return 0
 
@@ -353,16 +451,56 @@ def cmd_tune(args) -> int:
         if not 1 <= args.steps <= 100000:
             raise ConfigError(f"--steps {args.steps}: out of range; allowed: [1, 100000]")
         spec = spec.with_overrides(steps=args.steps)
-    out = _out_dir(args.out, args.spec)
     import jax
+    import numpy as np
+
+    from .budget import check, device_bytes, grad_bytes
+    from .outdir import Lock
+    from .sim import float_dtype
 
     print(
         f"{spec.source}: {len(spec.keys)} gains of {spec.config.spec.scheme}, "
         f"{spec.n_total} draw(s) x {spec.config.spec.n_steps} steps, {spec.optimizer} "
         f"{spec.settings.steps} steps, {jax.local_device_count()} {jax.default_backend()} "
-        f"device(s)"
+        f"device(s)",
+        flush=True,
     )
-    result = tune.tune(spec, progress=not args.no_progress)
+    check(
+        grad_bytes(spec.config, spec.n_total, np.dtype(float_dtype()).itemsize),
+        f"{spec.source}: the gradient through {spec.n_total} draw(s) x "
+        f"{spec.config.spec.n_steps} steps",
+        "use fewer draws (n_draws) or a shorter horizon (override.sim.horizon)",
+        device_bytes(),
+    )
+    out = _out_dir(args.out, args.spec)
+    with Lock(out, f"nwmr tune {args.spec}"):
+        return _tune(args, tune, spec, out)
+
+
+def _tune(args, tune, spec, out: Path) -> int:
+    kept = {"step": None}
+
+    def on_accept(step, best, history):
+        try:
+            tune.write_tuned(spec, best, history, out)
+        except OSError as exc:  # keep tuning; the gains are printed instead
+            gains = ", ".join(f"{k} = {best[k]:.6g}" for k in spec.keys)
+            print(f"warning: cannot write {out}/tuned.toml ({exc}); best: {gains}",
+                  file=sys.stderr)  # fmt: skip
+            return
+        kept["step"] = step
+        _ON_INTERRUPT["note"] = (
+            f"the best gains so far (step {step}) are in {out}/tuned.toml, the history in "
+            f"{out}/history.csv; go on from them with tuned.toml as the base"
+        )
+
+    try:
+        result = tune.tune(spec, progress=not args.no_progress, on_accept=on_accept)
+    except Exception:
+        if kept["step"] is not None:
+            print(f"error: the tune failed; the best gains so far (step {kept['step']}) are "
+                  f"in {out}/tuned.toml", file=sys.stderr)  # fmt: skip
+        raise
     man = tune.write_outputs(spec, result, out, plot=not args.no_plot)
     width = max(len(k) for k in spec.keys)
     for g in man["gains"]:
@@ -384,15 +522,22 @@ def cmd_tune(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import main as bench_main
 
+    _ON_INTERRUPT["note"] = "nothing was written (bench writes its files at the end)"
     return bench_main(args)
 
 
 def cmd_reproduce(args) -> int:
     from . import reproduce
+    from .outdir import Lock
 
     reproduce.check(args.name, args.horizon)
     out = _out_dir(args.out, args.name)
-    written = reproduce.run(args.name, out, args.horizon)
+    again = f"nwmr reproduce {args.name} --out {out}" + (
+        f" --horizon {args.horizon:g}" if args.horizon else ""
+    )
+    _ON_INTERRUPT["note"] = f"what was finished is in {out}; run it again with: {again}"
+    with Lock(out, f"nwmr reproduce {args.name}"):
+        written = reproduce.run(args.name, out, args.horizon)
     print(f"reproduce {args.name}: wrote " + ", ".join(str(p) for p in written))
     return 0
 

@@ -34,7 +34,9 @@ from .references import REFERENCES
 from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES
 from .sim import InitialCondition, Scenario, SimSpec
-from .specs import ConfigError, check_keys, check_value, read_toml, suggest
+from .specs import ConfigError, check_keys, check_value, fmt, read_toml, suggest, warn
+
+MAX_STEPS = 2**31 - 1  # the scan's step index is an int32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,12 +80,20 @@ DEFAULT_SCHEME = "kanayama_pi"
 
 
 def load(path: str | Path) -> RunConfig:
-    """Read and validate a scenario file."""
-    return from_table(read_toml(path), str(path))
+    """Read and validate a scenario file (an empty file runs every default, with a warning)."""
+    table = read_toml(path)
+    if not table:
+        warn(f"{path}: is empty: every key takes its default (`nwmr keys` lists them)")
+    return from_table(table, str(path))
 
 
-def from_table(table: dict, source: str = "<config>") -> RunConfig:
-    """Validate a parsed TOML table; raise `ConfigError` on the first problem."""
+def from_table(table: dict, source: str = "<config>", quiet: bool = False) -> RunConfig:
+    """Validate a parsed TOML table; raise `ConfigError` on the first problem.
+
+    Unless `quiet`, what will silently do nothing (a fault or disturbance window that starts at
+    or after the horizon) and an adapted default (`metrics.t_settle`, see `_settle`) are
+    reported as `NwmrWarning`s.
+    """
     check_keys(table, TOP_KEYS, "", source)
     scheme_name = table.get("scheme", DEFAULT_SCHEME)
     if not isinstance(scheme_name, str) or scheme_name not in SCHEMES:
@@ -119,8 +129,49 @@ def from_table(table: dict, source: str = "<config>") -> RunConfig:
         disturbances=dists,
         **sections,
     )
+    scenario = _settle(scenario, spec, table)
     _cross_checks(scenario, spec, scheme, source)
-    return RunConfig(source, spec, scenario, table)
+    cfg = RunConfig(source, spec, scenario, table)
+    if not quiet:
+        for message in advisories(cfg):
+            warn(message)
+    return cfg
+
+
+def advisories(cfg: RunConfig, skip=()) -> list[str]:
+    """What will silently do nothing or was adapted, one line each: a fault or disturbance
+    window that starts at or after the horizon (unless its t_on is in `skip`, e.g. drawn),
+    and a default `metrics.t_settle` moved below a short horizon (`_settle`)."""
+    out = []
+    h = cfg.spec.horizon
+    mt = cfg.table.get("metrics", {})
+    if "t_settle" not in mt and MetricParams().t_settle >= h:
+        out.append(
+            f"{cfg.source}: metrics.t_settle: the default {fmt(MetricParams().t_settle)} s is not "
+            f"below sim.horizon = {fmt(h)} s; using {fmt(cfg.scenario.metrics.t_settle)} s "
+            "(half the horizon)"
+        )
+    for name in ("faults", "disturbances"):
+        for i, w in enumerate(getattr(cfg.scenario, name)):
+            if w.t_on >= h and f"{name}.{i}.t_on" not in skip:
+                out.append(
+                    f"{cfg.source}: {name}.{i}.t_on = {fmt(w.t_on)}: not before sim.horizon = "
+                    f"{fmt(h)}, so this window never acts"
+                )
+    return out
+
+
+def _settle(p: Scenario, spec: SimSpec, table: dict) -> Scenario:
+    """The scenario with the default `metrics.t_settle` halved down to below a short horizon.
+
+    A user who never set t_settle should not have a 2 s run refused because the default
+    (5 s) does not fit: it becomes horizon / 2 (reported by `advisories`). A t_settle set in
+    the file is kept and checked (`_cross_checks`).
+    """
+    if p.metrics.t_settle < spec.horizon or "t_settle" in table.get("metrics", {}):
+        return p
+    t = spec.horizon / 2
+    return dataclasses.replace(p, metrics=dataclasses.replace(p.metrics, t_settle=t))
 
 
 def build(cls: type, table: Any, path: str, source: str) -> Any:
@@ -181,7 +232,13 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
 
 
 def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
-    n = round(sim.horizon / sim.dt)
+    ratio = sim.horizon / sim.dt
+    if not ratio < MAX_STEPS + 0.5:
+        raise ConfigError(
+            f"{source}: sim.horizon = {sim.horizon!r}: {ratio:.3g} steps of sim.dt = {sim.dt!r} "
+            f"is more than a run can index ({MAX_STEPS}); use a shorter horizon or a larger dt"
+        )
+    n = round(ratio)
     if n < 1 or not math.isclose(n * sim.dt, sim.horizon, rel_tol=1e-9, abs_tol=1e-12):
         raise ConfigError(
             f"{source}: sim.horizon = {sim.horizon!r}: must be a whole number of "

@@ -26,7 +26,7 @@ class DisturbanceWindow:
     """D = amp sin(freq t + phase) + bias on each channel, for t_on <= t < t_off."""
 
     t_on: float = leaf(0.0, "time the disturbance starts", ge=0, unit="s")
-    t_off: float = leaf(INF, "time the disturbance ends (inf: never)", gt=0, unit="s")
+    t_off: float = leaf(INF, "time the disturbance ends (inf: never)", gt=0, unit="s", inf=True)
     v_amp: float = leaf(0.0, "D_v amplitude", unit="m/s^2")
     v_freq: float = leaf(0.0, "D_v angular frequency", ge=0, unit="rad/s")
     v_phase: float = leaf(0.0, "D_v phase", unit="rad")

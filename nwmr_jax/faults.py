@@ -32,7 +32,7 @@ class FaultWindow:
     """One actuator fault, active for t_on <= t < t_off."""
 
     t_on: float = leaf(0.0, "time the fault starts", ge=0, unit="s")
-    t_off: float = leaf(INF, "time the fault ends (inf: never)", gt=0, unit="s")
+    t_off: float = leaf(INF, "time the fault ends (inf: never)", gt=0, unit="s", inf=True)
     v_a: float = leaf(0.0, "Delta_v: constant fraction a of v (2.7)", ge=-1, le=1)
     v_b: float = leaf(0.0, "Delta_v: amplitude b of the sinusoidal fraction of v", ge=-1, le=1)
     v_freq: float = leaf(0.0, "Delta_v: angular frequency of the sinusoid", ge=0, unit="rad/s")

@@ -24,12 +24,17 @@ def leaf(
     lt: float | None = None,
     le: float | None = None,
     unit: str = "",
+    inf: bool = False,
 ) -> Any:
-    """A numeric parameter field: a default, a one-line doc and an allowed interval."""
-    return dataclasses.field(
-        default=default,
-        metadata={"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "unit": unit},
-    )
+    """A numeric parameter field: a default, a one-line doc and an allowed interval.
+
+    Values must be finite unless `inf` says that an infinite value (inside the interval)
+    means something, like `t_off = inf` (never ends).
+    """
+    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "unit": unit}
+    if inf:
+        meta["inf"] = True
+    return dataclasses.field(default=default, metadata=meta)
 
 
 def pytree_dataclass(cls: type) -> type:
@@ -40,6 +45,11 @@ def pytree_dataclass(cls: type) -> type:
 
 def allowed_range(meta: dict) -> str:
     """Human-readable interval of a field, e.g. '(0, 1]' or '>= 0' or 'any real'."""
+    text = _interval(meta)
+    return f"{text} (inf allowed)" if meta.get("inf") else text
+
+
+def _interval(meta: dict) -> str:
     lo = meta.get("gt") if meta.get("gt") is not None else meta.get("ge")
     hi = meta.get("lt") if meta.get("lt") is not None else meta.get("le")
     if lo is None and hi is None:
@@ -54,8 +64,9 @@ def allowed_range(meta: dict) -> str:
 
 
 def in_range(value: float, meta: dict) -> bool:
-    """Whether `value` lies in the field's interval (NaN never does)."""
-    if math.isnan(value):
+    """Whether `value` lies in the field's interval (NaN never does; an infinite value only
+    where the field allows it)."""
+    if math.isnan(value) or (math.isinf(value) and not meta.get("inf")):
         return False
     checks = (
         ("gt", lambda b: value > b),

@@ -11,6 +11,7 @@ import difflib
 import json
 import math
 import tomllib
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,16 @@ from .params import allowed_range, in_range
 class ConfigError(ValueError):
     """A problem in a config, sweep or tune file (or a command-line value): one line naming
     the file, the key, the value and what is allowed."""
+
+
+class NwmrWarning(UserWarning):
+    """Something that will run but probably not as meant (a window after the horizon, an
+    empty file, an adapted default); the CLI prints it as one `warning: ...` line."""
+
+
+def warn(message: str) -> None:
+    """Issue `message` as an `NwmrWarning`."""
+    warnings.warn(message, NwmrWarning, stacklevel=3)
 
 
 def read_toml(path: str | Path) -> dict:
@@ -69,17 +80,31 @@ def check_value(value: Any, default: Any, meta: dict, kp: str, source: str) -> A
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{source}: {kp} = {value!r}: must be a number; allowed: {allowed}")
-        if not in_range(float(value), meta):
+        x = _as_float(value)
+        if not math.isfinite(x) and not (math.isinf(x) and meta.get("inf")):
+            raise ConfigError(f"{source}: {kp} = {value!r}: must be finite; allowed: {allowed}")
+        if not in_range(x, meta):
             raise ConfigError(f"{source}: {kp} = {value!r}: out of range; allowed: {allowed}")
-        return float(value)
+        return x
     raise ConfigError(f"{source}: {kp}: this key cannot be set from a config file")
 
 
 def number(value: Any, kp: str, source: str) -> float:
-    """`value` as a float; `ConfigError` unless it is a real number (not a bool, not NaN)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+    """`value` as a float; `ConfigError` unless it is a finite real number (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{source}: {kp} = {value!r}: must be a number")
-    return float(value)
+    x = _as_float(value)
+    if not math.isfinite(x):
+        raise ConfigError(f"{source}: {kp} = {value!r}: must be a finite number")
+    return x
+
+
+def _as_float(value: int | float) -> float:
+    """float(value), with an integer beyond the float range as inf instead of OverflowError."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
 
 
 def fmt(x: float) -> str:

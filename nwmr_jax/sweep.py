@@ -1,28 +1,271 @@
-"""Running a sweep: chunks of draws through the compiled batch, resume, several processes.
+"""Running a sweep: in memory (`run`) or into a folder (`sweep`: chunks, resume, processes).
 
-`sweep(spec, out)` runs every chunk into `out/chunks/`, merges them (process 0) and writes
-`draws.parquet`, `summary.csv`, `paired.csv`, `sensitivity.csv` and `manifest.json`. With
-several processes (`jax.distributed`), process i runs chunks i, i + P, i + 2P, ... into the
-shared output folder and process 0 merges.
+Both share the chunk loop (`_Runner`): each chunk of draws goes through every scheme's
+compiled batch and comes back as a table of drawn values and metrics. `run(spec)` keeps the
+chunks in memory and returns a `SweepResult`; `sweep(spec, out)` writes each chunk to
+`out/chunks/` as it finishes (so that `--resume` can skip it), merges them and writes the
+same `SweepResult` with `SweepResult.write`: `draws.parquet`, `summary.csv`, `paired.csv`,
+`sensitivity.csv` and `manifest.json`, staged and moved into place at the end, after an
+earlier run's results were removed, under the folder's lock (`outdir`). With several
+processes (`jax.distributed`), process i runs chunks i, i + P, i + 2P, ... into the shared
+folder and process 0 merges.
 """
 
 from __future__ import annotations
 
-import json
+import contextlib
+import dataclasses
 import math
 import os
+import shutil
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from . import budget, outdir
 from .batch import batched_scenario, compile_batch, local_mesh, metric_order
-from .chunks import chunk_path, chunk_size, fingerprint, merge_chunks, wait_for_chunks
+from .chunks import (
+    chunk_path,
+    chunk_size,
+    differences,
+    fingerprint,
+    known_checksums,
+    merge_chunks,
+    resume_settings,
+    sort_draws,
+    state_path,
+    wait_for_chunks,
+)
 from .draws import DrawTable
 from .sim import float_dtype
-from .specs import ConfigError
+from .specs import ConfigError, warn
 from .sweep_spec import SweepSpec, describe
+
+DATA_FILES = ("draws.parquet", "summary.csv", "paired.csv", "sensitivity.csv")
+RESULT_FILES = (*DATA_FILES, "manifest.json")
+FIGURE_PATTERNS = ("dist_*.png", "vs_*.png")
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """A finished sweep: one row per (draw, scheme) in `draws`, the statistics, the manifest."""
+
+    draws: object  # pandas.DataFrame (pandas is imported lazily)
+    summary: object
+    paired: object
+    sensitivity: object
+    manifest: dict
+
+    @classmethod
+    def read(cls, out: str | Path) -> SweepResult:
+        """The result files of sweep folder `out`; `ConfigError` (one line) when a file is
+        missing, cannot be read or is not the one its manifest was written with."""
+        import json
+
+        import pandas as pd
+
+        out = Path(out)
+        for f in RESULT_FILES:
+            if not (out / f).is_file():
+                raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
+        try:
+            manifest = json.loads((out / "manifest.json").read_text())
+            if not isinstance(manifest, dict) or not {"schemes", "drawn", "plots"} <= set(manifest):
+                raise ValueError("not a sweep manifest")
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{out}/manifest.json: cannot be read ({exc})") from None
+        outdir.verify(out, manifest)
+        frames = {}
+        for f in DATA_FILES:
+            try:
+                read = pd.read_parquet if f.endswith(".parquet") else pd.read_csv
+                frames[f] = read(out / f)
+            except Exception as exc:  # noqa: BLE001 - pyarrow and pandas raise many kinds
+                raise ConfigError(
+                    f"{out}/{f}: cannot be read ({type(exc).__name__}); run the sweep again"
+                ) from None
+        return cls(
+            frames["draws.parquet"],
+            frames["summary.csv"],
+            frames["paired.csv"],
+            frames["sensitivity.csv"],
+            manifest,
+        )
+
+    def write(self, out: str | Path) -> Path:
+        """Write the result files into `out` (staged, then moved into place, manifest last).
+
+        An earlier run's results and figures are removed first, so that `out` never mixes
+        two runs; the manifest records each file's SHA-256 (`outdir.verify` checks them).
+        """
+        from .results import write_csv, write_json, write_parquet
+
+        out = outdir.prepare(out)
+        with outdir.Lock(out, "nwmr sweep"):
+            outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
+            stage = out / f".staging-{os.getpid()}"
+            shutil.rmtree(stage, ignore_errors=True)
+            try:
+                write_parquet(self.draws, stage / "draws.parquet")
+                write_csv(self.summary, stage / "summary.csv")
+                write_csv(self.paired, stage / "paired.csv")
+                write_csv(self.sensitivity, stage / "sensitivity.csv")
+                self.manifest["files"] = outdir.checksums(stage, DATA_FILES)
+                write_json(self.manifest, stage / "manifest.json")
+                for name in RESULT_FILES:
+                    os.replace(stage / name, out / name)
+            finally:
+                shutil.rmtree(stage, ignore_errors=True)
+        return out
+
+
+def check_runnable(spec: SweepSpec) -> None:
+    """`ConfigError` for a sweep that has nothing to vary."""
+    if not spec.draws:
+        raise ConfigError(
+            f"{spec.source}: has no [[draw]]: every draw would run the same scenario; add a "
+            "[[draw]] (key, dist, ...) or run the scenario once with `nwmr run`"
+        )
+
+
+def plan(spec: SweepSpec, chunk: int | None = None) -> str:
+    """What the sweep will run, in one line: draws, schemes, robot-steps, chunks, devices."""
+    n_dev = jax.local_device_count()
+    c = chunk_size(spec, n_dev, chunk)
+    n_chunks = math.ceil(spec.n_total / c)
+    steps = spec.configs[spec.schemes[0]].spec.n_steps
+    pad = n_chunks * c - spec.n_total
+    text = (
+        f"{spec.source}: {spec.n_total} draws x {len(spec.schemes)} schemes "
+        f"({', '.join(spec.schemes)}) x {steps} steps = "
+        f"{spec.n_total * len(spec.schemes) * steps:.3g} robot-steps, {n_chunks} chunk(s) of "
+        f"{c}, {n_dev} {jax.default_backend()} device(s), {jax.process_count()} process(es)"
+    )
+    if pad >= spec.n_total:
+        text += f"; {pad} padding draws (more devices than draws)"
+    return text
+
+
+def check_sizes(spec: SweepSpec, chunk: int | None = None, itemsize: int | None = None) -> None:
+    """Refuse, before compiling, a sweep whose draws table or chunk cannot fit in memory."""
+    itemsize = itemsize or np.dtype(float_dtype()).itemsize
+    n_dev = jax.local_device_count()
+    c = chunk_size(spec, n_dev, chunk)
+    cols = len(spec.keys) + 2 + max(budget.metric_count(s) for s in spec.schemes)
+    table = 3 * spec.n_total * len(spec.schemes) * cols * 8
+    budget.check(
+        table,
+        f"{spec.source}: the draws table of {spec.n_total:.3g} draws x {len(spec.schemes)} schemes",
+        "use fewer draws (n_draws, fewer grid values) or split the study into several specs",
+    )
+    per = max(budget.batch_bytes_per_draw(cfg, itemsize) for cfg in spec.configs.values())
+    limit = budget.device_bytes()
+    free = limit if limit is not None else budget.available_bytes()
+    fits = max(n_dev, int(budget.FRACTION * free / per) // n_dev * n_dev)
+    budget.check(
+        c * per,
+        f"{spec.source}: a chunk of {c} draws",
+        f"use a smaller chunk (--chunk {fits} or less)",
+        limit,
+    )
+
+
+class _Runner:
+    """The chunk loop's core: chunk i of the spec's draws through every scheme's batch."""
+
+    def __init__(self, spec: SweepSpec, chunk: int | None):
+        self.spec = spec
+        self.mesh = local_mesh()
+        self.chunk = chunk_size(spec, self.mesh.devices.size, chunk)
+        self.n_chunks = math.ceil(spec.n_total / self.chunk)
+        self.table = DrawTable(spec)
+        self.row = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("batch"))
+        self.steps = spec.configs[spec.schemes[0]].spec.n_steps
+        self.compiled: dict = {}
+        self.compile_s: dict[str, float] = {}
+        self.run_s = 0.0
+        self.draws_run = 0
+
+    def frame(self, i: int):
+        """Chunk i as a DataFrame: draw, scheme, the drawn values, every metric."""
+        import pandas as pd
+
+        spec, c = self.spec, self.chunk
+        lo, hi = i * c, min((i + 1) * c, spec.n_total)
+        idx = np.arange(lo, lo + c)
+        idx[hi - lo :] = hi - 1  # pad the last chunk with copies of its last draw
+        vals = self.table.values(idx)
+        on_devices = {k: jax.device_put(v, self.row) for k, v in vals.items()}
+        frames = []
+        for name, cfg in spec.configs.items():
+            p = batched_scenario(cfg.scenario, on_devices)
+            if name not in self.compiled:
+                t0 = time.perf_counter()
+                self.compiled[name] = compile_batch(cfg, spec.keys, self.mesh, p)
+                self.compile_s[name] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            m = self.compiled[name](p)
+            m = {k: np.asarray(m[k])[: hi - lo] for k in metric_order(m)}
+            self.run_s += time.perf_counter() - t0
+            cols = {"draw": idx[: hi - lo], "scheme": name}
+            cols.update({k: v[: hi - lo] for k, v in vals.items()})
+            cols.update(m)
+            frames.append(pd.DataFrame(cols))
+        self.draws_run += hi - lo
+        return pd.concat(frames, ignore_index=True)
+
+    def rate(self) -> str:
+        steps = self.draws_run * len(self.spec.schemes) * self.steps
+        return f"{steps / max(self.run_s, 1e-9):.3g} robot-steps/s"
+
+    def info(self, chunks_run: int) -> dict:
+        return {
+            "chunk": self.chunk,
+            "n_chunks": self.n_chunks,
+            "chunks_run": chunks_run,
+            "devices": [str(d) for d in self.mesh.devices.flat],
+            "process_index": jax.process_index(),
+            "process_count": jax.process_count(),
+            "compile_s": {k: round(v, 3) for k, v in self.compile_s.items()},
+            "run_s": self.run_s,
+            "robot_steps": self.draws_run * len(self.spec.schemes) * self.steps,
+        }
+
+
+def run(spec: SweepSpec, progress: bool = True, chunk: int | None = None) -> SweepResult:
+    """Run every draw of `spec` in memory (no files); the draws, statistics and manifest.
+
+    >>> from nwmr_jax import sweep_spec
+    >>> spec = sweep_spec.from_any({
+    ...     "base": "configs/circle_kinematic.toml", "schemes": ["kanayama"], "n_draws": 4,
+    ...     "bootstrap": 0, "override": {"sim": {"horizon": 0.5}},
+    ...     "draw": [{"key": "initial.dy", "dist": "uniform", "low": -0.1, "high": 0.1}],
+    ... })
+    >>> res = run(spec, progress=False)
+    >>> len(res.draws), res.manifest["n_total"], bool(res.draws["diverged"].any())
+    (4, 4, False)
+    """
+    import pandas as pd
+
+    check_runnable(spec)
+    check_sizes(spec, chunk)
+    t0 = time.perf_counter()
+    r = _Runner(spec, chunk)
+    bar = _bar(progress, spec.n_total, 0)
+    frames = []
+    try:
+        for i in range(r.n_chunks):
+            frames.append(r.frame(i))
+            if bar is not None:
+                bar.update(min(r.chunk, spec.n_total - i * r.chunk))
+                bar.set_postfix_str(r.rate())
+    finally:
+        if bar is not None:
+            bar.close()
+    df = sort_draws(spec, pd.concat(frames, ignore_index=True))
+    return finish(spec, df, r.info(r.n_chunks), t0, resumed=False)
 
 
 def run_sweep(
@@ -36,94 +279,105 @@ def run_sweep(
     """Run every chunk of `spec` not yet finished into `out/chunks/`; return run info.
 
     `stop_after` stops after that many chunks of this call (to simulate an interruption).
-    Merging and statistics are `finish_sweep`'s job.
+    A resumed chunk file that is missing, has no recorded checksum or does not match it is
+    recomputed (with a warning). Merging and statistics are `sweep`'s job.
     """
-    import pandas as pd
-
     from .results import write_json, write_parquet
 
     out = Path(out)
-    mesh = local_mesh()
-    n_dev = mesh.devices.size
-    c = chunk_size(spec, n_dev, chunk)
-    n_chunks = math.ceil(spec.n_total / c)
+    r = _Runner(spec, chunk)
+    c, n_chunks = r.chunk, r.n_chunks
+    settings = resume_settings(spec, c)
     fp = fingerprint(spec, c)
-    state = out / "chunks" / "sweep.json"
+    state = state_path(out)
     pid, pcount = jax.process_index(), jax.process_count()
-    if resume and state.exists():
-        old = json.loads(state.read_text())
-        if old.get("fingerprint") != fp:
-            raise ConfigError(
-                f"--resume {out}: holds chunks of a different sweep (spec, dtype or chunk size "
-                f"differ: chunk was {old.get('chunk')}, now {c}); run without --resume"
-            )
+    old = _read_state(state) if resume and state.exists() else {}
+    if old:
+        check_resume(spec, out, chunk)
     elif pid == 0:
         if (out / "chunks").is_dir():
             for f in (out / "chunks").glob("chunk_*.parquet"):
                 f.unlink()
-        write_json({"fingerprint": fp, "chunk": c, "n_chunks": n_chunks}, state)
+            for f in (out / "chunks").glob("sweep.p*.json"):
+                f.unlink()
+        write_json({"fingerprint": fp, "chunk": c, "n_chunks": n_chunks,
+                    "settings": settings, "checksums": {}}, state)  # fmt: skip
     mine = [i for i in range(n_chunks) if i % pcount == pid]
-    todo = [i for i in mine if not (resume and chunk_path(out, i).exists())]
-
-    table = DrawTable(spec)
-    row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    steps = spec.configs[spec.schemes[0]].spec.n_steps
-    compiled, compile_s = {}, {}
-    bar = _bar(progress, spec.n_total, len(mine) - len(todo), c, spec.n_total)
-    t_run, done_draws = 0.0, 0
-    for count, i in enumerate(todo):
-        if stop_after is not None and count >= stop_after:
-            break
-        lo, hi = i * c, min((i + 1) * c, spec.n_total)
-        idx = np.arange(lo, lo + c)
-        idx[hi - lo :] = hi - 1  # pad the last chunk with copies of its last draw
-        vals = table.values(idx)
-        on_devices = {k: jax.device_put(v, row) for k, v in vals.items()}
-        frames = []
-        for name, cfg in spec.configs.items():
-            p = batched_scenario(cfg.scenario, on_devices)
-            if name not in compiled:
-                t0 = time.perf_counter()
-                compiled[name] = compile_batch(cfg, spec.keys, mesh, p)
-                compile_s[name] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            m = compiled[name](p)
-            m = {k: np.asarray(m[k])[: hi - lo] for k in metric_order(m)}
-            t_run += time.perf_counter() - t0
-            cols = {"draw": idx[: hi - lo], "scheme": name}
-            cols.update({k: v[: hi - lo] for k, v in vals.items()})
-            cols.update(m)
-            frames.append(pd.DataFrame(cols))
-        write_parquet(pd.concat(frames, ignore_index=True), chunk_path(out, i))
-        done_draws += hi - lo
+    sums = known_checksums(out) if old else {}
+    todo = [i for i in mine if not (resume and _chunk_ok(out, i, sums))]
+    own_state = state_path(out, pid)
+    own = _read_state(own_state) if own_state.exists() else {}
+    own.setdefault("checksums", {})
+    bar = _bar(progress, spec.n_total, min((len(mine) - len(todo)) * c, spec.n_total))
+    run_now = 0
+    try:
+        for count, i in enumerate(todo):
+            if stop_after is not None and count >= stop_after:
+                break
+            path = write_parquet(r.frame(i), chunk_path(out, i))
+            own["checksums"][str(i)] = outdir.sha256(path)
+            write_json(own, own_state)
+            run_now += 1
+            if bar is not None:
+                bar.update(min(c, spec.n_total - i * c))
+                bar.set_postfix_str(r.rate())
+    finally:
         if bar is not None:
-            bar.update(hi - lo)
-            bar.set_postfix_str(
-                f"{done_draws * len(spec.schemes) * steps / max(t_run, 1e-9):.3g} robot-steps/s"
-            )
-    if bar is not None:
-        bar.close()
-    return {
-        "chunk": c,
-        "n_chunks": n_chunks,
-        "chunks_run": min(len(todo), stop_after if stop_after is not None else len(todo)),
-        "devices": [str(d) for d in mesh.devices.flat],
-        "process_index": pid,
-        "process_count": pcount,
-        "compile_s": {k: round(v, 3) for k, v in compile_s.items()},
-        "run_s": t_run,
-        "robot_steps": done_draws * len(spec.schemes) * steps,
-    }
+            bar.close()
+    return r.info(run_now)
 
 
-def _bar(progress: bool, total: int, done_chunks: int, c: int, n_total: int):
+def check_resume(spec: SweepSpec, out: Path, chunk: int | None = None) -> None:
+    """`ConfigError` naming the differing settings if `out`'s chunks are of another sweep."""
+    state = state_path(out)
+    if not state.exists():
+        return
+    c = chunk_size(spec, jax.local_device_count(), chunk)
+    old = _read_state(state)
+    if old and old.get("fingerprint") != fingerprint(spec, c):
+        settings = resume_settings(spec, c)
+        diff = differences(old.get("settings"), settings) if "settings" in old else []
+        why = "; ".join(diff) if diff else "written by another version of nwmr_jax"
+        raise ConfigError(
+            f"--resume {out}: its chunks are of a different sweep ({why}); run without "
+            "--resume, or resume with the settings it was started with"
+        )
+
+
+def _read_state(path: Path) -> dict:
+    import json
+
+    try:
+        state = json.loads(path.read_text())
+    except (OSError, ValueError):
+        state = None
+    if not isinstance(state, dict):
+        warn(f"{path}: cannot be read; every chunk is recomputed")
+        return {}
+    return state
+
+
+def _chunk_ok(out: Path, i: int, sums: dict[str, str]) -> bool:
+    path = chunk_path(out, i)
+    if not path.exists():
+        return False
+    if str(i) not in sums:
+        warn(f"{path}: no checksum in chunks/sweep.json (cut off while written?); recomputing it")
+        return False
+    if outdir.sha256(path) != sums[str(i)]:
+        warn(f"{path}: does not match its checksum in chunks/sweep.json (damaged); recomputing it")
+        return False
+    return True
+
+
+def _bar(progress: bool, total: int, initial: int):
     if not progress:
         return None
     from tqdm import tqdm
 
     return tqdm(
-        total=total, initial=min(done_chunks * c, n_total), unit="draw", unit_scale=True,
-        desc="sweep", dynamic_ncols=True,
+        total=total, initial=initial, unit="draw", unit_scale=True, desc="sweep",
+        dynamic_ncols=True,
     )  # fmt: skip
 
 
@@ -138,14 +392,24 @@ def init_distributed() -> bool:
     if env.get("JAX_COORDINATOR_ADDRESS"):
         jax.distributed.initialize(
             coordinator_address=env["JAX_COORDINATOR_ADDRESS"],
-            num_processes=int(env.get("JAX_NUM_PROCESSES", "1")),
-            process_id=int(env.get("JAX_PROCESS_ID", "0")),
+            num_processes=_env_int("JAX_NUM_PROCESSES", 1),
+            process_id=_env_int("JAX_PROCESS_ID", 0),
         )
         return True
-    if int(env.get("SLURM_NTASKS", "1")) > 1 or int(env.get("OMPI_COMM_WORLD_SIZE", "1")) > 1:
+    if _env_int("SLURM_NTASKS", 1) > 1 or _env_int("OMPI_COMM_WORLD_SIZE", 1) > 1:
         jax.distributed.initialize()
         return True
     return False
+
+
+def _env_int(name: str, default: int) -> int:
+    raw = os.environ.get(name)
+    if raw is None or raw == "":
+        return default
+    try:
+        return int(raw)
+    except ValueError:
+        raise ConfigError(f"{name}={raw!r}: must be an integer") from None
 
 
 def sweep(
@@ -158,31 +422,41 @@ def sweep(
 ) -> dict | None:
     """Run `spec` into `out` and write every output file; the manifest (None if unfinished).
 
-    Writes `chunks/*.parquet` as chunks finish, then (process 0 only) `draws.parquet`,
-    `summary.csv`, `paired.csv`, `sensitivity.csv` and `manifest.json`. Figures are the
-    CLI's (`plots.sweep_figures`).
+    Writes `chunks/*.parquet` as chunks finish, then (process 0 only) the `SweepResult`
+    files. Figures are the CLI's (`plots.sweep_figures`). Process 0 holds `out`'s lock for
+    the whole run and removes an earlier run's results before the first chunk.
     """
+    check_runnable(spec)
+    check_sizes(spec, chunk)
+    out = outdir.prepare(out)
+    first = jax.process_index() == 0
+    with outdir.Lock(out, "nwmr sweep") if first else contextlib.nullcontext():
+        if first:
+            if resume:
+                check_resume(spec, out, chunk)  # before anything of the old run is removed
+            outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
+        t0 = time.perf_counter()
+        info = run_sweep(spec, out, chunk, resume, progress, stop_after)
+        if stop_after is not None and info["chunks_run"] < info["n_chunks"]:
+            if not all(chunk_path(out, i).exists() for i in range(info["n_chunks"])):
+                return None
+        if not first:
+            return None
+        if info["process_count"] > 1:
+            wait_for_chunks(out, info["n_chunks"])
+        df = merge_chunks(spec, out, info["n_chunks"])
+        result = finish(spec, df, info, t0, resume)
+        result.write(out)
+    return result.manifest
+
+
+def finish(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepResult:
+    """The statistics and manifest of merged draws `df`."""
     from . import __version__
     from . import stats as st
-    from .results import write_csv, write_json, write_parquet
 
-    out = Path(out)
-    t0 = time.perf_counter()
-    info = run_sweep(spec, out, chunk, resume, progress, stop_after)
-    if stop_after is not None and info["chunks_run"] < info["n_chunks"]:
-        if not all(chunk_path(out, i).exists() for i in range(info["n_chunks"])):
-            return None
-    if info["process_index"] != 0:
-        return None
-    if info["process_count"] > 1:
-        wait_for_chunks(out, info["n_chunks"])
-    df = merge_chunks(spec, out, info["n_chunks"])
     s = spec.settings
     keys, schemes = list(spec.keys), list(spec.schemes)
-    write_parquet(df, out / "draws.parquet")
-    write_csv(st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed), out / "summary.csv")
-    write_csv(st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed), out / "paired.csv")
-    write_csv(st.sensitivity(df, schemes, keys), out / "sensitivity.csv")
     cfg0 = spec.configs[schemes[0]]
     manifest = {
         "spec": spec.source,
@@ -197,7 +471,7 @@ def sweep(
         "seed": s.seed,
         "chunk": info["chunk"],
         "n_chunks": info["n_chunks"],
-        "resumed": resume,
+        "resumed": resumed,
         "dt": cfg0.spec.dt,
         "n_steps": cfg0.spec.n_steps,
         "dtype": str(np.dtype(float_dtype())),
@@ -207,14 +481,21 @@ def sweep(
         "process_count": info["process_count"],
         "compile_s": info["compile_s"],
         "run_s": round(info["run_s"], 3),
-        "wall_s": round(time.perf_counter() - t0, 3),
+        "wall_s": 0.0,
         "chunks_run": info["chunks_run"],
         "robot_steps_run": info["robot_steps"],
         "robot_steps_per_s": round(info["robot_steps"] / info["run_s"]) if info["run_s"] else 0,
         "plots": {"metrics": list(spec.plot_metrics), "bins": spec.bins},
     }
-    write_json(manifest, out / "manifest.json")
-    return manifest
+    result = SweepResult(
+        draws=df,
+        summary=st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
+        paired=st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
+        sensitivity=st.sensitivity(df, schemes, keys),
+        manifest=manifest,
+    )
+    manifest["wall_s"] = round(time.perf_counter() - t0, 3)
+    return result
 
 
 def versions(own: str) -> dict:

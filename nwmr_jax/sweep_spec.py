@@ -48,6 +48,7 @@ from .specs import (
     read_toml,
     set_path,
     suggest,
+    warn,
 )
 
 DIST_KEYS = {
@@ -109,6 +110,7 @@ class SweepSpec:
     settings: SweepSettings
     plot_metrics: tuple[str, ...]
     bins: int
+    notes: tuple[str, ...] = ()  # warnings for the reader to show (`load_spec` shows them)
 
     @property
     def schemes(self) -> tuple[str, ...]:
@@ -142,8 +144,28 @@ class SweepSpec:
 
 
 def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep spec; raise `ConfigError` (one line) on the first problem."""
-    return spec_from_table(read_toml(path), str(path), Path(path).parent)
+    """Read and validate a sweep spec; raise `ConfigError` (one line) on the first problem.
+
+    What will silently do nothing (a window after the horizon) is shown as a warning."""
+    spec = spec_from_table(read_toml(path), str(path), Path(path).parent)
+    for message in spec.notes:
+        warn(message)
+    return spec
+
+
+def from_any(obj: SweepSpec | str | Path | dict, root: str | Path = ".") -> SweepSpec:
+    """A `SweepSpec` from a SweepSpec (returned as is), a spec file's path or a spec table
+    (a dict as TOML would give it; `base` relative to `root`)."""
+    if isinstance(obj, SweepSpec):
+        return obj
+    if isinstance(obj, (str, Path)):
+        return load_spec(obj)
+    if isinstance(obj, dict):
+        spec = spec_from_table(obj, "<sweep spec>", root)
+        for message in spec.notes:
+            warn(message)
+        return spec
+    raise TypeError(f"a sweep spec is a SweepSpec, a path or a dict, not {type(obj).__name__}")
 
 
 def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSpec:
@@ -191,7 +213,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
         t = merge(base_table, per_scheme.get(name, {}))
         t["scheme"] = name
         tables[name] = t
-        configs[name] = _cfg.from_table(t, f"{base_path} (scheme {name})")
+        configs[name] = _override_errors(t, base_path, name, override, per_scheme, source)
     specs = {c.spec for c in configs.values()}
     if len({(s.dt, s.n_steps) for s in specs}) > 1:
         raise ConfigError(f"{source}: scheme_override: every scheme must run the same dt, horizon")
@@ -206,8 +228,45 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             raise ConfigError(f"{source}: draw.{i}.key = {d.key!r}: drawn twice")
         seen.add(d.key)
     _cross_check(draws, tables, source)
+    notes = {}
+    for cfg in configs.values():  # one line per problem, not one per scheme
+        for m in _cfg.advisories(cfg, skip={d.key for d in draws}):
+            notes.setdefault(m.replace(cfg.source, f"{source}: base {base}"), None)
     plot_metrics, bins = _plots(table.get("plots", {}), source)
-    return SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
+    return SweepSpec(
+        source, table, base, configs, draws, settings, plot_metrics, bins, tuple(notes)
+    )
+
+
+def _override_errors(
+    t: dict, base_path: Path, name: str, override: dict, per_scheme: dict, source: str
+) -> RunConfig:
+    """Scheme `name`'s config; a problem that the override (or scheme_override) brought in is
+    reported against the spec with its full key path (`override.sim.horizn`)."""
+    src = f"{base_path} (scheme {name})"
+    try:
+        return _cfg.from_table(t, src, quiet=True)
+    except ConfigError as exc:
+        msg = str(exc)
+        rest = msg[len(src) + 2 :] if msg.startswith(f"{src}: ") else msg
+        kp = rest.split(" ", 1)[0].rstrip(":")
+        for prefix, table in ((f"scheme_override.{name}", per_scheme.get(name, {})),
+                              ("override", override)):  # fmt: skip
+            if _has_path(table, kp):
+                raise ConfigError(f"{source}: {prefix}.{rest}") from None
+        raise
+
+
+def _has_path(table: Any, kp: str) -> bool:
+    node = table
+    for part in kp.split("."):
+        if isinstance(node, list) and part.isdigit() and int(part) < len(node):
+            node = node[int(part)]
+        elif isinstance(node, dict) and part in node:
+            node = node[part]
+        else:
+            return False
+    return True
 
 
 def _settings(table: dict, source: str) -> SweepSettings:
@@ -382,7 +441,7 @@ def _cross_check(draws: tuple[Draw, ...], tables: dict, source: str) -> None:
                 continue
             for name, t in tables.items():
                 try:
-                    _cfg.from_table(set_path(t, d.key, value), "")
+                    _cfg.from_table(set_path(t, d.key, value), "", quiet=True)
                 except ConfigError as exc:
                     raise ConfigError(
                         f"{source}: draw.{i}: {d.key} = {fmt(value)} (an end of its support) "

@@ -106,7 +106,7 @@ def test_bad_chunk_option_writes_nothing(tmp_path, capsys):
     path = tmp_path / "ok.toml"
     path.write_text(spec(GOOD_DRAW))
     assert main(["sweep", str(path), "--out", str(tmp_path / "o"), "--chunk", "0"]) == 2
-    assert "--chunk 0: must be >= 1" in capsys.readouterr().err
+    assert "--chunk 0: out of range; allowed: [1, 4194304]" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

@@ -62,7 +62,7 @@ from __future__ import annotations
 
 from .loop import TuneState, evaluate, init_state, make_optimizer, make_update, tune
 from .objective import Batch, make_batch, make_objective, make_value_and_grad
-from .output import dumps_toml, tuned_table, write_outputs
+from .output import dumps_toml, tuned_table, write_outputs, write_tuned
 from .param import Transform, make_transform, set_gains
 from .spec import (
     GAIN_KEYS,
@@ -114,4 +114,5 @@ __all__ = [
     "tune",
     "tuned_table",
     "write_outputs",
+    "write_tuned",
 ]

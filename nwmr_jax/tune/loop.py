@@ -85,8 +85,13 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
     }
 
 
-def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None) -> dict:
-    """Run the optimizer; return the history and the best gains (nothing is written)."""
+def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None, on_accept=None) -> dict:
+    """Run the optimizer; return the history and the best gains (nothing is written).
+
+    `on_accept(step, best, history)`, if given, is called whenever an accepted step is the
+    new best (`best` is its history row): `nwmr tune` writes tuned.toml there, so that an
+    interrupted or failed tune keeps its best gains.
+    """
     t_start = time.perf_counter()
     dtype = float_dtype()
     mesh = local_mesh()
@@ -128,6 +133,8 @@ def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None) -> dict:
         rows.append(row)
         if ok and (best is None or row["objective"] < best["objective"]):
             best = row
+            if on_accept is not None:
+                on_accept(k, best, rows)
         if not ok:
             rejected.append(k)
             if k == 0:

@@ -36,19 +36,20 @@ def _short(v: float, dtype) -> float:
     return float(str(np.dtype(dtype).type(v)))
 
 
-def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = True) -> dict:
-    """Write tuned.toml, history.csv, manifest.json (and figures); return the manifest."""
+def write_tuned(spec: TuneSpec, best: dict, history: list[dict], out: str | Path):
+    """Write tuned.toml (the best gains) and history.csv atomically; the tuned config.
+
+    Called after every new best step (`tune(on_accept=...)`) and at the end."""
     import pandas as pd
 
     from .. import __version__
-    from ..results import atomic_write, write_csv, write_json
+    from ..results import atomic_write, write_csv
 
     out = Path(out)
-    dtype = float_dtype()
-    best, init = result["best"], result["initial"]
-    gains = {k: _short(best[k], dtype) for k in spec.keys}
+    init = history[0]
+    gains = {k: _short(best[k], float_dtype()) for k in spec.keys}
     table = tuned_table(spec, gains)
-    cfg = _cfg.from_table(table, str(out / "tuned.toml"))  # it must load as a config
+    cfg = _cfg.from_table(table, str(out / "tuned.toml"), quiet=True)  # it must load
     head = [
         f"# Tuned by `nwmr tune {spec.source}` (nwmr_jax {__version__}): the base config",
         f"# {spec.base} with the spec's override and the tuned gains written in.",
@@ -58,8 +59,23 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
     head += [f"#   {k}: {init[k]:.6g} -> {gains[k]:.6g}" for k in spec.keys]
     text = "\n".join(head) + "\n\n" + dumps_toml(table)
     atomic_write(out / "tuned.toml", lambda tmp: Path(tmp).write_text(text))
+    write_csv(pd.DataFrame(history), out / "history.csv")
+    return cfg
+
+
+def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = True) -> dict:
+    """Write tuned.toml, history.csv, manifest.json (and figures); return the manifest."""
+    import pandas as pd
+
+    from .. import __version__
+    from ..results import write_json
+
+    out = Path(out)
+    dtype = float_dtype()
+    best, init = result["best"], result["initial"]
+    gains = {k: _short(best[k], dtype) for k in spec.keys}
+    cfg = write_tuned(spec, best, result["history"], out)
     hist = pd.DataFrame(result["history"])
-    write_csv(hist, out / "history.csv")
     figures = []
     if plot:
         from .plots import tune_figures

@@ -15,7 +15,16 @@ from ..config import RunConfig
 from ..params import allowed_range, in_range, leaf
 from ..schemes import SCHEMES
 from ..sim import make_rollout
-from ..specs import ConfigError, check_keys, check_value, fmt, number, read_toml, suggest
+from ..specs import (
+    ConfigError,
+    check_keys,
+    check_value,
+    fmt,
+    number,
+    read_toml,
+    suggest,
+    warn,
+)
 from ..sweep_spec import SweepSpec, resolve
 from ..sweep_spec import spec_from_table as sweep_spec_from_table
 
@@ -137,7 +146,10 @@ class TuneSpec:
 
 def load_spec(path: str | Path) -> TuneSpec:
     """Read and validate a tune spec; raise `ConfigError` (one line) on the first problem."""
-    return spec_from_table(read_toml(path), str(path), Path(path).parent)
+    spec = spec_from_table(read_toml(path), str(path), Path(path).parent)
+    for message in spec.sweep.notes:  # what will silently do nothing, e.g. a late window
+        warn(message)
+    return spec
 
 
 def spec_from_table(table: dict, source: str, root: Path | str = ".") -> TuneSpec:
