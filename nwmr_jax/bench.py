@@ -348,25 +348,44 @@ def markdown(rows: list[dict], info: dict) -> str:
     return "\n".join(lines)
 
 
+def check_sizes(sizes, steps: int, schemes, quick: bool) -> None:
+    """Refuse, before compiling, a batch size whose memory cannot fit (`budget`)."""
+    from . import budget, config
+
+    main_n = max([s for s in sizes if s <= 8192] or [min(sizes)])
+    itemsize = 4 if quick else 8
+    limit = budget.device_bytes()
+    for scheme in ["kanayama_pi", *(s for s in schemes if s != "kanayama_pi")]:
+        cfg = config.from_table(bench_table(scheme, steps), "<bench>", quiet=True)
+        per = budget.batch_bytes_per_draw(cfg, itemsize)
+        n = max(sizes) if scheme == "kanayama_pi" else main_n
+        budget.check(n * per, f"--sizes {n} ({scheme})", "use smaller --sizes", limit)
+
+
 def main(args) -> int:
-    from .config import ConfigError
+    from .config import MAX_STEPS, ConfigError
 
     sizes = tuple(args.sizes or DEFAULT_SIZES)
-    if any(s < 1 for s in sizes) or args.steps < 1:
-        raise ConfigError("--sizes and --steps must be >= 1")
+    if any(s < 1 for s in sizes) or not 1 <= args.steps <= MAX_STEPS:
+        raise ConfigError(f"--sizes must be >= 1 and --steps in [1, {MAX_STEPS}]")
     schemes = args.schemes or list(SCHEMES)
     for s in schemes:
         if s not in SCHEMES:
             raise ConfigError(f"--schemes {s}: unknown scheme; allowed: {', '.join(SCHEMES)}")
+    out = None
+    if args.out:
+        from .outdir import prepare
+
+        out = prepare(args.out)
+    check_sizes(sizes, args.steps, schemes, args.quick)
     rows, info = run(sizes, args.steps, schemes, args.quick)
     table = markdown(rows, info)
     print("\n" + table)
-    if args.out:
+    if out is not None:
         import pandas as pd
 
         from .results import atomic_write, write_csv, write_json
 
-        out = Path(args.out)
         write_csv(pd.DataFrame(rows), out / "bench.csv")
         write_json({"machine": info, "rows": rows}, out / "bench.json")
         atomic_write(out / "bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))

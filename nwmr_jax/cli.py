@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     from .specs import ConfigError, NwmrWarning
 
     _ON_INTERRUPT["note"] = "nothing was written"
-    old_term = signal.signal(signal.SIGTERM, _terminate)
+    old_handlers = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     old_show = warnings.showwarning
     warnings.showwarning = _show_warning(old_show, NwmrWarning)
     try:
@@ -64,12 +64,30 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ninterrupted: {_ON_INTERRUPT['note']}", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
+        for t in _REDELIVER:
+            t.cancel()
+        _REDELIVER.clear()
         warnings.showwarning = old_show
 
 
-def _terminate(signum, frame):
-    """SIGTERM ends a command like Ctrl-C: locks released, one line, exit 130."""
+_REDELIVER: list = []
+
+
+def _interrupt(signum, frame):
+    """SIGINT and SIGTERM end a command alike: locks released, one line, exit 130.
+
+    Python runs this handler between any two bytecodes, also inside a garbage-collector
+    callback (jax has one) or a `__del__`, where the KeyboardInterrupt is printed and
+    swallowed; so the signal is sent again in a second unless `main` has returned by then.
+    """
+    import threading
+
+    t = threading.Timer(1.0, os.kill, (os.getpid(), signum))
+    t.daemon = True
+    t.start()
+    _REDELIVER.append(t)
     raise KeyboardInterrupt
 
 

@@ -63,6 +63,7 @@ class Lock:
 
     def __enter__(self) -> Lock:
         me = {"pid": os.getpid(), "host": socket.gethostname(), "command": self.command}
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         for _ in range(3):
             try:
                 fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)

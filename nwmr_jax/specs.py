@@ -15,8 +15,6 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from .params import allowed_range, in_range
-
 
 class ConfigError(ValueError):
     """A problem in a config, sweep or tune file (or a command-line value): one line naming
@@ -70,6 +68,8 @@ def suggest(word: Any, options) -> str:
 
 def check_value(value: Any, default: Any, meta: dict, kp: str, source: str) -> Any:
     """`value` checked against the type of `default` and the range in `meta` (params.leaf)."""
+    from .params import allowed_range, in_range  # not at import: the CLI sets XLA_FLAGS first
+
     allowed = allowed_range(meta)
     if isinstance(default, int) and not isinstance(default, bool):
         if isinstance(value, bool) or not isinstance(value, int):

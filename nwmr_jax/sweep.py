@@ -240,7 +240,8 @@ def run(spec: SweepSpec, progress: bool = True, chunk: int | None = None) -> Swe
     >>> from nwmr_jax import sweep_spec
     >>> spec = sweep_spec.from_any({
     ...     "base": "configs/circle_kinematic.toml", "schemes": ["kanayama"], "n_draws": 4,
-    ...     "bootstrap": 0, "override": {"sim": {"horizon": 0.5}},
+    ...     "bootstrap": 0,
+    ...     "override": {"sim": {"horizon": 0.5}, "metrics": {"t_settle": 0.2}, "faults": []},
     ...     "draw": [{"key": "initial.dy", "dist": "uniform", "low": -0.1, "high": 0.1}],
     ... })
     >>> res = run(spec, progress=False)

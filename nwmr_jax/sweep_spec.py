@@ -232,7 +232,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     for cfg in configs.values():  # one line per problem, not one per scheme
         for m in _cfg.advisories(cfg, skip={d.key for d in draws}):
             notes.setdefault(m.replace(cfg.source, f"{source}: base {base}"), None)
-    plot_metrics, bins = _plots(table.get("plots", {}), source)
+    plot_metrics, bins = _plots(table.get("plots", {}), source, configs)
     return SweepSpec(
         source, table, base, configs, draws, settings, plot_metrics, bins, tuple(notes)
     )
@@ -458,7 +458,7 @@ def _cross_check(draws: tuple[Draw, ...], tables: dict, source: str) -> None:
                 )
 
 
-def _plots(table: Any, source: str) -> tuple[tuple[str, ...], int]:
+def _plots(table: Any, source: str, configs: dict) -> tuple[tuple[str, ...], int]:
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: plots = {table!r}: must be a table")
     check_keys(table, PLOT_KEYS, "plots", source)
@@ -467,6 +467,8 @@ def _plots(table: Any, source: str) -> tuple[tuple[str, ...], int]:
     if not isinstance(ms, list):
         raise ConfigError(f"{source}: plots.metrics = {ms!r}: must be an array of metric names")
     for j, m in enumerate(ms):
+        if isinstance(m, str) and m not in names and names == _metrics.names():
+            names = names + _estimation_metrics(configs)  # traced only when asked for
         if m not in names or m == "diverged":
             raise ConfigError(
                 f"{source}: plots.metrics.{j} = {m!r}: unknown metric{suggest(m, names)}; "
@@ -476,6 +478,22 @@ def _plots(table: Any, source: str) -> tuple[tuple[str, ...], int]:
     if isinstance(bins, bool) or not isinstance(bins, int) or not 1 <= bins <= 1000:
         raise ConfigError(f"{source}: plots.bins = {bins!r}: must be an integer in [1, 1000]")
     return tuple(ms), bins
+
+
+def _estimation_metrics(configs: dict) -> list[str]:
+    """The observer metrics (`<estimate>_est_rms`, ...) every compared scheme returns (a
+    figure needs the metric for each scheme): the rollouts' output names, traced without
+    computing (jax.eval_shape)."""
+    import jax
+
+    from .sim import make_rollout
+
+    known, out = set(_metrics.names()), None
+    for cfg in configs.values():
+        m, _ = jax.eval_shape(make_rollout(cfg.spec, record=False), cfg.scenario)
+        mine = [k for k in m if k not in known]
+        out = mine if out is None else [k for k in out if k in mine]
+    return out or []
 
 
 # --- describing -------------------------------------------------------------------------------

@@ -57,8 +57,8 @@ def check(name: str, horizon: float | None) -> None:
 
     if name not in TARGETS:
         raise ConfigError(f"reproduce {name!r}: unknown target; allowed: {', '.join(TARGETS)}")
-    if horizon is not None and not horizon > 0:
-        raise ConfigError(f"--horizon {horizon!r}: must be > 0")
+    if horizon is not None and not (0 < horizon < 1e7):  # also NaN and inf
+        raise ConfigError(f"--horizon {horizon!r}: out of range; allowed: (0, 1e+07) s")
     for stem in TARGETS[name][1]:
         if not (config_dir() / f"{stem}.toml").is_file():
             raise ConfigError(f"{config_dir() / stem}.toml: missing; reproduce needs it")

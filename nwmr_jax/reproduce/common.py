@@ -44,6 +44,20 @@ def run_config(
         n = max(1, round(horizon / spec.dt))
         n -= n % spec.record_every
         spec = dataclasses.replace(spec, n_steps=max(n, spec.record_every))
+        from ..budget import check, recorded_bytes
+        from ..config import MAX_STEPS
+        from ..specs import ConfigError
+
+        if spec.n_steps > MAX_STEPS:
+            raise ConfigError(
+                f"--horizon {horizon:g}: {spec.n_steps} steps of {spec.dt:g} s is more than a "
+                f"run can index ({MAX_STEPS})"
+            )
+        check(
+            recorded_bytes(dataclasses.replace(cfg, spec=spec)),
+            f"--horizon {horizon:g}: the recorded run of {path.name}",
+            "use a shorter --horizon",
+        )
     if spec not in _COMPILED:  # runs that differ only in numbers share one compilation
         _COMPILED[spec] = jax.jit(make_rollout(spec, record=True))
     print(f"  {path.name} as {spec.scheme}: {spec.n_steps} steps ...", file=sys.stderr, flush=True)
