@@ -34,6 +34,8 @@ def warn(message: str) -> None:
 def read_toml(path: str | Path) -> dict:
     """The parsed TOML file at `path`; `ConfigError` if it is missing or not TOML."""
     src = str(path)
+    if not src.isprintable():  # a newline or NUL in the name: keep the message one line
+        src = repr(src)
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
@@ -47,6 +49,8 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{src}: not valid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{src}: not valid TOML (not UTF-8 text)") from None
+    except ValueError as exc:  # a path with a NUL byte
+        raise ConfigError(f"{src}: not a file name ({exc})") from None
 
 
 def check_keys(table: dict, known, path: str, source: str) -> None:
