@@ -251,13 +251,20 @@ def cmd_run(args) -> int:
         return _run(args, cfg, out)
 
 
+RUN_FILES = ("trajectory.parquet", "metrics.json", "run.png")
+TUNE_FILES = ("tuned.toml", "history.csv", "manifest.json", "history.png", "compare.png")
+
+
 def _run(args, cfg, out: Path) -> int:
     import jax
     import numpy as np
 
     from . import metrics as met
+    from .outdir import remove_stale
     from .results import signals_frame, write_json, write_parquet
     from .sim import float_dtype, make_rollout
+
+    remove_stale(out, RUN_FILES)  # an earlier run's files never sit beside this run's
 
     rollout = jax.jit(make_rollout(cfg.spec, record=True))
     t0 = time.perf_counter()
@@ -496,6 +503,9 @@ def cmd_tune(args) -> int:
 
 
 def _tune(args, tune, spec, out: Path) -> int:
+    from .outdir import remove_stale
+
+    remove_stale(out, TUNE_FILES)  # an earlier tune's files never sit beside this tune's
     kept = {"step": None}
 
     def on_accept(step, best, history):
