@@ -345,16 +345,9 @@ def cmd_keys(args) -> int:
     if not args.readme:
         print(ref)
         return 0
-    try:
-        text = Path(args.readme).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"--readme {args.readme}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"--readme {args.readme}: is a folder, not a Markdown file") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"--readme {args.readme}: not a text file (not UTF-8)") from None
-    except OSError as exc:
-        raise ConfigError(f"--readme {args.readme}: cannot be read ({exc.strerror})") from None
+    from .specs import read_text
+
+    text = read_text(args.readme, "Markdown file", "--readme")
     if KEYS_BEGIN not in text or KEYS_END not in text:
         raise ConfigError(f"{args.readme}: has no {KEYS_BEGIN} ... {KEYS_END} block")
     head, rest = text.split(KEYS_BEGIN, 1)

@@ -31,26 +31,35 @@ def warn(message: str) -> None:
     warnings.warn(message, NwmrWarning, stacklevel=3)
 
 
-def read_toml(path: str | Path) -> dict:
-    """The parsed TOML file at `path`; `ConfigError` if it is missing or not TOML."""
+def read_text(path: str | Path, kind: str = "text file", flag: str = "") -> str:
+    """The UTF-8 text of the file at `path`; `ConfigError` (one line) if it is missing, a
+    folder, not text or not readable. `flag` (e.g. "--readme") goes before the name."""
     src = str(path)
     if not src.isprintable():  # a newline or NUL in the name: keep the message one line
         src = repr(src)
+    src = f"{flag} {src}" if flag else src
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        return Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{src}: no such file") from None
     except IsADirectoryError:
-        raise ConfigError(f"{src}: is a directory, not a TOML file") from None
-    except OSError as exc:
-        raise ConfigError(f"{src}: cannot be read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{src}: not valid TOML ({exc})") from None
+        raise ConfigError(f"{src}: is a directory, not a {kind}") from None
     except UnicodeDecodeError:
-        raise ConfigError(f"{src}: not valid TOML (not UTF-8 text)") from None
+        raise ConfigError(f"{src}: not a {kind} (not UTF-8 text)") from None
     except ValueError as exc:  # a path with a NUL byte
         raise ConfigError(f"{src}: not a file name ({exc})") from None
+    except OSError as exc:
+        raise ConfigError(f"{src}: cannot be read ({exc.strerror})") from None
+
+
+def read_toml(path: str | Path) -> dict:
+    """The parsed TOML file at `path`; `ConfigError` if it is missing or not TOML."""
+    text = read_text(path, "TOML file")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        src = str(path) if str(path).isprintable() else repr(str(path))
+        raise ConfigError(f"{src}: not valid TOML ({exc})") from None
 
 
 def check_keys(table: dict, known, path: str, source: str) -> None:

@@ -67,7 +67,7 @@ class SweepResult:
         import pandas as pd
 
         out = Path(out)
-        for f in RESULT_FILES:
+        for f in ("manifest.json", *DATA_FILES):
             if not (out / f).is_file():
                 raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
         try:

@@ -127,7 +127,7 @@ def test_a_folder_never_mixes_two_runs(spec_file, tmp_path, capsys):
     assert sw.sweep(load_spec(other), out, progress=False, stop_after=1) is None  # "killed"
     left = sorted(p.name for p in out.iterdir())
     assert left == ["chunks"], left  # the earlier run's results and figures are gone
-    assert main(["plot", str(out)]) == 2 and "has no draws.parquet" in err_line(capsys)
+    assert main(["plot", str(out)]) == 2 and "has no manifest.json" in err_line(capsys)
     sw.sweep(load_spec(other), out, progress=False, resume=True)
     assert len(pd.read_parquet(out / "draws.parquet")) == 16
     old.to_parquet(out / "draws.parquet")  # one run's draws beside another's manifest
@@ -409,8 +409,8 @@ def test_plot_on_damaged_files_is_one_line(spec_file, tmp_path, capsys):
 
 def test_keys_readme_on_bad_files(tmp_path, capsys):
     (tmp_path / "bin.md").write_bytes(b"\xff\xfe\x00binary")
-    for arg, msg in (("missing.md", "no such file"), (".", "is a folder"),
-                     ("bin.md", "not a text file")):  # fmt: skip
+    for arg, msg in (("missing.md", "no such file"), (".", "is a directory"),
+                     ("bin.md", "not a Markdown file (not UTF-8 text)")):  # fmt: skip
         assert main(["keys", "--readme", str(tmp_path / arg)]) == 2
         assert msg in err_line(capsys)
 
