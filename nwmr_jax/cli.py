@@ -47,7 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     from .specs import ConfigError, NwmrWarning
 
     _ON_INTERRUPT["note"] = "nothing was written"
-    old_handlers = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    import threading
+
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():  # handlers live there only
+        old_handlers = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     old_show = warnings.showwarning
     warnings.showwarning = _show_warning(old_show, NwmrWarning)
     try:
@@ -347,7 +351,7 @@ def cmd_keys(args) -> int:
         return 0
     from .specs import read_text
 
-    text = read_text(args.readme, "Markdown file", "--readme")
+    text = read_text(args.readme, "Markdown", "--readme")
     if KEYS_BEGIN not in text or KEYS_END not in text:
         raise ConfigError(f"{args.readme}: has no {KEYS_BEGIN} ... {KEYS_END} block")
     head, rest = text.split(KEYS_BEGIN, 1)

@@ -18,7 +18,12 @@ from typing import Any
 
 class ConfigError(ValueError):
     """A problem in a config, sweep or tune file (or a command-line value): one line naming
-    the file, the key, the value and what is allowed."""
+    the file, the key, the value and what is allowed (a line break that came with a key or a
+    file name is written as \\n, so the message stays one line)."""
+
+    def __init__(self, message: object = ""):
+        text = str(message).replace("\r", "\\r").replace("\n", "\\n")
+        super().__init__(text)
 
 
 class NwmrWarning(UserWarning):
@@ -31,7 +36,7 @@ def warn(message: str) -> None:
     warnings.warn(message, NwmrWarning, stacklevel=3)
 
 
-def read_text(path: str | Path, kind: str = "text file", flag: str = "") -> str:
+def read_text(path: str | Path, kind: str = "text", flag: str = "") -> str:
     """The UTF-8 text of the file at `path`; `ConfigError` (one line) if it is missing, a
     folder, not text or not readable. `flag` (e.g. "--readme") goes before the name."""
     src = str(path)
@@ -43,9 +48,9 @@ def read_text(path: str | Path, kind: str = "text file", flag: str = "") -> str:
     except FileNotFoundError:
         raise ConfigError(f"{src}: no such file") from None
     except IsADirectoryError:
-        raise ConfigError(f"{src}: is a directory, not a {kind}") from None
+        raise ConfigError(f"{src}: is a directory, not a {kind} file") from None
     except UnicodeDecodeError:
-        raise ConfigError(f"{src}: not a {kind} (not UTF-8 text)") from None
+        raise ConfigError(f"{src}: not valid {kind} (not UTF-8 text)") from None
     except ValueError as exc:  # a path with a NUL byte
         raise ConfigError(f"{src}: not a file name ({exc})") from None
     except OSError as exc:
@@ -54,7 +59,7 @@ def read_text(path: str | Path, kind: str = "text file", flag: str = "") -> str:
 
 def read_toml(path: str | Path) -> dict:
     """The parsed TOML file at `path`; `ConfigError` if it is missing or not TOML."""
-    text = read_text(path, "TOML file")
+    text = read_text(path, "TOML")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

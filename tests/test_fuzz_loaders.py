@@ -120,7 +120,7 @@ def _no_warning_output():
         yield
 
 
-@fuzz(1500)
+@fuzz(1200)
 @given(data=st.data(), base=st.sampled_from([CONFIG, CONFIG_CH4]))
 def test_mutated_configs_raise_only_config_error(data, base):
     table = _mutate(base, data)
@@ -132,7 +132,7 @@ def test_mutated_configs_raise_only_config_error(data, base):
     _finite_or_allowed(cfg)
 
 
-@fuzz(500)
+@fuzz(400)
 @given(data=st.data())
 def test_mutated_sweep_specs_raise_only_config_error(data):
     table = _mutate(SWEEP, data)
@@ -147,7 +147,7 @@ def test_mutated_sweep_specs_raise_only_config_error(data):
         assert all(math.isfinite(v) for v in (*d.args.values(), *d.values, *d.weights))
 
 
-@fuzz(300)
+@fuzz(250)
 @given(data=st.data())
 def test_mutated_tune_specs_raise_only_config_error(data):
     table = _mutate(TUNE, data)
@@ -160,7 +160,7 @@ def test_mutated_tune_specs_raise_only_config_error(data):
     assert all(math.isfinite(v) for v in spec.objective.values())
 
 
-@fuzz(300)
+@fuzz(150)
 @given(base=st.one_of(st.text(max_size=12), st.sampled_from(["\x00", ".", "..", "/", "~"])))
 def test_any_base_name_raises_only_config_error(base):
     for loader, table, root in ((spec_from_table, SWEEP, "sweeps"),

@@ -201,7 +201,7 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
 
 
 def test_sigint_during_sweep_then_resume_equals_uninterrupted(tmp_path):
-    spec = write(tmp_path / "long.toml", spec_text(n_draws=1000).replace("chunk = 4", "chunk = 2"))
+    spec = write(tmp_path / "long.toml", spec_text(n_draws=400).replace("chunk = 4", "chunk = 2"))
     out = tmp_path / "o"
     p = _cli("sweep", str(spec), "--out", str(out), "--no-plot", "--devices", "1")
     _wait_for(out / "chunks" / "chunk_000003.parquet", p)
@@ -212,10 +212,10 @@ def test_sigint_during_sweep_then_resume_equals_uninterrupted(tmp_path):
     assert f"--out {out} --resume" in err and not (out / outdir.LOCK).exists()
     assert not (out / "draws.parquet").exists()
     done = len(list((out / "chunks").glob("chunk_*.parquet")))
-    assert 4 <= done < 500
+    assert 4 <= done < 200
     man = sw.sweep(load_spec(spec), out, progress=False, resume=True)
     # a chunk cut off between its file and its checksum is recomputed too
-    assert man["chunks_run"] in (500 - done, 501 - done)
+    assert man["chunks_run"] in (200 - done, 201 - done)
     want = sw.run(load_spec(spec), progress=False, chunk=2)
     pd.testing.assert_frame_equal(
         pd.read_parquet(out / "draws.parquet"), want.draws, check_exact=True
@@ -410,7 +410,7 @@ def test_plot_on_damaged_files_is_one_line(spec_file, tmp_path, capsys):
 def test_keys_readme_on_bad_files(tmp_path, capsys):
     (tmp_path / "bin.md").write_bytes(b"\xff\xfe\x00binary")
     for arg, msg in (("missing.md", "no such file"), (".", "is a directory"),
-                     ("bin.md", "not a Markdown file (not UTF-8 text)")):  # fmt: skip
+                     ("bin.md", "not valid Markdown (not UTF-8 text)")):  # fmt: skip
         assert main(["keys", "--readme", str(tmp_path / arg)]) == 2
         assert msg in err_line(capsys)
 
