@@ -206,7 +206,7 @@ def cmd_run(args) -> int:
 def _metrics_table(metrics: dict, met) -> str:
     head = f"{'signal':<8}" + "".join(f"{s:>12}" for s in met.STATS)
     rows = [head, "-" * len(head)]
-    for s in met.ERROR_SIGNALS:
+    for s in met.signals("com_iae" in metrics):
         rows.append(f"{s:<8}" + "".join(f"{metrics[f'{s}_{k}']:>12.5g}" for k in met.STATS))
     rows.append(f"effort = {metrics['effort']:.5g}   diverged = {bool(metrics['diverged'])}")
     return "\n".join(rows)

@@ -4,9 +4,12 @@ For each error signal e in (x_e, y_e, theta_e, pos), pos = |(x_e, y_e)|:
 IAE = int |e| dt, ISE = int e^2 dt, MAE = IAE/T, MSE = ISE/T, RMSE = sqrt(MSE), and the
 largest |e| at or after the settling time. Integrals are left Riemann sums over the control
 samples t_k = k dt, k = 0..N-1, T = N dt, so they equal the same sums over a recorded
-trajectory. effort = int (u1^2 + u2^2) dt. A draw whose state stops being finite or leaves
-the bound is flagged `diverged` and its accumulators freeze at the last good step, so no NaN
-reaches an aggregate.
+trajectory. On the torque plant (chapter 4, CoM offset d) there is also `com`, the distance
+of the centre of mass (x + d cos theta, y + d sin theta) from the reference's point d ahead,
+the point chapter 4's schemes control (`sim.com_error`), with the same statistics (`com_*`);
+`pos` is always the axle centre, the pose. effort = int (u1^2 + u2^2) dt. A draw whose
+state stops being finite or leaves the bound is flagged `diverged` and its accumulators
+freeze at the last good step, so no NaN reaches an aggregate.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from jax import Array
 from .params import leaf, pytree_dataclass
 
 ERROR_SIGNALS = ("x_e", "y_e", "theta_e", "pos")
+COM_SIGNALS = ("com",)  # only on the torque plant (`sim.has_com`)
 STATS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 
@@ -35,14 +39,18 @@ class MetricParams:
     )
 
 
-def names() -> list[str]:
-    """The metric names `finalize` returns, in order."""
-    return [f"{s}_{k}" for s in ERROR_SIGNALS for k in STATS] + ["effort", "diverged"]
+def signals(com: bool = False) -> tuple[str, ...]:
+    return ERROR_SIGNALS + (COM_SIGNALS if com else ())
 
 
-def init(zero: Array) -> dict[str, Array]:
+def names(com: bool = False) -> list[str]:
+    """The metric names `finalize` returns, in order (with `com`: also the `com_*` ones)."""
+    return [f"{s}_{k}" for s in signals(com) for k in STATS] + ["effort", "diverged"]
+
+
+def init(zero: Array, com: bool = False) -> dict[str, Array]:
     acc = {}
-    for s in ERROR_SIGNALS:
+    for s in signals(com):
         acc[f"{s}_iae"] = zero
         acc[f"{s}_ise"] = zero
         acc[f"{s}_max"] = zero
@@ -50,12 +58,21 @@ def init(zero: Array) -> dict[str, Array]:
     return acc
 
 
-def errors(x_e: Array, y_e: Array, theta_e: Array) -> dict[str, Array]:
+def _norm(a: Array, b: Array) -> Array:
+    r2 = a**2 + b**2
+    return jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)
+
+
+def errors(
+    x_e: Array, y_e: Array, theta_e: Array, com: tuple[Array, Array] | None = None
+) -> dict[str, Array]:
     """The error signals; pos = |(x_e, y_e)| with derivative 0 where it is 0 (the zero sample
-    of step -1 made forward-mode derivatives of every pos_* metric NaN)."""
-    r2 = x_e**2 + y_e**2
-    pos = jnp.where(r2 > 0, jnp.sqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)
-    return {"x_e": x_e, "y_e": y_e, "theta_e": theta_e, "pos": pos}
+    of step -1 made forward-mode derivatives of every pos_* metric NaN); with `com` (the CoM
+    error's two components) also com = |com|, guarded the same way."""
+    e = {"x_e": x_e, "y_e": y_e, "theta_e": theta_e, "pos": _norm(x_e, y_e)}
+    if com is not None:
+        e["com"] = _norm(*com)
+    return e
 
 
 def update(
@@ -75,7 +92,7 @@ def update(
     """
     settled = live & (t >= mp.t_settle)
     out = {}
-    for s in ERROR_SIGNALS:
+    for s in e:
         a = jnp.abs(e[s])
         out[f"{s}_iae"] = jnp.where(live, acc[f"{s}_iae"] + dt * a, acc[f"{s}_iae"])
         out[f"{s}_ise"] = jnp.where(live, acc[f"{s}_ise"] + dt * a * a, acc[f"{s}_ise"])
@@ -87,7 +104,7 @@ def update(
 def finalize(acc: dict[str, Array], horizon: float, diverged: Array) -> dict[str, Array]:
     """Accumulators -> the metrics of `names()`."""
     out = {}
-    for s in ERROR_SIGNALS:
+    for s in (s for s in ERROR_SIGNALS + COM_SIGNALS if f"{s}_iae" in acc):
         iae, ise = acc[f"{s}_iae"], acc[f"{s}_ise"]
         mse = ise / horizon
         out[f"{s}_mse"] = mse
@@ -110,7 +127,10 @@ def estimation_names(names) -> list[str]:
     """Metric names `estimation_finalize` returns for estimates `names` (in that order).
 
     <n>_est_rms: RMS of (hat - true) over t >= est_settle; <n>_est_peak: max |hat - true| for
-    t < est_peak_window (the initial peak); for fault estimates (dv, dw) also <n>_delay: the
+    t < est_peak_window (the initial peak). For dv, dw "true" is the fault alone (Delta); a
+    fault observer fed the commands estimates Delta plus the inner loop's error (the recorded
+    `dv_lumped_true`), so on a dynamic plant dv_est_peak mostly measures the inner loop's
+    start-up, not the observer. For fault estimates (dv, dw) also <n>_delay: the
     first sample t >= onset with |hat| > detect_threshold, minus the onset (the earliest fault
     window's t_on), inf when never detected or when there is no fault.
     """

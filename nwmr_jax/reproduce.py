@@ -79,9 +79,12 @@ def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
     """Check `name`'s arguments and configs, then run it; returns the files written."""
     import importlib
 
+    from .reproduce_printed import explain
+
     check(name, horizon)
     module, func = TARGETS[name][0].split(":")
-    return getattr(importlib.import_module(module), func)(out, horizon)
+    written = getattr(importlib.import_module(module), func)(out, horizon)
+    return written + explain(name, TARGETS[name][1], config_dir(), Path(out))
 
 
 _COMPILED: dict = {}

@@ -32,7 +32,7 @@ from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
 from .params import group, leaf, pytree_dataclass
 from .references import Figure8, evaluate
-from .robot import PLANTS, DCServo, PlantState, tracking_error
+from .robot import PLANTS, DCServo, PlantState, realised_velocity, tracking_error
 from .schemes import SCHEMES
 
 
@@ -82,7 +82,7 @@ class Carry(NamedTuple):
     ctrl: Any
     acc: dict
     diverged: Array
-    sample: tuple  # (x_e, y_e, theta_e, u1, u2) of the previous step, accumulated this step
+    sample: tuple  # (x_e, y_e, theta_e, u1, u2[, com_x_e, com_y_e]) of the previous step
 
 
 def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
@@ -128,7 +128,11 @@ def float_dtype():
 def truths(p: Scenario, plant, truth, t, s: PlantState, u1, u2) -> dict[str, Array]:
     """True values of the quantities observers estimate, for `<name>_true` columns.
 
-    dv, dw: the velocity faults (2.7)/(4.1); v, w: the drive velocities; Dv, Dw: the lumped
+    dv, dw: the velocity faults (2.7)/(4.1), the fault alone. A fault observer fed the
+    commanded velocities (notes 3) estimates the command minus the realised velocity, which
+    is the fault plus the inner loop's error v_c - v (plus slip): the recording holds that as
+    `dv_lumped_true`, `dw_lumped_true` beside `dv_true`, `dw_true` (the metrics `dv_est_*`
+    compare with the fault alone). v, w: the drive velocities; Dv, Dw: the lumped
     disturbance relative to the *nominal* model, v' minus the part of it the plant kind says
     that model knows (`known_accel`: k1 u1 + k2 v for the velocity plant (2.30), B tau for the
     torque plant (3.15)), which holds input faults, model error and external disturbances
@@ -189,9 +193,26 @@ def accumulate(acc: dict, sample: tuple, k: Array, dt: float, mp, live: Array) -
     values instead of recomputing the tracking error inside each of their XLA fusions.
     Step -1 is a zero sample, which adds nothing.
     """
-    x_e, y_e, th_e, u1, u2 = sample
+    x_e, y_e, th_e, u1, u2, *com = sample
     t = k.astype(float_dtype()) * dt
-    return metrics.update(acc, metrics.errors(x_e, y_e, th_e), u1, u2, t, dt, mp, live)
+    e = metrics.errors(x_e, y_e, th_e, tuple(com) or None)
+    return metrics.update(acc, e, u1, u2, t, dt, mp, live)
+
+
+def has_com(plant) -> bool:
+    """Whether runs on `plant` get the centre-of-mass metrics `com_*` (static, by plant kind:
+    the torque plant, whose pose is the axle centre and whose CoM sits d ahead of it)."""
+    return plant.name == "torque"
+
+
+def com_error(x, y, theta, ref, d) -> tuple[Array, Array]:
+    """The centre of mass (x + d cos theta, y + d sin theta) minus the reference's point d
+    ahead (x_d + d cos theta_d, y_d + d sin theta_d), the point chapter 4's schemes track
+    (notes 12), in world axes; d is the true plant's offset."""
+    return (
+        x + d * jnp.cos(theta) - ref.x - d * jnp.cos(ref.theta),
+        y + d * jnp.sin(theta) - ref.y - d * jnp.sin(ref.theta),
+    )
 
 
 def make_step(spec: SimSpec, record: bool = False) -> Callable:
@@ -199,6 +220,7 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
     scheme = SCHEMES[spec.scheme]
     plant = PLANTS[scheme.plant]
     dt, substeps = spec.dt, spec.substeps
+    com = has_com(plant)
 
     def step(p: Scenario, truth, carry: Carry, k: Array):
         t = k.astype(float_dtype()) * dt
@@ -228,6 +250,8 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         s1 = jax.tree.map(lambda new, old: jnp.where(now, old, new), s1, s)
         x_e, y_e, th_e = tracking_error(s.x, s.y, s.theta, ref.x, ref.y, ref.theta)
         sample = (x_e, y_e, th_e, jnp.where(u_ok, u1, 0.0), jnp.where(u_ok, u2, 0.0))
+        if com:
+            sample = (*sample, *com_error(s.x, s.y, s.theta, ref, truth.d))
         acc = accumulate(carry.acc, carry.sample, k - 1, dt, p.metrics, ~carry.diverged)
         tr = truths(p, plant, truth, t, s, u1, u2) if est else {}
         if est:  # estimation errors and detection delays (issue 3), only where there are estimates
@@ -238,6 +262,7 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         new = Carry(s1, cstate, acc, now, sample)
         if not record:
             return new, None
+        v_real, w_real = realised_velocity(truth, p.faults, p.disturbances, t, s0, on)
         sig = {
             "t": t,
             "x": s.x,
@@ -250,6 +275,8 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             "omega_ref": ref.w,
             "v": s.v,
             "omega": s.w,
+            "v_real": v_real,
+            "omega_real": w_real,
             "v_c": cmd.v_c,
             "omega_c": cmd.w_c,
             "u1": u1,
@@ -263,6 +290,11 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             sig[f"{name}_hat"] = value
             if name in tr:
                 sig[f"{name}_true"] = tr[name]
+        if "dv" in est:  # what a fault observer fed the commands estimates (see `truths`)
+            sig["dv_lumped_true"] = cmd.v_c - v_real
+            sig["dw_lumped_true"] = cmd.w_c - w_real
+        if com:
+            sig["com_x_e"], sig["com_y_e"] = com_error(s.x, s.y, s.theta, ref, truth.d)
         sig = {k_: jnp.broadcast_to(v_, jnp.shape(s.x)) for k_, v_ in sig.items()}
         return new, sig
 
@@ -288,8 +320,9 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, spec.dt)
         zero = 0.0 * s0.x
         names = estimated_names(scheme, p, c0, s0, ref0, spec.dt)
-        acc0 = {**metrics.init(zero), **metrics.estimation_init(names, zero)}
-        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * 5)
+        com = has_com(PLANTS[scheme.plant])
+        acc0 = {**metrics.init(zero, com), **metrics.estimation_init(names, zero)}
+        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * (7 if com else 5))
 
         def done(c):
             diverged = c.diverged | diverged_state(c.plant, p.metrics.bound)

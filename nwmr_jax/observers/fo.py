@@ -1,10 +1,18 @@
 """Actuator fault observer (2.35), Chen's nonlinear disturbance observer on the error model.
 
 The tracking-error model (2.34) is z' = f(z) + g(z) u + g(z) F with z = (x_e, y_e, theta_e),
-F = (Delta_v, Delta_omega) and u built from the *commanded* velocities (v, omega) the drive is
-asked to deliver (notes 3: feeding the realised velocities makes F_hat identically zero). In
-Chen's form (Li et al. 2014, eq. 7.15), with the observer state called zeta (the summary
-reuses "z" for it):
+F = (Delta_v, Delta_omega) and u built from the *commanded* velocities (v_c, omega_c) the
+drive is asked to deliver. Why the commands (notes 3, restated): z moves with the velocities
+the pose really moves with (`robot.realised_velocity`, recorded as `v_real`, `omega_real`);
+fed those, F_hat would be identically zero, but no sensor here gives them: a drive-side
+measurement is the velocity *before* the fault, which would hide the fault just as well.
+Fed the commands, F_hat estimates F = (v_c - v_real, omega_c - omega_real): the fault
+Delta plus the inner loop's tracking error v_c - v (and any wheel slip). Only on the
+kinematic plant is that the fault alone; the recording holds it as `dv_lumped_true`,
+`dw_lumped_true` beside the fault alone `dv_true`, `dw_true`, and the metrics
+`dv_est_*` compare with the fault alone (so `dv_est_peak` there is mostly the inner loop's
+start-up). In Chen's form (Li et al. 2014, eq. 7.15), with the observer state called zeta
+(the summary reuses "z" for it):
 
     zeta' = -L(z) [f(z) + g(z) (u + F_hat)],   F_hat = zeta + p(z),
 

@@ -13,7 +13,9 @@ Resolution (notes 3):
 
 so that F_hat' = L(t) g (F - F_hat) exactly, with L0 = diag-form (l1, l2) as in the FO.
 F_hat_c is what the outer loop compensates with (3.71) and what `estimate` returns.
-Since L(0) = 0, F_hat(0) = zeta(0) = 0 without any special initialisation.
+Since L(0) = 0, F_hat(0) = zeta(0) = 0 without any special initialisation. As for the FO
+(`fo.py`), u is the commanded velocities, so F is the command minus the realised velocity:
+the fault plus the inner loop's error (recorded as `dv_lumped_true`, `dw_lumped_true`).
 
 Discretisation: forward Euler on zeta with z and u held over the period, but with the exact
 increment L(t_k+1) - L(t_k) in place of dt L'(t_k), so that the discrete F_hat is exactly

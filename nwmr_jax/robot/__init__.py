@@ -20,7 +20,8 @@ inputs, with input faults (2.27) and disturbances; known part k1 u1 + k2 v, k3 u
 2c) driven by the wheel torques (u1, u2) = (tau_R, tau_L), with the same fault windows (input
 faults (2.27) on the torques, velocity deviations (2.7), wheel loss (4.1)) and the external
 disturbances entering v', omega'; the pose is the wheel-axle centre, (3.15)'s z1, and the
-known part is (3.15)'s B tau. Wheel slip (chapter 4) is not modelled yet.
+known part is (3.15)'s B tau. On every plant the pose moves with the drive velocities less
+the velocity faults and the wheel slip (notes 13): `realised_velocity`.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ __all__ = [
     "PlantState",
     "TorqueDrive",
     "error_dynamics",
+    "realised_velocity",
     "torque_dynamics",
     "tracking_error",
     "unicycle",
@@ -54,7 +56,8 @@ __all__ = [
 
 
 class PlantState(NamedTuple):
-    """Pose and drive velocities (the velocities before velocity faults act)."""
+    """Pose and drive velocities (the velocities before velocity faults and slip act; the
+    pose moves with `realised_velocity`)."""
 
     x: Array
     y: Array
@@ -73,13 +76,23 @@ class PlantKind(NamedTuple):
     models: tuple[str, ...]
 
 
-def _realised_pose_rate(model, faults, dists, t, s: PlantState, on=None):
-    """The pose moves with the drive velocities less the velocity faults (2.7)/(4.1) and the
-    wheel slip of the disturbance windows (notes 13)."""
+def realised_velocity(model, faults, dists, t, s: PlantState, on=None) -> tuple[Array, Array]:
+    """(v, omega) the pose moves with: the drive velocities less the velocity faults
+    (2.7)/(4.1) and the wheel slip of the disturbance windows (notes 13).
+
+    `s` is the state of the hold period (`hold(state, u1, u2)`): on the kinematic plant its
+    drive velocities are the command being applied, not the previous one. The simulator
+    records this as `v_real`, `omega_real` at each sample (the value at t_k+, the start of
+    the hold period).
+    """
     on_f, on_d = (None, None) if on is None else on
     dv, dw = _faults.velocity_deviation(faults, t, s.v, s.w, model.h, on_f)
     sv, sw = _dist.slip_velocity(dists, t, model.r, model.h, on_d)
-    return unicycle(s.theta, s.v - dv - sv, s.w - dw - sw)
+    return s.v - dv - sv, s.w - dw - sw
+
+
+def _realised_pose_rate(model, faults, dists, t, s: PlantState, on=None):
+    return unicycle(s.theta, *realised_velocity(model, faults, dists, t, s, on))
 
 
 def _kinematic_hold(s: PlantState, u1: Array, u2: Array) -> PlantState:
