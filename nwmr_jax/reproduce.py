@@ -38,7 +38,7 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
     ),
     "ch3_2": (
         "nwmr_jax.reproduce_ch3_2:run",
-        ("ch3_2",),
+        ("ch3_2", "ch3_2_far"),
         "section 3.2.3, DOA-SMC vs B-SMC and HiGO-SMC, Tables 3.5-3.6",
     ),
     "ch3_3": (

@@ -1,13 +1,16 @@
 """`nwmr reproduce ch3_2`: section 3.2.3, DOA-SMC against B-SMC and HiGO-SMC.
 
-Runs `configs/ch3_2.toml` once per scheme (`doa_smc`, `b_smc`, `higo_smc`: the config's
-scheme key is replaced, everything else is shared; one compilation per scheme) and writes
+Runs two readings of the scenario, `configs/ch3_2.toml` ("base", 1.12 m and 1 rad off) and
+`configs/ch3_2_far.toml` ("far", the offset scaled 3x, which the peak errors the printed
+numbers imply need), once per scheme (`doa_smc`, `b_smc`, `higo_smc`: the config's scheme key
+is replaced, everything else is shared; one compilation per scheme) and writes
 
-- `table3_5_3_6.csv`: per scheme and signal ("direction" = theta_e, "euclidean" =
+- `table3_5_3_6.csv`: per reading, scheme and signal ("direction" = theta_e, "euclidean" =
   ||(x_e, y_e)||, the metrics `theta_e_*` and `pos_*`) MSE, MAE, RMSE, IAE, ISE of this run,
   beside the values printed in Tables 3.5-3.6 (`nwmr_jax/data/dissertation_tables.csv`, the
-  HiGO-SMC Euclidean row there repeats B-SMC's, probably a copy error of the original);
-- `fig3_11_tracking_errors.png`: x_e, y_e, theta_e of the three schemes;
+  HiGO-SMC Euclidean row there repeats B-SMC's, probably a copy error of the original), with
+  each scheme's rank and ratio to DOA-SMC, ours and printed (`orderings`);
+- `fig3_11_tracking_errors.png` (base reading, as are the other figures): x_e, y_e, theta_e;
 - `fig3_12_torques.png`: the wheel torques tau_R, tau_L;
 - `fig3_13_velocities.png`: v_d - v, omega_d - omega (reference minus the drive's
   velocities), x, y and theta against the reference;
@@ -26,7 +29,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-STEMS = ("ch3_2",)
+# reading -> config: "base" starts 1.12 m / 1 rad off; "far" scales that 3x so that the start
+# satisfies the peak error the printed numbers imply (ISE / IAE, `reproduce_printed`)
+READINGS = (("base", "ch3_2"), ("far", "ch3_2_far"))
+STEMS = tuple(stem for _, stem in READINGS)
 SCHEMES = (("DOA-SMC", "doa_smc"), ("B-SMC", "b_smc"), ("HiGO-SMC", "higo_smc"))
 SIGNALS = (("direction", "theta_e"), ("euclidean", "pos"))
 STATS = ("MSE", "MAE", "RMSE", "IAE", "ISE")
@@ -40,11 +46,14 @@ def printed_tables() -> pd.DataFrame:
         return pd.read_csv(fh)
 
 
-def table_rows(label: str, scheme: str, metrics: dict, horizon: float, printed) -> list[dict]:
-    """The rows of `table3_5_3_6.csv` for one scheme."""
+def table_rows(
+    label: str, scheme: str, metrics: dict, horizon: float, printed, reading: str = "base"
+) -> list[dict]:
+    """The rows of `table3_5_3_6.csv` for one scheme and reading."""
     rows = []
     for signal, name in SIGNALS:
-        row = {"scheme": label, "scheme_id": scheme, "signal": signal, "metric": name}
+        row = {"reading": reading, "config": f"configs/{dict(READINGS)[reading]}.toml"}
+        row.update({"scheme": label, "scheme_id": scheme, "signal": signal, "metric": name})
         row["horizon_s"] = horizon
         for s in STATS:
             row[s] = metrics[f"{name}_{s.lower()}"]
@@ -65,18 +74,36 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     printed = printed_tables()
     printed = printed[printed.table == TABLE]
     rows, runs, cfg = [], {}, None
-    for label, scheme in SCHEMES:
-        cfg, spec, metrics, traj = rp._run(STEMS[0], horizon, scheme)
-        runs[scheme] = (label, traj)
-        rows += table_rows(label, scheme, metrics, spec.horizon, printed)
+    for reading, stem in READINGS:
+        for label, scheme in SCHEMES:
+            c, spec, metrics, traj = rp._run(stem, horizon, scheme)
+            if reading == "base":  # the figures show the base reading
+                cfg, runs[scheme] = c, (label, traj)
+            rows += table_rows(label, scheme, metrics, spec.horizon, printed, reading)
     windows = _windows(cfg.scenario)
     return [
-        write_csv(pd.DataFrame(rows), out / "table3_5_3_6.csv"),
+        write_csv(orderings(pd.DataFrame(rows)), out / "table3_5_3_6.csv"),
         _errors_figure(runs, windows, out / "fig3_11_tracking_errors.png"),
         _torque_figure(runs, windows, out / "fig3_12_torques.png"),
         _velocity_figure(runs, windows, out / "fig3_13_velocities.png"),
         _trajectory_figure(runs, out / "fig3_14_trajectories.png"),
     ]
+
+
+def orderings(table: pd.DataFrame) -> pd.DataFrame:
+    """Add, per reading, signal and index (MSE ... ISE), each scheme's rank (1 = smallest)
+    and its ratio to DOA-SMC's value, for this run (`<S>_rank`, `<S>_vs_doa`) and for the
+    printed table (`<S>_rank_printed`, `<S>_vs_doa_printed`)."""
+    out = table.copy()
+    keys = ["reading", "signal"]
+    for s in STATS:
+        for suffix in ("", "_printed"):
+            col = f"{s}{suffix}"
+            out[f"{s}_rank{suffix}"] = out.groupby(keys)[col].rank(method="min")
+            doa = out[out.scheme == "DOA-SMC"].set_index(keys)[col]
+            ref = out.set_index(keys).index.map(doa)
+            out[f"{s}_vs_doa{suffix}"] = out[col].to_numpy() / np.asarray(ref, dtype=float)
+    return out
 
 
 def _windows(p) -> list[tuple[float, float, str]]:
