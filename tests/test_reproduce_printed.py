@@ -1,4 +1,4 @@
-"""What the printed Tables 3.5-3.6 and 4.3 imply (`reproduce_printed`), against a hand
+"""What the printed Tables 3.5-3.6 and 4.3 imply (`reproduce.printed`), against a hand
 computation from the CSV read with the standard library, and the numbers quoted in issue 12
 (peak error at least 3.22 m for DOA-SMC, 1.45 m for B-SMC, T = 45 s)."""
 
@@ -7,8 +7,9 @@ from importlib import resources
 
 import pytest
 
-from nwmr_jax import reproduce, reproduce_printed
-from nwmr_jax.reproduce_ch3_2 import printed_tables
+from nwmr_jax import reproduce
+from nwmr_jax.reproduce import printed as reproduce_printed
+from nwmr_jax.reproduce.ch3_2 import printed_tables
 
 
 def _rows():

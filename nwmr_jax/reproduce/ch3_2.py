@@ -66,17 +66,18 @@ def table_rows(
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
     """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
-    from . import reproduce as rp
-    from .results import write_csv
+    from ..results import write_csv
+    from . import check
+    from .common import run_config
 
-    rp.check("ch3_2", horizon)
+    check("ch3_2", horizon)
     out = Path(out)
     printed = printed_tables()
     printed = printed[printed.table == TABLE]
     rows, runs, cfg = [], {}, None
     for reading, stem in READINGS:
         for label, scheme in SCHEMES:
-            c, spec, metrics, traj = rp._run(stem, horizon, scheme)
+            c, spec, metrics, traj = run_config(stem, horizon, scheme)
             if reading == "base":  # the figures show the base reading
                 cfg, runs[scheme] = c, (label, traj)
             rows += table_rows(label, scheme, metrics, spec.horizon, printed, reading)
@@ -122,7 +123,7 @@ def _figure(rows: int, cols: int, size):
 
 
 def _save(plt, fig, path: Path, title: str) -> Path:
-    from .reproduce import save_figure
+    from ..results import save_figure
 
     fig.suptitle(title)
     return save_figure(fig, path)

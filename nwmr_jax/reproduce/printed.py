@@ -78,7 +78,7 @@ OPEN: dict[str, tuple[tuple[str, str, str], ...]] = {
         (
             "fault alarm (4.22)",
             "",
-            "threshold 0.18, armed after 2 s (reproduce_ch4.IDO_ALARM); not given",
+            "threshold 0.18, armed after 2 s (reproduce.ch4.IDO_ALARM); not given",
         ),
         (
             "scored point",
@@ -147,7 +147,7 @@ def _flat(d: dict, prefix: str):
 
 def open_choices(target: str, stems: tuple[str, ...], config_dir: Path) -> pd.DataFrame:
     """Per config of `target` and open choice: the config key and the value used."""
-    from . import config as cfgmod
+    from .. import config as cfgmod
 
     rows = []
     for stem in stems:
@@ -175,8 +175,8 @@ PRINTED_TABLES = {"ch3_2": "3.5-3.6", "ch4": "4.3"}  # target -> its table in th
 def explain(target: str, stems: tuple[str, ...], config_dir: Path, out: Path) -> list[Path]:
     """Write and print, beside the target's own outputs, `printed_implications.csv` (targets
     with a printed table) and `open_choices.csv`; returns the paths written."""
-    from .reproduce_ch3_2 import printed_tables
-    from .results import write_csv
+    from ..results import write_csv
+    from .ch3_2 import printed_tables
 
     written = []
     table = PRINTED_TABLES.get(target)
