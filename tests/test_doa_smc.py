@@ -180,7 +180,9 @@ def test_reproduce_ch3_2_writes_the_table_and_figures(ch3_2_out, doa_recorded):
     assert not list(out.glob(".*.tmp"))  # atomic writes left no temporaries
     df = pd.read_csv(out / "table3_5_3_6.csv")
     stats = ["MSE", "MAE", "RMSE", "IAE", "ISE"]
-    assert list(df.columns) == [
+    assert list(df.columns[: 9 + 2 * len(stats)]) == [
+        "reading",
+        "config",
         "scheme",
         "scheme_id",
         "signal",
@@ -188,10 +190,28 @@ def test_reproduce_ch3_2_writes_the_table_and_figures(ch3_2_out, doa_recorded):
         "horizon_s",
         *stats,
         *(f"{s}_printed" for s in stats),
+        "MSE_rank",
+        "MSE_vs_doa",
     ]
-    assert list(zip(df.scheme, df.signal, strict=True)) == [
-        (s, sig) for s in ("DOA-SMC", "B-SMC", "HiGO-SMC") for sig in ("direction", "euclidean")
+    assert list(zip(df.reading, df.scheme, df.signal, strict=True)) == [
+        (r, s, sig)
+        for r in ("base", "far")
+        for s in ("DOA-SMC", "B-SMC", "HiGO-SMC")
+        for sig in ("direction", "euclidean")
     ]
+    # orderings and ratios, recomputed by hand per reading and signal
+    for (_, _), g in df.groupby(["reading", "signal"]):
+        doa = g[g.scheme == "DOA-SMC"].iloc[0]
+        for s in stats:
+            for suffix in ("", "_printed"):
+                col = f"{s}{suffix}"
+                np.testing.assert_allclose(g[f"{s}_vs_doa{suffix}"], g[col] / doa[col])
+                want = [1 + int((g[col] < v).sum()) for v in g[col]]
+                assert g[f"{s}_rank{suffix}"].tolist() == want, (col, g[col].tolist())
+    # the far reading starts 3x as far off, so its transient is larger
+    far, base = df[df.reading == "far"], df[df.reading == "base"]
+    assert (far.ISE.to_numpy() > base.ISE.to_numpy()).all()
+    df = base
     assert (df.horizon_s == 2.0).all()
     cfg = config.load(Path(__file__).resolve().parents[1] / "configs" / "ch3_2.toml")
     assert cfg.spec == SimSpec("doa_smc", DT, 45000, record_every=EVERY)

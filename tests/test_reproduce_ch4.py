@@ -27,9 +27,11 @@ def test_writes_table_and_figures(out):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out.glob(".*.tmp"))
     df = pd.read_csv(out / "table4_3.csv")
-    assert list(df.scheme) == ["GISMC", "ASMC", "SMC-IDO"]
-    # the printed Table 4.3, from the package data
-    assert list(df.IAE_printed) == [0.9752, 5.2156, 1.0986]
+    assert list(df.scheme) == ["GISMC", "GISMC", "ASMC", "ASMC", "SMC-IDO", "SMC-IDO"]
+    assert list(df.point[:2]) == ["axle centre", "centre of mass"]
+    # the printed Table 4.3, from the package data, beside both points
+    assert list(df.IAE_printed[::2]) == [0.9752, 5.2156, 1.0986]
+    assert list(df.IAE_rank_printed[::2]) == [1, 3, 2]
     assert df.funnel_excess_m.iloc[0] < 0  # inside the funnel
     assert not df.diverged.any()
 
@@ -39,6 +41,9 @@ def test_table_equals_a_direct_rollout(out):
     table["scheme"] = "asmc"
     cfg = config.from_table(table)
     m, _ = jax.jit(make_rollout(dataclasses.replace(cfg.spec, n_steps=1000)))(cfg.scenario)
-    row = pd.read_csv(out / "table4_3.csv").iloc[1]
-    for col, key in (("MSE", "pos_mse"), ("IAE", "pos_iae"), ("ISE", "pos_ise")):
-        assert row[col] == pytest.approx(float(m[key]), rel=1e-12), col
+    df = pd.read_csv(out / "table4_3.csv").set_index(["key", "point"])
+    for point, prefix in (("axle centre", "pos"), ("centre of mass", "com")):
+        row = df.loc[("asmc", point)]
+        for col in ("MSE", "IAE", "ISE"):
+            key = f"{prefix}_{col.lower()}"
+            assert row[col] == pytest.approx(float(m[key]), rel=1e-12), (point, col)

@@ -4,10 +4,15 @@ Runs `configs/ch4.toml` (45 s, Stage I model error, Stage II slip and slip force
 Stage III velocity faults from 25 s) for `gismc`, `asmc` and `smc_ido` at their default gains
 (but the IDO alarm's threshold and arming time, `IDO_ALARM`) and writes
 
-- `table4_3.csv`: per scheme, MSE, MAE, RMSE, IAE, ISE of the Euclidean tracking error (the
-  `pos_*` metrics; the axle centre against the reference, notes 14) beside the values printed
-  in Table 4.3 (`nwmr_jax/data/dissertation_tables.csv`), and the CoM error's largest excess
-  over the funnel (negative: inside it all along) for the prescribed-performance scheme;
+- `table4_3.csv`: per scheme and scored point, MSE, MAE, RMSE, IAE, ISE of the Euclidean
+  tracking error beside the values printed in Table 4.3
+  (`nwmr_jax/data/dissertation_tables.csv`), which does not say which point it scores: the
+  `point` column says which this row compares, "axle centre" (the `pos_*` metrics: the pose
+  against the reference, notes 14) or "centre of mass" (the `com_*` metrics: the CoM against
+  the reference's point d ahead, the point the schemes control, notes 12), with each
+  scheme's rank among the three at that point (`<I>_rank`, printed: `<I>_rank_printed`); and
+  the CoM error's largest excess over the funnel (negative: inside it all along) for the
+  prescribed-performance scheme;
 - `fig4_3_errors.png`: x_e, y_e, theta_e of the three;
 - `fig4_4_ido_gain.png`: the IDO's adaptive gain beta_hat (gismc, smc_ido);
 - `fig4_5_ido_estimate.png`: the IDO's z3_hat in both CoM channels and its fault alarm F_D
@@ -32,6 +37,17 @@ STEMS = ("ch4",)
 IDO_ALARM = {"ido": {"alarm_threshold": 0.18, "alarm_after": 2.0}}
 SCHEMES = (("GISMC", "gismc"), ("ASMC", "asmc"), ("SMC-IDO", "smc_ido"))
 INDICES = ("MSE", "MAE", "RMSE", "IAE", "ISE")
+# the points Table 4.3 may score (it does not say): metric prefix of each
+POINTS = (("axle centre", "pos"), ("centre of mass", "com"))
+
+
+def ranks(table: pd.DataFrame) -> pd.DataFrame:
+    """Add each scheme's rank (1 = smallest) per point and index, ours and printed."""
+    out = table.copy()
+    for i in INDICES:
+        out[f"{i}_rank"] = out.groupby("point")[i].rank(method="min")
+        out[f"{i}_rank_printed"] = out.groupby("point")[f"{i}_printed"].rank(method="min")
+    return out
 
 
 def funnel_excess(cfg, traj: pd.DataFrame) -> float:
@@ -69,18 +85,22 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
         )
         traj[scheme] = tr
         ref = printed[printed.scheme == label]
-        row = {"scheme": label, "key": scheme, "signal": "euclidean", "horizon_s": spec.horizon}
-        for i in INDICES:
-            row[i] = m[f"pos_{i.lower()}"]
-            row[f"{i}_printed"] = float(ref[i].iloc[0]) if len(ref) else float("nan")
-        row["pos_max_after_settle"] = m["pos_max"]
-        row["funnel_excess_m"] = funnel_excess(cfg, tr) if scheme == "gismc" else float("nan")
-        row["alarm_delay_s"] = _alarm_delay(cfg, tr) if "ido_alarm_hat" in tr else float("nan")
-        row["diverged"] = bool(m["diverged"])
-        rows.append(row)
+        excess = funnel_excess(cfg, tr) if scheme == "gismc" else float("nan")
+        delay = _alarm_delay(cfg, tr) if "ido_alarm_hat" in tr else float("nan")
+        for point, prefix in POINTS:
+            row = {"scheme": label, "key": scheme, "signal": "euclidean", "point": point}
+            row.update(metric_prefix=prefix, horizon_s=spec.horizon)
+            for i in INDICES:
+                row[i] = m[f"{prefix}_{i.lower()}"]
+                row[f"{i}_printed"] = float(ref[i].iloc[0]) if len(ref) else float("nan")
+            row["max_after_settle"] = m[f"{prefix}_max"]
+            row["funnel_excess_m"] = excess
+            row["alarm_delay_s"] = delay
+            row["diverged"] = bool(m["diverged"])
+            rows.append(row)
     runs = {s: traj[s] for _, s in SCHEMES}
     return [
-        write_csv(pd.DataFrame(rows), out / "table4_3.csv"),
+        write_csv(ranks(pd.DataFrame(rows)), out / "table4_3.csv"),
         errors_figure(
             runs,
             out / "fig4_3_errors.png",
