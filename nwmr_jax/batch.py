@@ -77,5 +77,5 @@ def compile_batch(cfg: RunConfig, keys, mesh: jax.sharding.Mesh, p: Scenario) ->
 
 def metric_order(m: dict) -> list[str]:
     """Metric names in the order of `metrics.names()`, then any others sorted."""
-    known = [k for k in _metrics.names() if k in m]
+    known = [k for k in _metrics.names(com=True) if k in m]
     return known + sorted(k for k in m if k not in known)

@@ -334,11 +334,15 @@ def cmd_plot(args) -> int:
             raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
     man = json.loads((out / "manifest.json").read_text())
     metrics = args.metrics or man["plots"]["metrics"]
+    import pyarrow.parquet as pq
+
     from . import metrics as met
 
+    # com_* exist only in sweeps of torque-plant schemes
+    names = met.names("com_iae" in pq.read_schema(out / "draws.parquet").names)
     for m in metrics:
-        if m not in met.names() or m == "diverged":
-            raise ConfigError(f"--metrics {m}: unknown metric; allowed: {', '.join(met.names())}")
+        if m not in names or m == "diverged":
+            raise ConfigError(f"--metrics {m}: unknown metric; allowed: {', '.join(names)}")
     written = _sweep_figures(out, metrics, man["plots"]["bins"])
     print(f"wrote {len(written)} figures to {out}/")
     return 0

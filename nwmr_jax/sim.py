@@ -38,10 +38,24 @@ from .schemes import SCHEMES
 
 @pytree_dataclass
 class InitialCondition:
-    """Initial state: an offset from the reference pose at t = 0, and the drive velocities."""
+    """Initial state: an offset from the reference pose at t = 0, and the drive velocities.
+
+    The position offset is (dx, dy) plus `offset` in the direction `offset_angle` measured
+    from the reference's heading at t = 0 (0: ahead of it, pi/2: to its left), so a sweep can
+    draw the direction and the size of the offset (section 3.3: the fuzzy tables are not
+    symmetric in the sign of the error).
+    """
 
     dx: float = leaf(0.0, "initial x minus the reference's x at t = 0", unit="m")
     dy: float = leaf(0.0, "initial y minus the reference's y at t = 0", unit="m")
+    offset: float = leaf(
+        0.0, "size of a further initial offset along offset_angle, added to dx, dy", unit="m"
+    )
+    offset_angle: float = leaf(
+        0.0,
+        "direction of `offset` from the reference's heading at t = 0 (0 ahead, pi/2 left)",
+        unit="rad",
+    )
     dtheta: float = leaf(0.0, "initial heading minus the reference's heading", unit="rad")
     v: float = leaf(0.0, "initial linear velocity of the drive", unit="m/s")
     w: float = leaf(0.0, "initial angular velocity of the drive", unit="rad/s")
@@ -115,9 +129,9 @@ def true_model(p: Scenario):
 def initial_state(p: Scenario) -> PlantState:
     r0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
     i = p.initial
-    return PlantState(
-        r0.x + i.dx, r0.y + i.dy, r0.theta + i.dtheta, 0.0 * r0.x + i.v, 0.0 * r0.x + i.w
-    )
+    x0 = r0.x + i.dx + i.offset * jnp.cos(r0.theta + i.offset_angle)
+    y0 = r0.y + i.dy + i.offset * jnp.sin(r0.theta + i.offset_angle)
+    return PlantState(x0, y0, r0.theta + i.dtheta, 0.0 * r0.x + i.v, 0.0 * r0.x + i.w)
 
 
 def float_dtype():

@@ -36,8 +36,9 @@ from . import metrics as _metrics
 from .config import RunConfig
 from .draws import Draw
 from .params import allowed_range, in_range, leaf
+from .robot import PLANTS
 from .schemes import SCHEMES
-from .sim import Scenario
+from .sim import Scenario, has_com
 from .specs import (
     ConfigError,
     check_keys,
@@ -206,7 +207,8 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             raise ConfigError(f"{source}: draw.{i}.key = {d.key!r}: drawn twice")
         seen.add(d.key)
     _cross_check(draws, tables, source)
-    plot_metrics, bins = _plots(table.get("plots", {}), source)
+    com = all(has_com(PLANTS[SCHEMES[c.spec.scheme].plant]) for c in configs.values())
+    plot_metrics, bins = _plots(table.get("plots", {}), source, com)
     return SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
 
 
@@ -399,11 +401,12 @@ def _cross_check(draws: tuple[Draw, ...], tables: dict, source: str) -> None:
                 )
 
 
-def _plots(table: Any, source: str) -> tuple[tuple[str, ...], int]:
+def _plots(table: Any, source: str, com: bool = False) -> tuple[tuple[str, ...], int]:
+    """`com`: every scheme runs on the torque plant, so the com_* metrics exist."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: plots = {table!r}: must be a table")
     check_keys(table, PLOT_KEYS, "plots", source)
-    names = _metrics.names()
+    names = _metrics.names(com)
     ms = table.get("metrics", list(DEFAULT_PLOT_METRICS))
     if not isinstance(ms, list):
         raise ConfigError(f"{source}: plots.metrics = {ms!r}: must be an array of metric names")

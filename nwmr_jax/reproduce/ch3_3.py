@@ -20,6 +20,7 @@ The summary prints no table for section 3.3, so there are no printed values to p
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pandas as pd
@@ -73,3 +74,86 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
         )
     )
     return written
+
+
+# --- the initial-offset sweep (sweeps/ch3_3_initial_offset.toml) ---------------------------
+
+OFFSET_PAIR = ("fuzzy_ifo_smc_eso", "kanayama_smc_eso")
+
+
+def offset_angle_table(
+    draws: pd.DataFrame, metric: str = "pos_iae", pair=OFFSET_PAIR, level: float = 0.95
+) -> pd.DataFrame:
+    """Per direction of the initial offset (`initial.offset_angle`, from the reference's
+    heading) and over all sizes, the paired difference of `metric` (the first scheme of
+    `pair` minus the second, same draw) and the first scheme's win rate (share of draws
+    where its `metric` is smaller), with a Wilson interval; one row per angle, then one row
+    "all" (angle NaN). Diverged draws count as losses of the scheme that diverged and are
+    left out of the mean difference."""
+    from ..stats import wilson
+
+    a, b = (draws[draws.scheme == s].set_index("draw").sort_index() for s in pair)
+    if not a.index.equals(b.index):
+        raise ValueError(f"{pair}: the two schemes do not share the same draws")
+    angle = a["initial.offset_angle"]
+    ok = ~(a.diverged | b.diverged)
+    diff = (a[metric] - b[metric]).where(ok)
+    wins = (a[metric] < b[metric]) & ~a.diverged | (b.diverged & ~a.diverged)
+    rows = []
+    groups = [(float(v), angle == v) for v in sorted(angle.unique())] + [
+        (float("nan"), angle == angle)
+    ]
+    for value, sel in groups:
+        k, n = int(wins[sel].sum()), int(sel.sum())
+        lo, hi = wilson(k, n, level)
+        d = diff[sel].dropna()
+        rows.append(
+            {
+                "offset_angle_rad": value,
+                "offset_angle_deg": float("nan")
+                if value != value
+                else round(math.degrees(value), 2),
+                "n": n,
+                "n_diverged": int((~ok[sel]).sum()),
+                f"mean_{metric}_{pair[1]}": float(b[metric][sel].mean()),
+                f"mean_diff_{metric}": float(d.mean()),
+                f"median_diff_{metric}": float(d.median()),
+                f"rel_diff_{metric}": float(d.mean() / b[metric][sel][ok[sel]].mean()),
+                "win_rate": k / n if n else float("nan"),
+                "win_rate_lo": lo,
+                "win_rate_hi": hi,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def offset_angle_figure(table: pd.DataFrame, metric: str = "pos_iae", pair=OFFSET_PAIR):
+    """Two panels against the offset direction: the mean paired difference of `metric`
+    (first minus second scheme of `pair`, < 0: the first is better) and the first scheme's
+    win rate with its Wilson interval. Returns the matplotlib Figure (not saved)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = table[table.offset_angle_rad.notna()]
+    deg = t.offset_angle_deg.to_numpy()
+    fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True, constrained_layout=True)
+    ax[0].axhline(0.0, color="k", lw=0.8)
+    ax[0].plot(deg, t[f"mean_diff_{metric}"], "C3o-", lw=1.2, label="mean")
+    ax[0].plot(deg, t[f"median_diff_{metric}"], "C0s--", lw=1.0, label="median")
+    ax[0].set(ylabel=f"{metric}: {pair[0]}\nminus {pair[1]}")
+    ax[0].legend(loc="best")
+    ax[1].axhline(0.5, color="k", lw=0.8)
+    err = [t.win_rate - t.win_rate_lo, t.win_rate_hi - t.win_rate]
+    ax[1].errorbar(deg, t.win_rate, yerr=err, fmt="C2o-", lw=1.2, capsize=3)
+    ax[1].set(
+        ylabel=f"win rate of {pair[0]}",
+        xlabel="direction of the initial offset from the reference heading [deg]",
+        ylim=(-0.02, 1.02),
+        xticks=deg,
+    )
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle("Section 3.3: fuzzy scheduling vs fixed gains by initial offset direction")
+    return fig
