@@ -51,7 +51,7 @@ OPEN: dict[str, tuple[tuple[str, str, str], ...]] = {
     "ch3_2": (
         *_COMMON,
         ("horizon", "sim.horizon", "not given; the printed rows imply T = 45 s (notes 14)"),
-        ("plant", "model", "torque plant (3.15); CoM offset d not given"),
+        ("CoM offset d of the torque plant (3.15)", "model.d", "not given"),
         ("eta of m + 7 eta, I + 0.5 eta", "uncertainty.eta", "0 < eta < 1; the middle taken"),
         ("fault windows", "faults", "forms and windows as listed in section 3.2.3"),
         ("disturbance", "disturbances", "Dis = [3 sin t, 2 cos t]; window not given"),
@@ -113,7 +113,7 @@ def _lookup(table: dict, scenario, key: str):
         else:
             break
     else:
-        return _fmt(node)
+        return _fmt(node) + ("; the rest default" if key == "gains" else "")
     if key == "gains":
         return f"defaults of {table.get('scheme')!r}"
     obj = scenario
@@ -130,7 +130,7 @@ def _fmt(v) -> str:
     if isinstance(v, dict):
         return "; ".join(f"{k} = {x}" for k, x in _flat(v, ""))
     if isinstance(v, list | tuple):
-        return " | ".join(_fmt(x) for x in v) if v else "none"
+        return " / ".join(_fmt(x) for x in v) if v else "none"
     try:
         return f"{float(v):g}"
     except (TypeError, ValueError):
