@@ -22,8 +22,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "sweeps" / "ch3_3_initial_offset.toml"
 
 
-def test_spec_validates():
-    spec = load_spec(SPEC)
+@pytest.mark.parametrize("name", ["ch3_3_initial_offset", "ch3_3_initial_offset_circle"])
+def test_spec_validates(name):
+    spec = load_spec(ROOT / "sweeps" / f"{name}.toml")
     assert spec.schemes == OFFSET_PAIR
     assert spec.keys == ("initial.offset_angle", "initial.offset", "initial.dtheta")
     angles = np.degrees(np.asarray(spec.grid_draws[0].values))
