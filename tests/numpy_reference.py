@@ -174,3 +174,18 @@ def kanayama_pi_loop(
             dt,
         )
     return {k: np.array(v) for k, v in rec.items()}
+
+
+def error_metrics(e, dt: float, horizon: float, settled) -> dict[str, float]:
+    """Notes 14's metrics of one error signal sampled at t_k = k dt (left Riemann sums):
+    iae, ise, mae, mse, rmse, and max |e| over the samples where `settled`."""
+    e = np.abs(np.asarray(e, dtype=float))
+    ise, iae = float(np.sum(e**2) * dt), float(np.sum(e) * dt)
+    return {
+        "ise": ise,
+        "iae": iae,
+        "mse": ise / horizon,
+        "mae": iae / horizon,
+        "rmse": math.sqrt(ise / horizon),
+        "max": float(np.max(e[np.asarray(settled)])),
+    }

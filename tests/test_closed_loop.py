@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from numpy_reference import kanayama_pi_loop
+from numpy_reference import error_metrics, kanayama_pi_loop
 
 from nwmr_jax.disturbances import DisturbanceWindow, Uncertainty
 from nwmr_jax.faults import FaultWindow
@@ -111,16 +111,7 @@ def test_running_metrics_equal_metrics_of_recorded_trajectory(recorded, metrics_
     x_e, y_e, th = (np.asarray(sig[k]) for k in ("x_e", "y_e", "theta_e"))
     errs = {"x_e": x_e, "y_e": y_e, "theta_e": th, "pos": np.hypot(x_e, y_e)}
     for s, e in errs.items():
-        ise, iae = np.sum(e**2) * DT, np.sum(np.abs(e)) * DT
-        want = {
-            "ise": ise,
-            "iae": iae,
-            "mse": ise / T,
-            "mae": iae / T,
-            "rmse": np.sqrt(ise / T),
-            "max": np.max(np.abs(e[t >= 2.0])),
-        }
-        for stat, value in want.items():
+        for stat, value in error_metrics(e, DT, T, t >= 2.0).items():
             for m in (m_rec, m_run):
                 np.testing.assert_allclose(
                     float(m[f"{s}_{stat}"]), value, rtol=1e-9, err_msg=f"{s}_{stat}"

@@ -13,6 +13,7 @@ held value (faults constant in time there, so it is exactly held).
 import jax
 import numpy as np
 import pytest
+from numpy_reference import error_metrics
 
 from nwmr_jax import config as cfgmod
 from nwmr_jax.results import signals_frame
@@ -158,18 +159,9 @@ def test_com_metrics_equal_a_recomputation_from_the_pose(runs):
     ey = tr.y + d * np.sin(tr.theta) - tr.y_ref - d * np.sin(tr.theta_ref)
     e = np.hypot(ex, ey).to_numpy()
     np.testing.assert_allclose(tr.com_x_e, ex, rtol=0, atol=1e-12)
-    iae, ise = DT * e.sum(), DT * (e**2).sum()
-    t_settle = float(cfg.scenario.metrics.t_settle)
-    ref = {
-        "com_iae": iae,
-        "com_ise": ise,
-        "com_mae": iae / HORIZON,
-        "com_mse": ise / HORIZON,
-        "com_rmse": np.sqrt(ise / HORIZON),
-        "com_max": e[tr.t.to_numpy() >= t_settle].max(),
-    }
-    for k, want in ref.items():
-        assert m[k] == pytest.approx(want, rel=1e-10, abs=1e-14), k
+    settled = tr.t.to_numpy() >= float(cfg.scenario.metrics.t_settle)
+    for k, want in error_metrics(e, DT, HORIZON, settled).items():
+        assert m[f"com_{k}"] == pytest.approx(want, rel=1e-10, abs=1e-14), k
     # the CoM and the axle centre are different points: the metrics differ
     assert abs(m["com_iae"] - m["pos_iae"]) > 1e-3
     # only the torque plant gets them
