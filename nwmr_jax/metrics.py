@@ -32,7 +32,11 @@ class MetricParams:
         1.0, "estimation RMS error <name>_est_rms is taken over t >= est_settle", ge=0, unit="s"
     )
     est_peak_window: float = leaf(
-        1.0, "<name>_est_peak is the largest estimation error for t < this", gt=0, unit="s"
+        1.0,
+        "<name>_est_peak is the largest |estimate - <name>_true| for t < this (dv, dw: "
+        "against the fault alone, not the fault plus the inner loop's error)",
+        gt=0,
+        unit="s",
     )
     detect_threshold: float = leaf(
         0.01, "<name>_delay: first time |fault estimate| > this after the fault onset", gt=0

@@ -35,6 +35,14 @@ def test_writes_figures_and_table(ch2_out):
     assert ifo.peak_error_first_s < 0.1 * fo.peak_error_first_s
     # no fault within 0.6 s: never detected
     assert np.isinf(df[df.signal == "dv"].detection_delay_s).all()
+    # fault estimates also against what they estimate, the command minus the realised
+    # velocity (its numerics: tests/test_realised_velocity.py); no fault yet, so the errors
+    # against the fault alone are the estimates themselves and differ from these
+    faults = df[df.signal.isin(["dv", "dw"])]
+    assert (faults.truth == "fault alone").all()
+    assert np.isfinite(faults.peak_error_first_s_vs_lumped).all()
+    assert (faults.peak_error_first_s_vs_lumped != faults.peak_error_first_s).all()
+    assert df[df.signal == "Dv"].peak_error_first_s_vs_lumped.isna().all()
 
 
 @pytest.mark.parametrize(

@@ -7,13 +7,17 @@ the SMC inner loop under (3.78)), then writes
 - `fig2_3_fo.png`, `fig2_4_ifo.png`: Delta_v, Delta_omega and their FO / IFO estimates;
 - `fig2_5_eso_disturbance.png`, `fig2_6_eso_velocity.png`: D and v, omega with the ESO's;
 - `ch2_observers.csv`: per observer and estimated signal, the peak error in the first second,
-  the RMS error after `metrics.est_settle` and, for faults, the detection delay.
+  the RMS error after `metrics.est_settle` and, for faults, the detection delay. The errors
+  are against `truth` (for dv, dw the fault alone, what the metrics use); for dv, dw also
+  against what a fault observer fed the commands estimates, the fault plus the inner loop's
+  error v_c - v_real (`*_vs_lumped`, from the recording at its resolution).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from . import check
@@ -47,9 +51,11 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
                 "rms_error_after_settle": metrics[f"{n}_est_rms"],
                 "t_settle_s": cfg.scenario.metrics.est_settle,
             }
+            row["truth"] = "fault alone" if n in met.FAULT_ESTIMATES else "simulator truth"
             if n in met.FAULT_ESTIMATES:
                 row["detection_delay_s"] = metrics[f"{n}_delay"]
                 row["detect_threshold"] = cfg.scenario.metrics.detect_threshold
+                row.update(_vs_lumped(traj, n, cfg.scenario.metrics))
             rows.append(row)
     written = [
         estimate_figure(
@@ -70,3 +76,17 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     ]
     written.append(write_csv(pd.DataFrame(rows), out / "ch2_observers.csv"))
     return written
+
+
+def _vs_lumped(traj: pd.DataFrame, n: str, mp) -> dict[str, float]:
+    """Peak error for t < est_peak_window and RMS error for t >= est_settle of the estimate
+    `n` against the lumped truth `<n>_lumped_true` (the command minus the realised velocity)."""
+    e = (traj[f"{n}_hat"] - traj[f"{n}_lumped_true"]).abs().to_numpy()
+    t = traj.t.to_numpy()
+    early, late = t < float(mp.est_peak_window), t >= float(mp.est_settle)
+    return {
+        "peak_error_first_s_vs_lumped": float(e[early].max()) if early.any() else float("nan"),
+        "rms_error_after_settle_vs_lumped": (
+            float(np.sqrt(np.mean(e[late] ** 2))) if late.any() else float("nan")
+        ),
+    }
