@@ -34,7 +34,9 @@ def test_lyapunov_never_increases_and_error_converges():
     )
     axes = dataclasses.replace(
         jax.tree.map(lambda _: None, p),
-        initial=InitialCondition(dx=0, dy=0, dtheta=0, v=None, w=None),
+        initial=InitialCondition(
+            dx=0, dy=0, offset=None, offset_angle=None, dtheta=0, v=None, w=None
+        ),
     )
     m, sig = jax.jit(
         jax.vmap(make_rollout(SimSpec("kanayama", DT, N), record=True), in_axes=(axes,))

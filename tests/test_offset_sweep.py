@@ -34,20 +34,23 @@ def test_spec_validates(name):
         assert (c.scenario.initial.dx, c.scenario.initial.dy) == (0.0, 0.0)
 
 
-@pytest.mark.parametrize("angle", [0.0, math.pi / 2, 2.5])
-def test_polar_offset_is_measured_from_the_reference_heading(angle):
+def test_polar_offset_is_measured_from_the_reference_heading():
     """With no heading offset the robot frame is the reference's, so the first tracking error
-    (reference minus robot, robot axes) is -offset (cos angle, sin angle)."""
+    (reference minus robot, robot axes) is -offset (cos angle, sin angle). One compiled
+    rollout (kanayama_pi on case 2's figure-eight, 10 ms) for every angle."""
     table = dict(cfgmod.read_toml(ROOT / "configs" / "ch3_3_case2.toml"))
-    table["initial"] = {"offset": 0.5, "offset_angle": angle}
+    table.update(scheme="kanayama_pi", initial={"offset": 0.5}, metrics={"t_settle": 0.0})
     table["sim"] = {"dt": 0.001, "horizon": 0.01, "record_every": 1}
-    table["metrics"] = {"t_settle": 0.0}
+    table.pop("gains", None)
     cfg = cfgmod.from_table(table, "<offset>")
-    _, sig = jax.jit(make_rollout(cfg.spec, record=True))(cfg.scenario)
-    first = signals_frame(sig).iloc[0]
-    assert first.x_e == pytest.approx(-0.5 * math.cos(angle), abs=1e-12)
-    assert first.y_e == pytest.approx(-0.5 * math.sin(angle), abs=1e-12)
-    assert math.hypot(first.x - first.x_ref, first.y - first.y_ref) == pytest.approx(0.5)
+    rollout = jax.jit(make_rollout(cfg.spec, record=True))
+    for angle in (0.0, math.pi / 2, 2.5, -2.0):
+        initial = dataclasses.replace(cfg.scenario.initial, offset_angle=angle)
+        _, sig = rollout(dataclasses.replace(cfg.scenario, initial=initial))
+        first = signals_frame(sig).iloc[0]
+        assert first.x_e == pytest.approx(-0.5 * math.cos(angle), abs=1e-12), angle
+        assert first.y_e == pytest.approx(-0.5 * math.sin(angle), abs=1e-12), angle
+        assert math.hypot(first.x - first.x_ref, first.y - first.y_ref) == pytest.approx(0.5)
 
 
 @pytest.fixture(scope="module")
