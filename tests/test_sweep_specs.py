@@ -45,6 +45,10 @@ BAD = {
         spec(GOOD_DRAW, "n_draw = 3\n"),
         "n_draw: unknown key (did you mean 'n_draws'?)",
     ),
+    "CoM metric off the torque plant": (
+        spec(GOOD_DRAW + '[plots]\nmetrics = ["com_rmse"]\n'),
+        "plots.metrics.0 = 'com_rmse': unknown metric",
+    ),
     "unknown draw parameter": (
         spec(GOOD_DRAW + "hihg = 3\n"),
         "draw.0.hihg: unknown key (did you mean 'high'?)",
