@@ -85,7 +85,7 @@ def metric_count(scheme_name: str) -> int:
     from .sim import truth_names
 
     plant = PLANTS[SCHEMES[scheme_name].plant]
-    return len(metrics.names()) + len(metrics.estimation_names(truth_names(plant)))
+    return len(metrics.names(True)) + len(metrics.estimation_names(truth_names(plant)))
 
 
 def batch_bytes_per_draw(cfg, itemsize: int) -> int:

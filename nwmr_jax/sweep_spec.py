@@ -36,8 +36,9 @@ from . import metrics as _metrics
 from .config import RunConfig
 from .draws import Draw
 from .params import allowed_range, in_range, leaf
+from .robot import PLANTS
 from .schemes import SCHEMES
-from .sim import Scenario
+from .sim import Scenario, has_com
 from .specs import (
     ConfigError,
     check_keys,
@@ -232,7 +233,8 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     for cfg in configs.values():  # one line per problem, not one per scheme
         for m in _cfg.advisories(cfg, skip={d.key for d in draws}):
             notes.setdefault(m.replace(cfg.source, f"{source}: base {base}"), None)
-    plot_metrics, bins = _plots(table.get("plots", {}), source, configs)
+    com = all(has_com(PLANTS[SCHEMES[c.spec.scheme].plant]) for c in configs.values())
+    plot_metrics, bins = _plots(table.get("plots", {}), source, configs, com)
     return SweepSpec(
         source, table, base, configs, draws, settings, plot_metrics, bins, tuple(notes)
     )
@@ -458,17 +460,22 @@ def _cross_check(draws: tuple[Draw, ...], tables: dict, source: str) -> None:
                 )
 
 
-def _plots(table: Any, source: str, configs: dict) -> tuple[tuple[str, ...], int]:
+def _plots(
+    table: Any, source: str, configs: dict, com: bool = False
+) -> tuple[tuple[str, ...], int]:
+    """`com`: every scheme runs on the torque plant, so the com_* metrics exist; observer
+    metrics are looked up in the `configs`' rollouts when one is asked for."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: plots = {table!r}: must be a table")
     check_keys(table, PLOT_KEYS, "plots", source)
-    names = _metrics.names()
+    names = _metrics.names(com)
     ms = table.get("metrics", list(DEFAULT_PLOT_METRICS))
     if not isinstance(ms, list):
         raise ConfigError(f"{source}: plots.metrics = {ms!r}: must be an array of metric names")
+    traced = False
     for j, m in enumerate(ms):
-        if isinstance(m, str) and m not in names and names == _metrics.names():
-            names = names + _estimation_metrics(configs)  # traced only when asked for
+        if isinstance(m, str) and m not in names and not traced:
+            names, traced = names + _estimation_metrics(configs), True  # only when asked for
         if m not in names or m == "diverged":
             raise ConfigError(
                 f"{source}: plots.metrics.{j} = {m!r}: unknown metric{suggest(m, names)}; "
@@ -488,7 +495,7 @@ def _estimation_metrics(configs: dict) -> list[str]:
 
     from .sim import make_rollout
 
-    known, out = set(_metrics.names()), None
+    known, out = set(_metrics.names(True)), None
     for cfg in configs.values():
         m, _ = jax.eval_shape(make_rollout(cfg.spec, record=False), cfg.scenario)
         mine = [k for k in m if k not in known]
