@@ -5,6 +5,7 @@
     nwmr keys                                         every config key with default and range
     nwmr sweep SPEC [--out DIR] [--chunk N] [--resume] Monte-Carlo sweep of a spec (sweeps/)
     nwmr plot DIR                                     redraw a sweep's figures from its files
+    nwmr report DIR                                   one self-contained report.html of DIR
     nwmr tune SPEC [--out DIR] [--steps N]            tune gains by autodiff (tunes/)
     nwmr bench [--out DIR] [--sizes ...]              robot-steps/s of every scheme, vs NumPy
     nwmr reproduce NAME [--out DIR] [--horizon T]     the dissertation's figures and tables
@@ -36,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_CONFIG
     set_cpu_devices(getattr(args, "devices", None))
+    import matplotlib
+
+    matplotlib.use("Agg")  # figures are files; only the CLI chooses the backend
     if getattr(args, "x64", False):
         import jax
 
@@ -81,6 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--resume", action="store_true", help="skip chunks already in DIR/chunks")
     sw.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     sw.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
+    sw.add_argument("--no-report", action="store_true", help="skip report.html")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
     sw.set_defaults(func=cmd_sweep)
@@ -90,12 +95,17 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--metrics", nargs="+", help="metrics to plot (default: the spec's)")
     pl.set_defaults(func=cmd_plot)
 
+    rpt = sub.add_parser("report", help="write DIR/report.html: a study's files on one page")
+    rpt.add_argument("dir", help="the --out folder of a sweep, tune or reproduce")
+    rpt.set_defaults(func=cmd_report)
+
     tu = sub.add_parser("tune", help="tune a scheme's gains by gradient descent (optax)")
     tu.add_argument("spec", help="tune spec TOML file (see tunes/)")
     tu.add_argument("--out", help="output folder (default: results/<spec name>)")
     tu.add_argument("--steps", type=int, help="optimizer steps (overrides the spec's)")
     tu.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     tu.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
+    tu.add_argument("--no-report", action="store_true", help="skip report.html")
     tu.add_argument("--no-progress", action="store_true", help="no progress bar")
     tu.add_argument(
         "--devices",
@@ -127,6 +137,7 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", help="output folder (default: results/<name>)")
     rp.add_argument("--horizon", type=float, help="shorten every run to T seconds (quick look)")
     rp.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    rp.add_argument("--no-report", action="store_true", help="skip report.html")
     rp.set_defaults(func=cmd_reproduce)
     return p
 
@@ -189,9 +200,11 @@ def cmd_run(args) -> int:
     write_parquet(traj, out / "trajectory.parquet")
     write_json({"metrics": metrics, "run": info}, out / "metrics.json")
     if not args.no_plot:
-        from .plots import run_figure
+        from .plots import run_figure, run_info
+        from .results import save_figure
 
-        run_figure(traj, out / "run.png", f"{cfg.spec.scheme}: {args.config}")
+        title = f"{cfg.spec.scheme}: {args.config} ({cfg.spec.horizon:g} s)"
+        save_figure(run_figure(traj, run_info(cfg, title)), out / "run.png")
     print(_metrics_table(metrics, met))
     print(
         f"\n{cfg.spec.scheme}: {cfg.spec.n_steps} steps of {cfg.spec.dt:g} s in "
@@ -284,11 +297,15 @@ def cmd_sweep(args) -> int:
     if not args.no_plot:
         _sweep_figures(out, spec.plot_metrics, spec.bins)
     print(_summary_table(out, spec.plot_metrics))
+    if len(man["schemes"]) >= 2:
+        print("\n" + _paired_table(out, spec.plot_metrics))
     print(
         f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
         f"({man['robot_steps_per_s']:.3g} robot-steps/s, compile "
         f"{sum(man['compile_s'].values()):.1f} s); wrote {out}/"
     )
+    if not args.no_report:
+        _report(out)
     return 0
 
 
@@ -297,29 +314,79 @@ def _sweep_figures(out: Path, metrics, bins: int) -> list:
 
     import pandas as pd
 
-    from .plots import sweep_figures
+    from .plots import study_from_manifest, sweep_figures
+    from .results import save_figure
 
     man = json.loads((out / "manifest.json").read_text())
     draws = pd.read_parquet(out / "draws.parquet")
     sens = pd.read_csv(out / "sensitivity.csv")
-    return sweep_figures(draws, man["schemes"], list(metrics), sens, out, bins)
+    paired = pd.read_csv(out / "paired.csv")
+    study = study_from_manifest(man)
+    figs = sweep_figures(draws, paired, sens, study, list(metrics), bins)
+    return [save_figure(fig, out / name) for name, fig in figs]
+
+
+def _study(out: Path):
+    import json
+
+    from .plots import study_from_manifest
+
+    return study_from_manifest(json.loads((out / "manifest.json").read_text()))
 
 
 def _summary_table(out: Path, metrics) -> str:
+    """The summary of the plot metrics, one row per scheme and metric, with its unit."""
     import pandas as pd
 
+    study = _study(out)
     s = pd.read_csv(out / "summary.csv")
     s = s[s.metric.isin(list(metrics))]
+    units = [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()]
+    ws = max([6, *(len(x) for x in s.scheme)]) + 2
+    wm = max([6, *(len(x) for x in s.metric)]) + 2
+    wu = max([4, *(len(u) for u in units)]) + 2
     head = (
-        f"{'scheme':<16}{'metric':<14}{'mean':>11}{'p50':>11}{'p95':>11}{'cvar95':>11}{'fail':>8}"
+        f"{'scheme':<{ws}}{'metric':<{wm}}{'unit':<{wu}}{'mean':>11}{'p50':>11}{'p95':>11}"
+        f"{'cvar95':>11}{'fail':>8}"
     )
     rows = [head, "-" * len(head)]
-    for r in s.itertuples():
+    for r, u in zip(s.itertuples(), units, strict=True):
         rows.append(
-            f"{r.scheme:<16}{r.metric:<14}{r.mean:>11.4g}{r.p50:>11.4g}{r.p95:>11.4g}"
-            f"{r.cvar95:>11.4g}{r.failure_rate:>8.2%}"
+            f"{r.scheme:<{ws}}{r.metric:<{wm}}{u:<{wu}}{r.mean:>11.4g}{r.p50:>11.4g}"
+            f"{r.p95:>11.4g}{r.cvar95:>11.4g}{r.failure_rate:>8.2%}"
         )
     return "\n".join(rows)
+
+
+def _paired_table(out: Path, metrics) -> str:
+    """Per pair and plot metric: the win rate of A and the mean difference A - B with their
+    CIs (stats.paired's numbers); pairs in different units are marked, not differenced."""
+    import pandas as pd
+
+    study = _study(out)
+    p = pd.read_csv(out / "paired.csv")
+    p = p[p.metric.isin(list(metrics))]
+    pairs = [f"{r.scheme_a} - {r.scheme_b}" for r in p.itertuples()]
+    wp = max([4, *(len(x) for x in pairs)]) + 2
+    wm = max([6, *(len(x) for x in p.metric)]) + 2
+    head = f"{'A - B':<{wp}}{'metric':<{wm}}{'win rate A [CI]':<24}{'mean A - B [CI]':<36}unit"
+    rows = ["paired comparison (< 0 and win rate > 0.5: A better)", head, "-" * len(head)]
+    for r, pair in zip(p.itertuples(), pairs, strict=True):
+        if not study.comparable(r.metric, r.scheme_a, r.scheme_b):
+            ua, ub = study.unit(r.metric, r.scheme_a), study.unit(r.metric, r.scheme_b)
+            rows.append(f"{pair:<{wp}}{r.metric:<{wm}}not comparable: {ua} vs {ub}")
+            continue
+        win = f"{r.win_rate_a:.3f} [{r.win_rate_ci_low:.3f}, {r.win_rate_ci_high:.3f}]"
+        diff = f"{r.mean_diff:.4g} [{r.mean_diff_ci_low:.4g}, {r.mean_diff_ci_high:.4g}]"
+        unit = study.unit(r.metric, r.scheme_a) or ""
+        rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{win:<24}{diff:<36}{unit}")
+    return "\n".join(rows)
+
+
+def _report(out: Path) -> None:
+    from .report import write_report
+
+    print(f"report: {write_report(out)}")
 
 
 def cmd_plot(args) -> int:
@@ -340,6 +407,19 @@ def cmd_plot(args) -> int:
             raise ConfigError(f"--metrics {m}: unknown metric; allowed: {', '.join(met.names())}")
     written = _sweep_figures(out, metrics, man["plots"]["bins"])
     print(f"wrote {len(written)} figures to {out}/")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .config import ConfigError
+    from .report import write_report
+
+    out = Path(args.dir)
+    if not out.is_dir():
+        raise ConfigError(
+            f"{out}: not a folder; give the --out folder of a sweep, tune or reproduce"
+        )
+    print(f"wrote {write_report(out)}")
     return 0
 
 
@@ -377,6 +457,8 @@ def cmd_tune(args) -> int:
         f"(best at step {man['best_step']}) in {man['wall_s']:.1f} s "
         f"(compile {man['compile_s']:.1f} s); wrote {out}/"
     )
+    if not args.no_report:
+        _report(out)
     return 0
 
 
@@ -393,6 +475,8 @@ def cmd_reproduce(args) -> int:
     out = _out_dir(args.out, args.name)
     written = reproduce.run(args.name, out, args.horizon)
     print(f"reproduce {args.name}: wrote " + ", ".join(str(p) for p in written))
+    if not args.no_report:
+        _report(out)
     return 0
 
 

@@ -177,3 +177,66 @@ def estimation_finalize(acc: dict[str, Array], names, onset: Array) -> dict[str,
             t_d = acc[f"{n}_t_detect"]
             out[f"{n}_delay"] = jnp.where(jnp.isinf(t_d), jnp.inf, t_d - onset)
     return out
+
+
+# --- units (issue 13): what every metric is measured in, for honest axes and tables ------
+
+SIGNAL_UNITS = {"x_e": "m", "y_e": "m", "theta_e": "rad", "pos": "m"}
+# the estimated quantities (sim.truths) and their units
+ESTIMATE_UNITS = {
+    "dv": "m/s",
+    "dw": "rad/s",
+    "v": "m/s",
+    "w": "rad/s",
+    "Dv": "m/s^2",
+    "Dw": "rad/s^2",
+    "Dv_ext": "m/s^2",
+    "Dw_ext": "rad/s^2",
+}
+# effort = int (u1^2 + u2^2) dt integrates the plant's inputs: motor voltages u1 = u_R + u_L,
+# u2 = u_R - u_L on the DC-servo model, wheel torques on the torque model, and velocity
+# commands (v in m/s, omega in rad/s: a sum of two units) on the kinematic plant and the
+# Pioneer's velocity-reference inputs
+EFFORT_UNITS = {
+    "dc_servo": "V^2 s",
+    "torque": "N^2 m^2 s",
+    "pioneer": "(m/s)^2 s + (rad/s)^2 s",
+    "kinematic": "(m/s)^2 s + (rad/s)^2 s",
+}
+SETTLED = {f"{s}_max" for s in ERROR_SIGNALS}  # taken over t >= t_settle only
+
+
+def _stat_unit(stat: str, u: str) -> str:
+    return {"mse": f"{u}^2", "ise": f"{u}^2 s", "iae": f"{u} s"}.get(stat, u)
+
+
+def unit(name: str, plant: str | None = None) -> str | None:
+    """The unit of metric `name`; `plant` ("kinematic" or the model kind of a plant with
+    motors: "dc_servo", "pioneer", "torque") decides effort's. None where unknown (a metric
+    defined elsewhere, or effort without a plant)."""
+    if name == "effort":
+        return EFFORT_UNITS.get(plant) if plant else None
+    if name == "diverged":
+        return ""
+    for s, u in SIGNAL_UNITS.items():
+        for k in STATS:
+            if name == f"{s}_{k}":
+                return _stat_unit(k, u)
+    for n, u in ESTIMATE_UNITS.items():
+        if name in (f"{n}_est_rms", f"{n}_est_peak"):
+            return u
+        if name == f"{n}_delay":
+            return "s"
+    return None
+
+
+def input_kind(plant: str, model) -> str:
+    """What u1, u2 are (the key of EFFORT_UNITS): "kinematic" on the kinematic plant, else
+    the kind of `model` (a model object or its kind)."""
+    if plant == "kinematic":
+        return "kinematic"
+    if isinstance(model, str):
+        return model
+    from .robot import MODELS
+
+    return next(k for k, cls in MODELS.items() if isinstance(model, cls))

@@ -882,6 +882,12 @@ def sweep(
         "robot_steps_run": info["robot_steps"],
         "robot_steps_per_s": round(info["robot_steps"] / info["run_s"]) if info["run_s"] else 0,
         "plots": {"metrics": list(spec.plot_metrics), "bins": spec.bins},
+        # what each scheme's inputs are (effort's unit) and the settling time of *_max
+        "inputs": {
+            n: _metrics.input_kind(SCHEMES[c.spec.scheme].plant, c.scenario.model)
+            for n, c in spec.configs.items()
+        },
+        "t_settle": float(cfg0.scenario.metrics.t_settle),
     }
     write_json(manifest, out / "manifest.json")
     return manifest

@@ -1,114 +1,499 @@
-"""Matplotlib figures; imported only by the CLI, never by the jitted core."""
+"""Matplotlib figures of runs and sweeps, returned as Figure objects (never saved or closed
+here: `results.save_figure` does that). Imported only by the commands, never by the jitted
+core; no backend is chosen here (the CLI chooses Agg).
+
+Honest axes: every metric axis carries its unit (`metrics.unit`), metrics in different units
+(effort of different plants) are drawn in separate panels, never on one axis, and a pair of
+schemes whose metric is in different units is never differenced. Titles carry the study (spec
+name, draws, horizon); the settled maxima say they are taken after t_settle.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any, NamedTuple
 
-import matplotlib
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from .results import atomic_write  # noqa: E402
-
-
-def run_figure(traj: pd.DataFrame, path: str | Path, title: str = "") -> Path:
-    """Path vs reference, tracking errors and inputs of one run."""
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
-    a = ax[0, 0]
-    a.plot(traj.x_ref, traj.y_ref, "k--", lw=1, label="reference")
-    a.plot(traj.x, traj.y, "C3", lw=1.2, label="robot")
-    a.plot(traj.x.iloc[0], traj.y.iloc[0], "C3o", ms=4)
-    a.set(xlabel="x [m]", ylabel="y [m]", title="path")
-    a.axis("equal")
-    a.legend(loc="best")
-    a = ax[0, 1]
-    a.plot(traj.t, traj.x_e, label="$x_e$ [m]")
-    a.plot(traj.t, traj.y_e, label="$y_e$ [m]")
-    a.plot(traj.t, traj.theta_e, label=r"$\theta_e$ [rad]")
-    a.set(xlabel="t [s]", title="tracking errors (2.4)")
-    a.legend(loc="best")
-    a.grid(alpha=0.3)
-    a = ax[1, 0]
-    a.plot(traj.t, traj.v_c, "C0--", lw=1, label="$v_c$")
-    a.plot(traj.t, traj.v, "C0", label="$v$ [m/s]")
-    a.plot(traj.t, traj.omega_c, "C1--", lw=1, label=r"$\omega_c$")
-    a.plot(traj.t, traj.omega, "C1", label=r"$\omega$ [rad/s]")
-    a.set(xlabel="t [s]", title="velocities")
-    a.legend(loc="best")
-    a.grid(alpha=0.3)
-    a = ax[1, 1]
-    a.plot(traj.t, traj.u1, label="$u_1$")
-    a.plot(traj.t, traj.u2, label="$u_2$")
-    a.set(xlabel="t [s]", title="inputs (after saturation)")
-    a.legend(loc="best")
-    a.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out
-
+from . import metrics as met
+from . import style
 
 SCATTER_MAX = 20000
 
 
+class Study(NamedTuple):
+    """What a sweep's figures say about the study they come from."""
+
+    name: str
+    n_draws: int
+    horizon: float
+    schemes: tuple[str, ...]
+    inputs: dict[str, str]  # scheme -> what its inputs are (metrics.input_kind)
+    t_settle: float | None
+
+    def title(self, what: str) -> str:
+        return f"{what}  ({self.name}: {self.n_draws} draws, {self.horizon:g} s horizon)"
+
+    def unit(self, metric: str, scheme: str) -> str | None:
+        return met.unit(metric, self.inputs.get(scheme))
+
+    def label(self, metric: str, scheme: str | None = None) -> str:
+        """An axis label for `metric` (of `scheme`, for effort), unit and settling included."""
+        scheme = scheme if scheme is not None else self.schemes[0]
+        text = style.label(metric, self.unit(metric, scheme))
+        if metric in met.SETTLED:
+            ts = f" = {self.t_settle:g} s" if self.t_settle is not None else ""
+            text += f", over t >= t_settle{ts}"
+        return text
+
+    def groups(self, metric: str) -> list[tuple[str | None, list[str]]]:
+        """The schemes grouped by the unit of `metric` (one panel per group), in study order."""
+        out: dict[str | None, list[str]] = {}
+        for s in self.schemes:
+            out.setdefault(self.unit(metric, s), []).append(s)
+        return list(out.items())
+
+    def comparable(self, metric: str, a: str, b: str) -> bool:
+        return self.unit(metric, a) == self.unit(metric, b)
+
+
+def study_from_manifest(man: dict) -> Study:
+    """The Study of a sweep's manifest.json (older manifests lack inputs and t_settle)."""
+    return Study(
+        name=Path(str(man.get("spec", "sweep"))).stem,
+        n_draws=int(man.get("n_total", 0)),
+        horizon=float(man.get("dt", 0.0)) * int(man.get("n_steps", 0)),
+        schemes=tuple(man["schemes"]),
+        inputs=dict(man.get("inputs", {})),
+        t_settle=man.get("t_settle"),
+    )
+
+
 def sweep_figures(
     draws: pd.DataFrame,
-    schemes: list[str],
-    metrics: list[str],
+    paired: pd.DataFrame,
     sens: pd.DataFrame,
-    out: str | Path,
+    study: Study,
+    metrics: list[str],
     bins: int = 40,
-) -> list[Path]:
-    """Per metric: histogram + ECDF with the schemes overlaid (`dist_<metric>.png`) and the
-    metric against its most influential drawn parameter (`vs_<metric>.png`, at most
-    SCATTER_MAX points per scheme). Diverged draws are left out of both and counted in the
-    legend."""
-    import numpy as np
-
+) -> Iterator[tuple[str, Any]]:
+    """(file name, Figure) of every figure of a sweep, one at a time: per metric
+    `dist_<m>.png`, `vs_<m>.png` (when something is drawn) and, with two or more schemes,
+    `paired_<m>.png`; then the forest plot `paired.png`."""
     from .stats import most_influential
 
-    out = Path(out)
-    written = []
-    ok = draws[~draws["diverged"].astype(bool)]
-    n_fail = draws.groupby("scheme")["diverged"].sum()
     for m in metrics:
-        fig, (h, e) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
-        values = ok[m].to_numpy(float)
-        edges = np.histogram_bin_edges(values, bins=bins) if len(values) else bins
-        for i, s in enumerate(schemes):
-            x = np.sort(ok.loc[ok["scheme"] == s, m].to_numpy(float))
-            label = f"{s} ({int(n_fail.get(s, 0))} diverged)"
-            h.hist(x, bins=edges, histtype="step", lw=1.5, color=f"C{i}", label=label)
-            if len(x):
-                e.step(x, np.arange(1, len(x) + 1) / len(x), where="post", color=f"C{i}")
-        h.set(xlabel=m, ylabel="draws", title=f"histogram of {m}")
-        h.legend(loc="best", fontsize=8)
-        e.set(xlabel=m, ylabel="fraction of draws <= x", title=f"ECDF of {m}", ylim=(0, 1.02))
-        for a in (h, e):
-            a.grid(alpha=0.3)
-        written.append(_save(fig, out / f"dist_{m}.png"))
+        yield f"dist_{m}.png", dist_figure(draws, study, m, bins)
         p = most_influential(sens, m)
-        if p is None:
+        if p is not None:
+            yield f"vs_{m}.png", vs_figure(draws, sens, study, m, p)
+        if len(study.schemes) >= 2:
+            yield f"paired_{m}.png", paired_figure(draws, paired, study, m, bins)
+    if len(study.schemes) >= 2:
+        yield "paired.png", forest_figure(paired, study, metrics)
+
+
+def _ok(draws: pd.DataFrame) -> pd.DataFrame:
+    return draws[~draws["diverged"].astype(bool)]
+
+
+def dist_figure(draws: pd.DataFrame, study: Study, metric: str, bins: int = 40):
+    """Histogram and ECDF of `metric` per scheme; one row of panels per unit. Diverged draws
+    are left out and counted in the legend."""
+    colors = style.scheme_colors(study.schemes)
+    ok = _ok(draws)
+    n_fail = draws.groupby("scheme")["diverged"].sum()
+    groups = study.groups(metric)
+    with style.context():
+        fig, ax = style.figure(len(groups), 2)
+        for row, (_, schemes) in enumerate(groups):
+            h, e = ax[row]
+            sel = ok[ok["scheme"].isin(schemes)][metric].to_numpy(float)
+            sel = sel[np.isfinite(sel)]
+            edges = np.histogram_bin_edges(sel, bins=bins) if len(sel) else bins
+            for s in schemes:
+                x = ok.loc[ok["scheme"] == s, metric].to_numpy(float)
+                x = np.sort(x[np.isfinite(x)])
+                lab = f"{s} ({int(n_fail.get(s, 0))} diverged)"
+                h.hist(x, bins=edges, histtype="step", lw=1.5, color=colors[s], label=lab)
+                if len(x):
+                    y = np.arange(1, len(x) + 1) / len(x)
+                    e.step(x, y, where="post", color=colors[s], label=s)
+            xl = study.label(metric, schemes[0])
+            h.set(xlabel=xl, ylabel="draws", title=f"histogram of {metric}")
+            h.legend(loc="best")
+            e.set(xlabel=xl, ylabel="fraction of draws <= x", title=f"ECDF of {metric}")
+            e.set_ylim(0, 1.02)
+        fig.suptitle(study.title(f"distribution of {metric}"))
+    return fig
+
+
+def vs_figure(draws: pd.DataFrame, sens: pd.DataFrame, study: Study, metric: str, param: str):
+    """`metric` against its most influential drawn parameter (at most SCATTER_MAX points per
+    scheme, a fixed random subset); one panel per unit."""
+    colors = style.scheme_colors(study.schemes)
+    ok = _ok(draws)
+    groups = study.groups(metric)
+    with style.context():
+        fig, ax = style.figure(1, len(groups), width=6.0 * len(groups), height=4.5)
+        for a, (_, schemes) in zip(ax[0], groups, strict=True):
+            for s in schemes:
+                d = ok[ok["scheme"] == s]
+                if len(d) > SCATTER_MAX:
+                    d = d.sample(SCATTER_MAX, random_state=0)
+                r = sens[(sens.scheme == s) & (sens.parameter == param) & (sens.metric == metric)]
+                rho = f", rho = {r.spearman.iloc[0]:.2f}" if len(r) else ""
+                a.scatter(d[param], d[metric], s=4, alpha=0.4, color=colors[s], label=f"{s}{rho}")
+            a.set(xlabel=param, ylabel=study.label(metric, schemes[0]))
+            a.legend(loc="best", markerscale=3)
+        fig.suptitle(study.title(f"{metric} vs its most influential draw"))
+    return fig
+
+
+def _fmt(x: float) -> str:
+    return "nan" if not np.isfinite(x) else f"{x:.3g}"
+
+
+def pair_rows(paired: pd.DataFrame, metric: str) -> pd.DataFrame:
+    return paired[paired["metric"] == metric]
+
+
+def paired_figure(
+    draws: pd.DataFrame, paired: pd.DataFrame, study: Study, metric: str, bins: int = 40
+):
+    """Per pair (A, B): the distribution of the per-draw difference A - B of `metric` (the
+    draws both survived), its mean and median with their CIs and the win rate from
+    `paired.csv`, zero marked. The differences are the data of the line with gid
+    "differences:A|B" (a rug under the histogram), the mean / median lines have gids
+    "mean:A|B", "median:A|B" and the CI spans "mean_ci:A|B", "median_ci:A|B"."""
+    from matplotlib.ticker import MaxNLocator
+
+    from .stats import paired_differences
+
+    rows = pair_rows(paired, metric)
+    colors = style.scheme_colors(study.schemes)
+    n = max(1, len(rows))
+    cols = min(n, 3)
+    nrows = -(-n // cols)
+    with style.context():
+        fig, ax = style.figure(nrows, cols, width=max(6.0, 4.6 * cols), height=3.8 * nrows)
+        flat = list(ax.flat)
+        for a, r in zip(flat, rows.itertuples(), strict=False):
+            A, B = r.scheme_a, r.scheme_b
+            tag = f"{A}|{B}"
+            a.set_title(f"{A} - {B}")
+            if not study.comparable(metric, A, B):
+                a.text(
+                    0.5,
+                    0.5,
+                    f"not comparable:\n{A}: {study.unit(metric, A)}\n{B}: {study.unit(metric, B)}",
+                    ha="center",
+                    va="center",
+                    transform=a.transAxes,
+                )
+                a.set_axis_off()
+                continue
+            d = paired_differences(draws, A, B, metric)
+            c = colors[A]
+            if len(d):
+                a.hist(d, bins=bins, color=c, alpha=0.35, label=f"{len(d)} draws both survived")
+            y0 = a.get_ylim()[1] * -0.02
+            a.plot(d, np.full(len(d), y0), "|", color=c, ms=6, alpha=0.5, gid=f"differences:{tag}")
+            a.axvline(0.0, color="k", lw=1.0, gid=f"zero:{tag}", label="0 (no difference)")
+            ci = f"[{_fmt(r.mean_diff_ci_low)}, {_fmt(r.mean_diff_ci_high)}]"
+            mlab = f"mean {_fmt(r.mean_diff)} {ci}"
+            a.axvspan(
+                r.mean_diff_ci_low, r.mean_diff_ci_high, color=c, alpha=0.25, gid=f"mean_ci:{tag}"
+            )
+            a.axvline(r.mean_diff, color=c, lw=1.8, gid=f"mean:{tag}", label=mlab)
+            lo, hi = (
+                getattr(r, "median_diff_ci_low", np.nan),
+                getattr(r, "median_diff_ci_high", np.nan),
+            )
+            if np.isfinite(lo) and np.isfinite(hi):
+                a.axvspan(lo, hi, color="0.5", alpha=0.25, gid=f"median_ci:{tag}")
+            a.axvline(r.median_diff, color="0.25", lw=1.4, ls="--", gid=f"median:{tag}",
+                      label=f"median {_fmt(r.median_diff)} [{_fmt(lo)}, {_fmt(hi)}]")  # fmt: skip
+            win = (
+                f"win rate P({A} < {B}) = {r.win_rate_a:.3f} "
+                f"[{_fmt(r.win_rate_ci_low)}, {_fmt(r.win_rate_ci_high)}]"
+            )
+            a.plot([], [], " ", label=win)
+            a.set(xlabel=f"{study.label(metric, A)}, {A} - {B} (< 0: {A} better)", ylabel="draws")
+            a.xaxis.set_major_locator(MaxNLocator(6))
+            a.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+            a.legend(loc="best", fontsize=7)
+        for a in flat[len(rows) :]:
+            a.remove()
+        fig.suptitle(study.title(f"paired differences of {metric}"))
+    return fig
+
+
+def forest_figure(paired: pd.DataFrame, study: Study, metrics: list[str]):
+    """All pairs x `metrics`: the mean paired difference with its CI, one panel per metric
+    and unit (pairs of schemes whose metric is in another unit get their own panel), zero
+    marked, the win rate beside each row. A pair whose metric is in different units for A
+    and B is not drawn; the panel names it. The markers have gids "forest:<metric>:A|B"."""
+    from matplotlib.ticker import MaxNLocator
+
+    pairs = list(dict.fromkeys(zip(paired.scheme_a, paired.scheme_b, strict=True)))
+    colors = style.scheme_colors(study.schemes)
+    panels = []  # (metric, unit, comparable pairs, pairs not comparable)
+    for m in metrics:
+        have = set(zip(pair_rows(paired, m).scheme_a, pair_rows(paired, m).scheme_b, strict=True))
+        by_unit: dict[str | None, list] = {}
+        skipped = [
+            f"{A} - {B}" for A, B in pairs if (A, B) in have and not study.comparable(m, A, B)
+        ]
+        for A, B in pairs:
+            if (A, B) in have and study.comparable(m, A, B):
+                by_unit.setdefault(study.unit(m, A), []).append((A, B))
+        if not by_unit:
+            panels.append((m, None, [], skipped))
+        for j, (u, ps) in enumerate(by_unit.items()):
+            panels.append((m, u, ps, skipped if j == 0 else []))
+    k = len(panels)
+    cols = min(k, 2)
+    nrows = -(-k // cols)
+    most = max([1, *(len(ps) for _, _, ps, _ in panels)])
+    with style.context():
+        fig, ax = style.figure(nrows, cols, width=6.5 * cols, height=(0.45 * most + 1.9) * nrows)
+        flat = list(ax.flat)
+        for a, (m, _u, ps, skipped) in zip(flat, panels, strict=False):
+            rows = pair_rows(paired, m).set_index(["scheme_a", "scheme_b"])
+            for i, (A, B) in enumerate(ps):
+                r = rows.loc[(A, B)]
+                lo, hi = r.mean_diff_ci_low, r.mean_diff_ci_high
+                err = [[r.mean_diff - lo], [hi - r.mean_diff]] if np.isfinite(lo) else None
+                a.errorbar([r.mean_diff], [i], xerr=err, fmt="o", color=colors[A], capsize=3,
+                           gid=f"forest:{m}:{A}|{B}")  # fmt: skip
+                a.annotate(
+                    f"win {r.win_rate_a:.2f}",
+                    (1.0, i),
+                    xycoords=("axes fraction", "data"),
+                    xytext=(4, 0),
+                    textcoords="offset points",
+                    va="center",
+                    fontsize=7,
+                )
+            note = "not comparable (units differ): " + ", ".join(skipped) if skipped else ""
+            if not ps:
+                a.text(0.5, 0.5, note.replace(": ", ":\n"), ha="center", va="center",
+                       transform=a.transAxes)  # fmt: skip
+                a.set_axis_off()
+                a.set_title(m)
+                continue
+            a.axvline(0.0, color="k", lw=1.0)
+            a.set_yticks(range(len(ps)), [f"{A} - {B}" for A, B in ps])
+            a.set_ylim(len(ps) - 0.5, -0.5)
+            a.xaxis.set_major_locator(MaxNLocator(5))
+            a.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+            xl = f"mean difference of {study.label(m, ps[0][0])}"
+            a.set(xlabel=xl + (f"\n{note}" if note else ""), title=m)
+        for a in flat[k:]:
+            a.remove()
+        fig.suptitle(study.title("mean paired difference A - B with CI (< 0: A better)"))
+    return fig
+
+
+# --- one run --------------------------------------------------------------------------
+
+INPUT_LABELS = {  # what u1, u2 are, per metrics.input_kind
+    "kinematic": (r"$u_1 = v_c$", "m/s", r"$u_2 = \omega_c$", "rad/s"),
+    "dc_servo": ("$u_1 = u_R + u_L$", "V", "$u_2 = u_R - u_L$", "V"),
+    "pioneer": (
+        "$u_1$ (velocity reference)",
+        "m/s",
+        r"$u_2$ (angular velocity reference)",
+        "rad/s",
+    ),
+    "torque": (r"$u_1 = \tau_R$", "N m", r"$u_2 = \tau_L$", "N m"),
+}
+ESTIMATE_LABELS = {
+    "dv": r"$\Delta v$",
+    "dw": r"$\Delta \omega$",
+    "v": "$v$",
+    "w": r"$\omega$",
+    "Dv": "$D_v$",
+    "Dw": r"$D_\omega$",
+    "Dv_ext": r"$D_v$ external",
+    "Dw_ext": r"$D_\omega$ external",
+}
+
+
+class RunInfo(NamedTuple):
+    """What `run_figure` needs besides the trajectory."""
+
+    title: str
+    inputs: str  # metrics.input_kind
+    limits: tuple[float, float]  # per-input limit of u1, u2 (see input_limits)
+    windows: tuple[
+        tuple[float, float, str, str], ...
+    ]  # (t_on, t_off, label, "fault"|"disturbance")
+
+
+def input_limits(kind: str, scenario) -> tuple[float, float]:
+    """The largest |u1|, |u2| the plant accepts: the command limits on the kinematic plant,
+    u1_max / u2_max (Pioneer), tau_max (torque); on the DC servo each motor voltage
+    u_R = (u1 + u2)/2, u_L = (u1 - u2)/2 is clipped to u_max, so |u1| + |u2| <= 2 u_max and
+    each input alone reaches 2 u_max."""
+    m = scenario.model
+    if kind == "kinematic":
+        return float(scenario.limits.v_max), float(scenario.limits.w_max)
+    if kind == "dc_servo":
+        return 2.0 * float(m.u_max), 2.0 * float(m.u_max)
+    if kind == "pioneer":
+        return float(m.u1_max), float(m.u2_max)
+    if kind == "torque":
+        return float(m.tau_max), float(m.tau_max)
+    raise ValueError(f"unknown input kind {kind!r}")
+
+
+def _window_label(w, what: str, i: int, skip: tuple[str, ...]) -> str:
+    import dataclasses
+
+    parts = []
+    for f in dataclasses.fields(w):
+        if f.name in ("t_on", "t_off"):
             continue
-        fig, a = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
-        for i, s in enumerate(schemes):
-            d = ok[ok["scheme"] == s]
-            if len(d) > SCATTER_MAX:  # a fixed random subset keeps big sweeps plottable
-                d = d.sample(SCATTER_MAX, random_state=0)
-            rho = sens[(sens.scheme == s) & (sens.parameter == p) & (sens.metric == m)].spearman
-            r = f", rho = {rho.iloc[0]:.2f}" if len(rho) else ""
-            a.scatter(d[p], d[m], s=4, alpha=0.4, color=f"C{i}", label=f"{s}{r}")
-        a.set(xlabel=p, ylabel=m, title=f"{m} vs its most influential draw")
-        a.legend(loc="best", fontsize=8, markerscale=3)
-        a.grid(alpha=0.3)
-        written.append(_save(fig, out / f"vs_{m}.png"))
-    return written
+        v = float(np.asarray(getattr(w, f.name)))
+        if v != f.default and f.name not in skip:
+            parts.append(f"{f.name}={v:g}")
+    return f"{what} {i}" + (f": {', '.join(parts[:4])}" if parts else "")
 
 
-def _save(fig, path: Path) -> Path:
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return out
+def run_info(cfg, title: str = "") -> RunInfo:
+    """RunInfo of a loaded config (config.RunConfig)."""
+    from .schemes import SCHEMES
+
+    sc = cfg.scenario
+    kind = met.input_kind(SCHEMES[cfg.spec.scheme].plant, sc.model)
+    windows = []
+    for i, w in enumerate(sc.faults):
+        lab = _window_label(w, "fault", i, ("v_freq", "w_freq", "v_phase", "w_phase"))
+        windows.append((float(w.t_on), float(w.t_off), lab, "fault"))
+    for i, w in enumerate(sc.disturbances):
+        windows.append((float(w.t_on), float(w.t_off), f"disturbance {i}", "disturbance"))
+    return RunInfo(title, kind, input_limits(kind, sc), tuple(windows))
+
+
+def _shade(a, windows, t_end: float) -> None:
+    """Fault windows as a filled band, disturbance windows hatched, each named at its top."""
+    from matplotlib.colors import to_rgba
+
+    for t_on, t_off, lab, what in windows:
+        end = min(t_off, t_end)
+        if t_on >= end:
+            continue
+        if what == "fault":
+            kw = {"facecolor": to_rgba(style.FAULT, 0.12), "edgecolor": "none"}
+        else:
+            kw = {"facecolor": to_rgba(style.DISTURBANCE, 0.04), "hatch": "//",
+                  "edgecolor": to_rgba(style.DISTURBANCE, 0.22)}  # fmt: skip
+        a.axvspan(t_on, end, lw=0, gid=f"window:{lab}", **kw)
+        y = 0.98 if what == "fault" else 0.90
+        c = style.FAULT if what == "fault" else style.DISTURBANCE
+        a.text(t_on, y, f" {lab.split(':')[0]}", transform=a.get_xaxis_transform(), color=c,
+               fontsize=6.5, va="top", ha="left", clip_on=True)  # fmt: skip
+
+
+def _windows_panel(a, info: RunInfo) -> None:
+    """A text panel: what each shaded window is."""
+    a.set_axis_off()
+    lines = [f"inputs: {info.inputs}", "", "shaded windows (every time axis):"]
+    for t_on, t_off, lab, what in info.windows:
+        mark = "filled" if what == "fault" else "hatched"
+        lines.append(f"  {lab}\n    on [{t_on:g}, {t_off:g}) s ({mark})")
+    if not info.windows:
+        lines.append("  none (no faults, no disturbances)")
+    a.text(0.0, 1.0, "\n".join(lines), va="top", ha="left", transform=a.transAxes, fontsize=8)
+
+
+def run_figure(traj: pd.DataFrame, info: RunInfo):
+    """One run: path vs reference, position and heading errors, v and omega with their
+    commands, both inputs with their units and limits, and, for schemes with observers, each
+    estimate against its truth in its own panel; fault and disturbance windows shaded and
+    labelled on every time axis."""
+    t = traj.t.to_numpy()
+    t_end = float(t[-1]) if len(t) else 0.0
+    est = [c[:-4] for c in traj.columns if c.endswith("_hat") and f"{c[:-4]}_true" in traj]
+    n_est_rows = -(-len(est) // 3)
+    l1, u1_unit, l2, u2_unit = INPUT_LABELS[info.inputs]
+    lim1, lim2 = info.limits
+    with style.context():
+        fig, ax = style.figure(3 + n_est_rows, 3, width=14.0, height=3.1 * (3 + n_est_rows))
+        a = ax[0, 0]
+        a.plot(traj.x_ref, traj.y_ref, "--", color=style.REFERENCE, lw=1, label="reference")
+        a.plot(traj.x, traj.y, color=style.color(0), lw=1.2, label="robot")
+        a.plot(traj.x.iloc[0], traj.y.iloc[0], "o", color=style.color(0), ms=4, label="start")
+        a.set(xlabel="x [m]", ylabel="y [m]", title="path")
+        a.set_aspect("equal", adjustable="datalim")
+        a.legend(loc="best")
+        timed = []
+        a = ax[0, 1]
+        a.plot(t, traj.x_e, color=style.color(0), label="$x_e$")
+        a.plot(t, traj.y_e, color=style.color(1), label="$y_e$")
+        a.set(ylabel="[m]", title="position errors (2.4)")
+        timed.append(a)
+        a = ax[0, 2]
+        a.plot(t, traj.theta_e, color=style.color(2), label=r"$\theta_e$")
+        a.set(ylabel=r"$\theta_e$ [rad]", title="heading error (2.4)")
+        timed.append(a)
+        for a, col, cmd, name, unit in (
+            (ax[1, 0], "v", "v_c", "v", "m/s"),
+            (ax[1, 1], "omega", "omega_c", r"\omega", "rad/s"),
+        ):
+            a.plot(t, traj[cmd], color=style.color(4), lw=3.0, alpha=0.45,
+                   label=f"${name}_c$ (command)")  # fmt: skip
+            a.plot(t, traj[col], color=style.color(0), lw=1.0, label=f"${name}$ (realised)")
+            a.set(ylabel=f"${name}$ [{unit}]", title=f"${name}$: command vs realised")
+            timed.append(a)
+        _windows_panel(ax[1, 2], info)
+        for a, col, lab, unit, lim, other in (
+            (ax[2, 0], "u1", l1, u1_unit, lim1, "u2"),
+            (ax[2, 1], "u2", l2, u2_unit, lim2, "u1"),
+        ):
+            a.plot(t, traj[col], color=style.color(0), lw=1.0, label=lab)
+            a.axhline(lim, color=style.LIMIT, ls="--", lw=1.0, label=f"limit +-{lim:g} {unit}")
+            a.axhline(-lim, color=style.LIMIT, ls="--", lw=1.0)
+            if info.inputs == "dc_servo":  # |u1| + |u2| <= 2 u_max: the reachable band now
+                env = lim - np.abs(traj[other].to_numpy())
+                a.plot(t, env, color=style.LIMIT, ls=":", lw=0.8,
+                       label=f"+-(2 u_max - |{other}|): reachable")  # fmt: skip
+                a.plot(t, -env, color=style.LIMIT, ls=":", lw=0.8)
+            a.set(ylabel=f"{lab} [{unit}]", title=f"input {col} (after saturation)")
+            timed.append(a)
+        if info.inputs == "dc_servo":  # what saturates: each motor's voltage
+            a = ax[2, 2]
+            u_r = 0.5 * (traj.u1 + traj.u2)
+            u_l = 0.5 * (traj.u1 - traj.u2)
+            a.plot(t, u_r, color=style.color(0), lw=1.0, label="$u_R = (u_1 + u_2)/2$")
+            a.plot(t, u_l, color=style.color(1), lw=1.0, label="$u_L = (u_1 - u_2)/2$")
+            half = 0.5 * lim1
+            a.axhline(half, color=style.LIMIT, ls="--", lw=1.0, label=f"u_max = +-{half:g} V")
+            a.axhline(-half, color=style.LIMIT, ls="--", lw=1.0)
+            a.set(ylabel="motor voltage [V]", title="motor voltages (each clipped to u_max)")
+            timed.append(a)
+        else:
+            ax[2, 2].remove()
+        for j, n in enumerate(est):
+            a = ax[3 + j // 3, j % 3]
+            unit = met.ESTIMATE_UNITS.get(n)
+            lab = ESTIMATE_LABELS.get(n, n)
+            a.plot(t, traj[f"{n}_true"], color=style.REFERENCE, lw=1.6, label=f"{lab} true")
+            a.plot(t, traj[f"{n}_hat"], color=style.color(1), ls="--", lw=1.1,
+                   label=f"{lab} estimate")  # fmt: skip
+            a.set(ylabel=style.label(lab, unit), title=f"estimate vs truth: {lab}")
+            timed.append(a)
+        for j in range(len(est), 3 * n_est_rows):
+            ax[3 + j // 3, j % 3].remove()
+        for a in timed:
+            _shade(a, info.windows, t_end)
+            a.set_xlabel("t [s]")
+            a.set_xlim(t[0] if len(t) else 0.0, t_end)
+            a.legend(loc="best", fontsize=7)
+        if info.title:
+            fig.suptitle(info.title)
+    return fig

@@ -71,3 +71,14 @@ def signals_frame(signals: dict) -> pd.DataFrame:
     cols = {k: np.asarray(v) for k, v in signals.items()}
     order = ["t"] + [k for k in cols if k != "t"]
     return pd.DataFrame({k: cols[k] for k in order})
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """Write the matplotlib Figure `fig` as a PNG at `path` (atomically), then close it."""
+    from .style import DPI
+
+    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=DPI, format="png"))
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return out

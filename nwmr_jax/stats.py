@@ -15,7 +15,8 @@ never detected) is counted in `n_nonfinite` and left out of that metric's statis
 - paired: per pair of schemes (A, B) and metric, over the draws where not both diverged:
   win_rate = P(A beats B), where a draw that only B survived is a loss for A and ties count
   half; over the draws that both survived: the mean and median of A - B, with bootstrap CIs
-  of the mean difference and the win rate (the same resampled draws for both).
+  of the mean and median difference and the win rate (the same resampled draws for all;
+  a resample's median is its inverted-empirical-CDF median, as in the summary).
 - sensitivity: Spearman rank correlation (average ranks) of each drawn parameter with each
   metric, per scheme, over surviving draws; 0 where either column is constant.
 """
@@ -219,18 +220,51 @@ def paired(
                     else:
                         lo = hi = math.nan
                     row["mean_diff_ci_low"], row["mean_diff_ci_high"] = lo, hi
+                    med = _boot_median(diff, live, counts)
+                    row["median_diff_ci_low"], row["median_diff_ci_high"] = (
+                        np.quantile(med, [a_, 1 - a_]) if len(med) else (math.nan, math.nan)
+                    )
                 else:
                     for k in ("win_rate_ci_low", "win_rate_ci_high"):
                         row[k] = math.nan
                     for k in ("mean_diff_ci_low", "mean_diff_ci_high"):
                         row[k] = math.nan
+                    for k in ("median_diff_ci_low", "median_diff_ci_high"):
+                        row[k] = math.nan
                 rows.append(row)
     cols = [
         "scheme_a", "scheme_b", "metric", "n_counted", "n_both_ok", "win_rate_a",
         "win_rate_ci_low", "win_rate_ci_high", "mean_diff", "mean_diff_ci_low",
-        "mean_diff_ci_high", "median_diff", "n_boot",
+        "mean_diff_ci_high", "median_diff", "median_diff_ci_low", "median_diff_ci_high",
+        "n_boot",
     ]  # fmt: skip
     return pd.DataFrame(rows, columns=cols)
+
+
+def _boot_median(diff: np.ndarray, live: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The median of `diff` over the `live` draws of each resample (`counts` rows), by the
+    inverted empirical CDF; resamples without a live draw are left out."""
+    keep = live > 0
+    if not keep.any():
+        return np.empty(0)
+    order = np.argsort(diff[keep], kind="stable")
+    xs = diff[keep][order]
+    cw = np.cumsum(counts[:, keep][:, order], axis=1)
+    total = cw[:, -1]
+    ok = total > 0
+    k = np.minimum((cw[ok] >= 0.5 * total[ok, None]).argmax(axis=1), len(xs) - 1)
+    return xs[k]
+
+
+def paired_differences(df: pd.DataFrame, a: str, b: str, metric: str) -> np.ndarray:
+    """The per-draw differences A - B of `metric` that `paired` averages: over the draws both
+    schemes survived with finite values, in draw order."""
+    A = df[df["scheme"] == a].set_index("draw").sort_index()
+    B = df[df["scheme"] == b].set_index("draw").loc[A.index]
+    xa, xb = A[metric].to_numpy(np.float64), B[metric].to_numpy(np.float64)
+    fin = ~A["diverged"].to_numpy(bool) & ~B["diverged"].to_numpy(bool)
+    fin &= np.isfinite(xa) & np.isfinite(xb)
+    return (xa - xb)[fin]
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
