@@ -10,6 +10,7 @@ name, draws, horizon); the settled maxima say they are taken after t_settle.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -279,8 +280,9 @@ def forest_figure(paired: pd.DataFrame, study: Study, metrics: list[str]):
                     fontsize=7,
                 )
             note = "not comparable (units differ): " + ", ".join(skipped) if skipped else ""
+            note = textwrap.fill(note, 70)
             if not ps:
-                a.text(0.5, 0.5, note.replace(": ", ":\n"), ha="center", va="center",
+                a.text(0.5, 0.5, note, ha="center", va="center",
                        transform=a.transAxes)  # fmt: skip
                 a.set_axis_off()
                 a.set_title(m)

@@ -125,24 +125,40 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
     s.insert(2, "unit", [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()])
     cols = ["scheme", "metric", "unit", "n_draws", "n_diverged", "failure_rate", "mean",
             "mean_ci_low", "mean_ci_high", "std", "p5", "p50", "p95", "p99", "cvar95"]  # fmt: skip
-    parts.append(_table(s[[c for c in cols if c in s]], "summary"))
+    s = s[[c for c in cols if c in s]]
+    plot = list((man.get("plots") or {}).get("metrics") or [])
+    parts += _split(s, plot, "summary")
     p_path = out / "paired.csv"
     if p_path.is_file() and len(study.schemes) >= 2:
         used.add("paired.csv")
-        p = pd.read_csv(p_path)
+        p = pd.read_csv(p_path).astype(object)
         p.insert(3, "unit", [_pair_unit(study, r) for r in p.itertuples()])
+        blank = p["unit"] == "not comparable"  # a difference of two units is no number
+        p.loc[blank, [c for c in p.columns if c.startswith(("win_rate", "mean_", "median_"))]] = ""
         parts.append("<h2>Paired comparison</h2>")
         parts.append(
             "<p>Per draw, A - B over the draws both schemes survived; win rate = P(A beats B) "
             "(lower is better; a draw only B survived is a loss for A). A metric in different "
             "units for A and B is not comparable.</p>"
         )
-        parts.append(_table(p, "paired"))
+        parts += _split(p, plot, "paired")
     d_path = out / "detection.csv"
     if d_path.is_file():
         used.add("detection.csv")
         parts.append("<h2>Detection</h2>")
         parts.append(_csv_section(d_path, open_=True, heading=False))
+    return parts
+
+
+def _split(df: pd.DataFrame, plot: list[str], name: str) -> list[str]:
+    """The rows of the plot metrics as a table, the other metrics' rows folded below it."""
+    if not plot or not df.metric.isin(plot).any():
+        return [_table(df, name)]
+    rest = df[~df.metric.isin(plot)]
+    parts = [_table(df[df.metric.isin(plot)], name)]
+    if len(rest):
+        parts.append(f"<details><summary>every other metric ({len(rest)} rows)</summary>")
+        parts.append(_table(rest, f"{name}_other") + "</details>")
     return parts
 
 
@@ -256,8 +272,8 @@ def _table(df: pd.DataFrame, name: str) -> str:
             cells.append(f"<td{cls}>{_e(fmt(v))}</td>")
         body.append(f"<tr>{''.join(cells)}</tr>")
     return (
-        f'<table class="data sortable" data-name="{_e(name)}"><thead><tr>{head}</tr></thead>'
-        f"<tbody>{''.join(body)}</tbody></table>"
+        f'<div class="scroll"><table class="data sortable" data-name="{_e(name)}"><thead><tr>'
+        f"{head}</tr></thead><tbody>{''.join(body)}</tbody></table></div>"
     )
 
 
@@ -284,7 +300,7 @@ table.data th{cursor:pointer}td.n{text-align:right;font-variant-numeric:tabular-
 table.kv th{width:14em}figure{margin:1em 0}img{max-width:100%;border:1px solid #eee}
 figcaption{font-size:.85em;color:#555}pre{background:#f7f7f7;padding:.6em;overflow:auto}
 .sw{display:inline-block;width:.9em;height:.9em;margin:0 .3em 0 .8em;vertical-align:middle}
-details{margin:.4em 0}summary{cursor:pointer}
+details{margin:.4em 0}summary{cursor:pointer}.scroll{overflow-x:auto}
 """
 
 SCRIPT = """

@@ -1,0 +1,429 @@
+"""Figures and the report (issue 13): the paired figures draw stats.paired's numbers, no axis
+mixes units, report.html parses and embeds every figure and the summary's values, and (where
+headless Chromium is installed) the report renders without console errors.
+
+Synthetic sweeps (no simulation) keep this file fast; one CLI sweep of 16 short draws checks
+that `nwmr sweep` writes the paired figures and the report.
+"""
+
+from __future__ import annotations
+
+import base64
+import html.parser
+import json
+import math
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+
+from nwmr_jax import metrics as met
+from nwmr_jax import plots, report, stats
+from nwmr_jax.results import save_figure, write_csv, write_json, write_parquet
+
+SCHEMES = ["kanayama_pi", "fuzzy_ifo_smc_eso", "kanayama"]
+INPUTS = {"kanayama_pi": "dc_servo", "fuzzy_ifo_smc_eso": "dc_servo", "kanayama": "kinematic"}
+METRICS = ["pos_rmse", "theta_e_rmse", "pos_max", "effort"]
+DRAWN = ["faults.0.w_a"]
+
+
+def _draws(n: int = 300, seed: int = 3) -> pd.DataFrame:
+    """A synthetic draws table: correlated metrics per scheme, some diverged draws, one
+    infinite value (a metric that is infinite by definition)."""
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(0, 0.6, n)
+    base = 0.05 + 0.1 * w + 0.01 * rng.standard_normal(n)
+    rows = []
+    for j, s in enumerate(SCHEMES):
+        noise = 0.004 * rng.standard_normal(n)
+        d = pd.DataFrame(
+            {
+                "draw": np.arange(n),
+                "scheme": s,
+                "faults.0.w_a": w,
+                "pos_rmse": base + 0.002 * j + noise,
+                "theta_e_rmse": 2 * base + 0.003 * rng.standard_normal(n),
+                "pos_max": 0.5 * base + 0.001 * j + 0.002 * rng.standard_normal(n),
+                "effort": (600.0 if INPUTS[s] == "dc_servo" else 3.0) * (1 + w),
+                "diverged": rng.uniform(size=n) < 0.02 * j,
+            }
+        )
+        rows.append(d)
+    df = pd.concat(rows, ignore_index=True)
+    df.loc[5, "pos_max"] = np.inf
+    return df
+
+
+STUDY = plots.Study("synthetic", 300, 20.0, tuple(SCHEMES), INPUTS, 5.0)
+
+
+@pytest.fixture(scope="module")
+def sweep_dir(tmp_path_factory):
+    """A sweep folder as `nwmr sweep` leaves it, built from the synthetic draws."""
+    out = tmp_path_factory.mktemp("sweep")
+    df = _draws()
+    write_parquet(df, out / "draws.parquet")
+    write_csv(stats.summary(df, SCHEMES, DRAWN, 100), out / "summary.csv")
+    write_csv(stats.paired(df, SCHEMES, DRAWN, 100), out / "paired.csv")
+    write_csv(stats.sensitivity(df, SCHEMES, DRAWN), out / "sensitivity.csv")
+    man = {
+        "spec": "sweeps/synthetic.toml",
+        "spec_table": {"schemes": SCHEMES, "n_draws": 300},
+        "base": "configs/none.toml",
+        "schemes": SCHEMES,
+        "draws": [{"key": "faults.0.w_a", "dist": "uniform", "low": 0.0, "high": 0.6}],
+        "n_total": 300,
+        "seed": 1,
+        "dt": 0.001,
+        "n_steps": 20000,
+        "dtype": "float32",
+        "versions": {"nwmr_jax": "0", "jax": "x"},
+        "devices": ["cpu:0", "cpu:1"],
+        "platform": "cpu",
+        "wall_s": 12.5,
+        "robot_steps_per_s": 12345678,
+        "inputs": INPUTS,
+        "t_settle": 5.0,
+        "plots": {"metrics": METRICS, "bins": 30},
+    }
+    write_json(man, out / "manifest.json")
+    sens = pd.read_csv(out / "sensitivity.csv")
+    pair = pd.read_csv(out / "paired.csv")
+    study = plots.study_from_manifest(man)
+    for name, fig in plots.sweep_figures(df, pair, sens, study, METRICS, 30):
+        save_figure(fig, out / name)
+    report.write_report(out)
+    return out
+
+
+# --- paired statistics and the paired figure ---------------------------------------------
+
+
+def test_paired_differences_against_numpy():
+    df = _draws()
+    for a, b in (("kanayama_pi", "kanayama"), ("fuzzy_ifo_smc_eso", "kanayama")):
+        A = df[df.scheme == a].sort_values("draw")
+        B = df[df.scheme == b].sort_values("draw")
+        for m in ("pos_rmse", "pos_max"):
+            xa, xb = A[m].to_numpy(), B[m].to_numpy()
+            keep = ~A.diverged.to_numpy() & ~B.diverged.to_numpy()
+            keep &= np.isfinite(xa) & np.isfinite(xb)
+            got = stats.paired_differences(df, a, b, m)
+            np.testing.assert_array_equal(got, (xa - xb)[keep])  # float64: exact
+            row = stats.paired(df, SCHEMES, DRAWN, 50).set_index(["scheme_a", "scheme_b", "metric"])
+            r = row.loc[(a, b, m)]
+            assert math.isclose(r.mean_diff, got.mean(), rel_tol=1e-12)
+            assert math.isclose(r.median_diff, np.median(got), rel_tol=1e-12)
+
+
+def test_median_ci_width_matches_the_asymptotic_normal_theory():
+    """For n normal differences the median's standard error is sqrt(pi/2) sigma / sqrt(n); the
+    95 % bootstrap interval must be about 2 * 1.96 of it (bootstrap noise: within 25 %)."""
+    n, sigma = 4000, 0.3
+    rng = np.random.default_rng(7)
+    a = rng.standard_normal(n)
+    df = pd.DataFrame(
+        {
+            "draw": np.tile(np.arange(n), 2),
+            "scheme": ["A"] * n + ["B"] * n,
+            "m": np.concatenate([a + sigma * rng.standard_normal(n) + 0.1, a]),
+            "diverged": False,
+        }
+    )
+    r = stats.paired(df, ["A", "B"], [], n_boot=1000).iloc[0]
+    width = r.median_diff_ci_high - r.median_diff_ci_low
+    theory = 2 * 1.959964 * math.sqrt(math.pi / 2) * sigma / math.sqrt(n)
+    assert 0.75 * theory < width < 1.25 * theory, (width, theory)
+    assert r.median_diff_ci_low < r.median_diff < r.median_diff_ci_high
+    assert r.median_diff_ci_low < 0.1 < r.median_diff_ci_high
+
+
+def _by_gid(fig: Figure) -> dict:
+    out = {}
+    for ax in fig.axes:
+        for art in [*ax.lines, *ax.patches, *ax.collections, *ax.containers]:
+            gid = art.get_gid() if hasattr(art, "get_gid") else None
+            if gid:
+                out[gid] = (ax, art)
+    return out
+
+
+def test_paired_figure_plots_paired_csv(sweep_dir):
+    df = pd.read_parquet(sweep_dir / "draws.parquet")
+    pair = pd.read_csv(sweep_dir / "paired.csv")
+    for m in ("pos_rmse", "pos_max"):
+        fig = plots.paired_figure(df, pair, STUDY, m)
+        arts = _by_gid(fig)
+        for r in pair[pair.metric == m].itertuples():
+            tag = f"{r.scheme_a}|{r.scheme_b}"
+            _, line = arts[f"differences:{tag}"]
+            x = np.asarray(line.get_xdata(), float)
+            want = stats.paired_differences(df, r.scheme_a, r.scheme_b, m)
+            np.testing.assert_array_equal(np.sort(x), np.sort(want))
+            assert len(x) <= r.n_both_ok
+            assert math.isclose(x.mean(), r.mean_diff, rel_tol=1e-12, abs_tol=1e-15)
+            assert math.isclose(np.median(x), r.median_diff, rel_tol=1e-12, abs_tol=1e-15)
+            ax, mean = arts[f"mean:{tag}"]
+            assert mean.get_xdata()[0] == pytest.approx(r.mean_diff, rel=1e-12)
+            _, span = arts[f"mean_ci:{tag}"]
+            assert isinstance(span, Rectangle)
+            lo, hi = span.get_x(), span.get_x() + span.get_width()
+            assert (lo, hi) == pytest.approx((r.mean_diff_ci_low, r.mean_diff_ci_high), rel=1e-9)
+            _, span = arts[f"median_ci:{tag}"]
+            lo, hi = span.get_x(), span.get_x() + span.get_width()
+            assert (lo, hi) == pytest.approx(
+                (r.median_diff_ci_low, r.median_diff_ci_high), rel=1e-9
+            )
+            assert arts[f"median:{tag}"][1].get_xdata()[0] == pytest.approx(r.median_diff)
+            assert arts[f"zero:{tag}"][1].get_xdata()[0] == 0.0
+            legend = [t.get_text() for t in ax.get_legend().get_texts()]
+            assert f"= {r.win_rate_a:.3f} " in " ".join(legend)
+
+
+def test_forest_plot_draws_every_comparable_pair(sweep_dir):
+    pair = pd.read_csv(sweep_dir / "paired.csv")
+    fig = plots.forest_figure(pair, STUDY, METRICS)
+    arts = {c.lines[0].get_gid(): (ax, c) for ax in fig.axes for c in ax.containers}
+    for r in pair[pair.metric.isin(METRICS)].itertuples():
+        gid = f"forest:{r.metric}:{r.scheme_a}|{r.scheme_b}"
+        if INPUTS[r.scheme_a] != INPUTS[r.scheme_b] and r.metric == "effort":
+            assert gid not in arts  # V^2 s minus (m/s)^2 s is not a number to draw
+            continue
+        _, cont = arts[gid]
+        x = cont.lines[0].get_xdata()[0]
+        assert x == pytest.approx(r.mean_diff, rel=1e-12)
+        segs = cont.lines[2][0].get_segments()[0]
+        lo, hi = sorted(p[0] for p in segs)
+        assert (lo, hi) == pytest.approx((r.mean_diff_ci_low, r.mean_diff_ci_high), rel=1e-9)
+
+
+# --- honest axes ------------------------------------------------------------------------
+
+UNIT = re.compile(r"\[([^\]]*)\]")
+
+
+def _label_unit(text: str) -> str | None:
+    found = UNIT.findall(text)
+    return found[0] if found else None
+
+
+def _schemes_on(ax) -> set[str]:
+    """The schemes whose data an axis shows, from its artists' labels and gids."""
+    names = set()
+    for art in [*ax.lines, *ax.patches, *ax.collections, *ax.containers]:
+        lab = art.get_label() if hasattr(art, "get_label") else ""
+        gid = art.get_gid() if hasattr(art, "get_gid") else None
+        for s in SCHEMES:
+            if lab and (lab == s or lab.startswith(f"{s} (") or lab.startswith(f"{s}, rho")):
+                names.add(s)
+            if gid and ":" in gid:
+                names.update(gid.rsplit(":", 1)[1].split("|"))
+    return names
+
+
+def test_no_axis_mixes_units():
+    df = _draws()
+    pair = stats.paired(df, SCHEMES, DRAWN, 50)
+    sens = stats.sensitivity(df, SCHEMES, DRAWN)
+    figs = list(plots.sweep_figures(df, pair, sens, STUDY, METRICS, 20))
+    checked = 0
+    for name, fig in figs:
+        metric = name.split("_", 1)[1][:-4] if "_" in name else None
+        for ax in fig.axes:
+            on = _schemes_on(ax)
+            if not on:
+                continue
+            for m in [metric] if metric else METRICS:
+                units = {met.unit(m, INPUTS[s]) for s in on}
+                if name == "paired.png" and ax.get_title() != m:
+                    continue
+                assert len(units) == 1, (name, ax.get_title(), on, units)
+                label = ax.get_xlabel() if name.startswith(("dist", "paired")) else ax.get_ylabel()
+                assert _label_unit(label) == units.pop(), (name, label)
+                checked += 1
+    assert checked >= 12
+    # effort of the kinematic scheme gets its own row of panels
+    dist = dict(figs)["dist_effort.png"]
+    assert len(dist.axes) == 4
+
+
+def test_units_of_metrics():
+    assert met.unit("pos_rmse") == "m"
+    assert met.unit("theta_e_ise") == "rad^2 s"
+    assert met.unit("x_e_iae") == "m s"
+    assert met.unit("pos_mse") == "m^2"
+    assert met.unit("effort", "dc_servo") == "V^2 s"
+    assert met.unit("effort", "torque") == "N^2 m^2 s"
+    assert met.unit("effort") is None
+    assert met.unit("dv_delay") == "s" and met.unit("Dw_est_rms") == "rad/s^2"
+    for n in met.names():
+        assert n == "effort" or met.unit(n) is not None
+    assert STUDY.label("pos_max") == "pos_max [m], over t >= t_settle = 5 s"
+
+
+# --- the report -------------------------------------------------------------------------
+
+
+class _Page(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.imgs, self.cells, self.stack, self.text = [], [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        if tag not in ("img", "meta", "br", "hr", "input"):
+            self.stack.append(tag)
+        if tag == "img":
+            self.imgs.append(dict(attrs))
+
+    def handle_endtag(self, tag):
+        assert self.stack and self.stack[-1] == tag, (self.stack[-3:], tag)
+        self.stack.pop()
+
+    def handle_data(self, data):
+        if self.stack and self.stack[-1] == "td":
+            self.cells.append(data)
+        self.text.append(data)
+
+
+def _parse(path) -> _Page:
+    p = _Page()
+    p.feed(path.read_text())
+    p.close()
+    assert p.stack == [], p.stack  # every element closed
+    return p
+
+
+def test_report_of_a_sweep(sweep_dir):
+    page = _parse(sweep_dir / "report.html")
+    pngs = sorted(sweep_dir.glob("*.png"))
+    assert {"paired.png", "paired_pos_rmse.png", "dist_effort.png"} <= {p.name for p in pngs}
+    embedded = {i["alt"]: i["src"] for i in page.imgs}
+    for p in pngs:
+        src = embedded[p.name]
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1]) == p.read_bytes()
+    cells = set(page.cells)
+    s = pd.read_csv(sweep_dir / "summary.csv")
+    for r in s.itertuples():
+        for v in (r.mean, r.p50, r.p95, r.cvar95, r.mean_ci_low):
+            assert report.fmt(float(v)) in cells
+    p = pd.read_csv(sweep_dir / "paired.csv")
+    for r in p.itertuples():
+        if r.metric == "effort" and INPUTS[r.scheme_a] != INPUTS[r.scheme_b]:
+            continue  # not comparable: left blank
+        assert report.fmt(float(r.win_rate_a)) in cells
+        assert report.fmt(float(r.mean_diff)) in cells
+    text = " ".join(page.text)
+    for fact in ("12345678", "float32", "cpu:0", "12.5", "faults.0.w_a", "V^2 s"):
+        assert fact in text, fact
+    assert "http://" not in (sweep_dir / "report.html").read_text().replace("http://www.w3", "")
+
+
+def test_report_of_a_tune_and_a_reproduce_folder(tmp_path):
+    tune = tmp_path / "tune"
+    hist = pd.DataFrame({"step": [0, 1, 2], "objective": [0.9, 0.75, 0.7125], "accepted": True})
+    held = pd.DataFrame({"gains": ["start", "tuned"], "pos_iae": [0.719, 0.636]})
+    write_csv(hist, tune / "history.csv")
+    write_csv(held, tune / "heldout.csv")
+    write_json(
+        {"spec": "tunes/x.toml", "scheme": "gismc", "gains": [{"key": "gains.k1", "final": 2.5}],
+         "objective": {"pos_iae": 1.0}, "dtype": "float64", "wall_s": 64.0},
+        tune / "manifest.json",
+    )  # fmt: skip
+    page = _parse(report.write_report(tune))
+    text = " ".join(page.text)
+    assert "History" in text and "Held-out draws" in text and "gains.k1" in text
+    assert {"0.7125", "0.636", "2.5", "float64"} <= set(page.cells) | set(page.text)
+    rep = tmp_path / "rep"
+    write_csv(pd.DataFrame({"metric": ["IAE"], "printed": [0.31], "ours": [0.3042]}), rep / "t.csv")
+    fig = Figure()
+    fig.subplots().plot([0, 1], [0, 1])
+    save_figure(fig, rep / "fig3_1.png")
+    page = _parse(report.write_report(rep))
+    assert {"0.31", "0.3042"} <= set(page.cells)
+    assert [i["alt"] for i in page.imgs] == ["fig3_1.png"]
+
+
+def _chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome", "chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+@pytest.mark.skipif(_chromium() is None, reason="headless Chromium is not installed")
+def test_report_renders_in_headless_chromium(sweep_dir, tmp_path):
+    """Load the report with its table-sorting script, click a column head, and screenshot."""
+    page = sweep_dir / "report.html"
+    probe = tmp_path / "probe.html"  # the report plus a click on the first sortable head
+    probe.write_text(
+        page.read_text().replace(
+            "</body>",
+            '<script>document.querySelector("table.sortable th").click();'
+            'console.log("probe-ok");</script></body>',
+        )
+    )
+    shot = tmp_path / "report.png"
+    cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr",
+           "--v=0", f"--screenshot={shot}", "--window-size=1200,2400", probe.as_uri()]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    log = res.stdout + res.stderr
+    assert shot.is_file() and shot.stat().st_size > 10000, log[-2000:]
+    assert "probe-ok" in log, log[-2000:]
+    assert "Uncaught" not in log and ":ERROR:CONSOLE" not in log, log[-2000:]
+    keep = pytest.importorskip("os").environ.get("NWMR_REPORT_SCREENSHOT")
+    if keep:
+        shutil.copy(shot, keep)
+
+
+# --- the command line -------------------------------------------------------------------
+
+
+def test_summary_and_paired_tables_fit_their_names(sweep_dir, capsys):
+    from nwmr_jax.cli import _paired_table, _summary_table
+
+    for table in (_summary_table(sweep_dir, METRICS), _paired_table(sweep_dir, METRICS)):
+        lines = [x for x in table.splitlines() if x and not x.startswith(("-", "paired"))]
+        head = lines[0]
+        col = head.index("metric")
+        for line in lines[1:]:
+            assert line[col - 2 : col] == "  ", line  # the name column never runs into the next
+            assert line[col:].split()[0] in METRICS, line
+    pt = _paired_table(sweep_dir, METRICS)
+    assert re.search(r"^kanayama_pi - kanayama +effort +not comparable", pt, re.M)
+    assert "not comparable: V^2 s vs (m/s)^2 s + (rad/s)^2 s" in pt
+
+
+def test_sweep_cli_writes_paired_figures_and_report(tmp_path, capsys):
+    from pathlib import Path
+
+    from nwmr_jax.cli import main
+
+    root = Path(__file__).resolve().parent.parent
+    spec = tmp_path / "s.toml"
+    spec.write_text(
+        (root / "sweeps" / "quickstart.toml")
+        .read_text()
+        .replace('"../configs/', f'"{(root / "configs").as_posix()}/')
+        .replace("n_draws = 2000", "n_draws = 16")
+        .replace("chunk = 1024", "chunk = 16")
+        .replace("sim.horizon = 20.0", "sim.horizon = 6.0")
+    )
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--out", str(out), "--no-progress", "--devices", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "paired comparison" in printed and "kanayama_pi - kanayama" in printed
+    for f in ("paired.png", "paired_pos_rmse.png", "report.html", "dist_effort.png"):
+        assert (out / f).is_file(), f
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["inputs"] == {"kanayama_pi": "dc_servo", "kanayama": "kinematic"}
+    page = _parse(out / "report.html")
+    assert len(page.imgs) == len(list(out.glob("*.png")))
+    (out / "report.html").unlink()
+    assert main(["report", str(out / "report.html")]) == 2  # not a folder
+    assert main(["report", str(out)]) == 0 and (out / "report.html").is_file()
