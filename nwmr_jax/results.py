@@ -36,6 +36,20 @@ def _umask() -> int:
     return mask
 
 
+def save_figure(fig, path: str | Path, dpi: int | None = None) -> Path:
+    """Write matplotlib Figure `fig` as a PNG at `path` atomically (at `style.DPI` unless
+    given), then close it."""
+    import matplotlib.pyplot as plt
+
+    from .style import DPI
+
+    dpi = DPI if dpi is None else dpi
+    try:
+        return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
+    finally:
+        plt.close(fig)
+
+
 def write_parquet(df: pd.DataFrame, path: str | Path) -> Path:
     return atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
 
@@ -71,14 +85,3 @@ def signals_frame(signals: dict) -> pd.DataFrame:
     cols = {k: np.asarray(v) for k, v in signals.items()}
     order = ["t"] + [k for k in cols if k != "t"]
     return pd.DataFrame({k: cols[k] for k in order})
-
-
-def save_figure(fig, path: str | Path) -> Path:
-    """Write the matplotlib Figure `fig` as a PNG at `path` (atomically), then close it."""
-    from .style import DPI
-
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=DPI, format="png"))
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return out
