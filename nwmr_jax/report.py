@@ -80,6 +80,7 @@ def build(out: Path) -> str:
         body += _tune(out, man, used)
     else:
         body.append(f"<h2>Reproduce</h2><p>folder <code>{_e(out.name)}</code></p>")
+        body += _printed_vs_ours(out)
     rest = sorted(p for p in out.glob("*.csv") if p.name not in used)
     if rest:
         body.append("<h2>Tables</h2>" if kind == "reproduce" else "<h2>Other tables</h2>")
@@ -196,6 +197,34 @@ def _tune(out: Path, man: dict, used: set[str]) -> list[str]:
             used.add(f)
             parts.append(f"<h2>{title}</h2>")
             parts.append(_csv_section(out / f, open_=True, heading=False))
+    return parts
+
+
+def printed_vs_ours(df: pd.DataFrame) -> pd.DataFrame | None:
+    """A table with columns `X` and `X_printed` in long form: the text columns that name a
+    row, then quantity, ours, printed and ours / printed; None without printed columns."""
+    pairs = [c[: -len("_printed")] for c in df.columns if c.endswith("_printed")]
+    pairs = [c for c in pairs if c in df.columns]
+    if not pairs:
+        return None
+    ids = [c for c in df.columns if df[c].dtype == object]
+    rows = []
+    for _, r in df.iterrows():
+        for q in pairs:
+            ours, printed = float(r[q]), float(r[f"{q}_printed"])
+            ratio = ours / printed if printed else math.nan
+            rows.append({**{c: r[c] for c in ids}, "quantity": q, "ours": ours,
+                         "printed": printed, "ours / printed": ratio})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def _printed_vs_ours(out: Path) -> list[str]:
+    parts = []
+    for path in sorted(out.glob("*.csv")):
+        t = printed_vs_ours(pd.read_csv(path))
+        if t is not None:
+            parts.append(f"<h3>Printed vs ours: {_e(path.name)}</h3>")
+            parts.append(_table(t, f"printed_{path.stem}"))
     return parts
 
 

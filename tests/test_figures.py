@@ -340,12 +340,14 @@ def test_report_of_a_tune_and_a_reproduce_folder(tmp_path):
     assert "History" in text and "Held-out draws" in text and "gains.k1" in text
     assert {"0.7125", "0.636", "2.5", "float64"} <= set(page.cells) | set(page.text)
     rep = tmp_path / "rep"
-    write_csv(pd.DataFrame({"metric": ["IAE"], "printed": [0.31], "ours": [0.3042]}), rep / "t.csv")
+    write_csv(
+        pd.DataFrame({"scheme": ["B-SMC"], "IAE": [0.3042], "IAE_printed": [0.31]}), rep / "t.csv"
+    )
     fig = Figure()
     fig.subplots().plot([0, 1], [0, 1])
     save_figure(fig, rep / "fig3_1.png")
     page = _parse(report.write_report(rep))
-    assert {"0.31", "0.3042"} <= set(page.cells)
+    assert {"0.31", "0.3042", report.fmt(0.3042 / 0.31)} <= set(page.cells)  # ours / printed
     assert [i["alt"] for i in page.imgs] == ["fig3_1.png"]
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..results import save_figure
 from . import check
 from .common import estimate_figure, run_config
 
@@ -51,22 +52,20 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
                 row["detection_delay_s"] = metrics[f"{n}_delay"]
                 row["detect_threshold"] = cfg.scenario.metrics.detect_threshold
             rows.append(row)
-    written = [
-        estimate_figure(
-            runs["FO"], ("dv", "dw"), out / "fig2_3_fo.png", "Fig. 2.3: fault estimation, FO"
-        ),
-        estimate_figure(
-            runs["IFO"], ("dv", "dw"), out / "fig2_4_ifo.png", "Fig. 2.4: fault estimation, IFO"
-        ),
-        estimate_figure(
-            runs["ESO"],
+    figures = (
+        ("FO", ("dv", "dw"), "fig2_3_fo.png", "Fig. 2.3: fault estimation, FO"),
+        ("IFO", ("dv", "dw"), "fig2_4_ifo.png", "Fig. 2.4: fault estimation, IFO"),
+        (
+            "ESO",
             ("Dv", "Dw"),
-            out / "fig2_5_eso_disturbance.png",
+            "fig2_5_eso_disturbance.png",
             "Fig. 2.5: disturbances from the ESO, (3.78)",
         ),
-        estimate_figure(
-            runs["ESO"], ("v", "w"), out / "fig2_6_eso_velocity.png", "Fig. 2.6: ESO velocities"
-        ),
+        ("ESO", ("v", "w"), "fig2_6_eso_velocity.png", "Fig. 2.6: ESO velocities"),
+    )
+    written = [
+        save_figure(estimate_figure(runs[label], names, title), out / name)
+        for label, names, name, title in figures
     ]
     written.append(write_csv(pd.DataFrame(rows), out / "ch2_observers.csv"))
     return written

@@ -63,7 +63,7 @@ def metrics_row(case: str, stem: str, scheme: str, cfg, m: dict) -> dict:
 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
-    from ..results import write_csv
+    from ..results import save_figure, write_csv
 
     rows, traj, onset = [], {}, {}
     for case, stem in CASES:
@@ -80,15 +80,13 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     ):
         runs = {s: traj[case, s] for s in SCHEMES}
         title = f"Fig. {n_e}: section 3.1.3 {case}, tracking errors"
-        written.append(errors_figure(runs, out / fig_e, title, onset[case]))
+        written.append(save_figure(errors_figure(runs, title, onset[case]), out / fig_e))
         title = f"Fig. {n_p}: section 3.1.3 {case}, paths"
-        written.append(paths_figure(runs, out / fig_p, title))
-    written.append(
-        estimate_figure(
-            traj["case 2", SCHEMES[0]],
-            ("dv", "dw"),
-            out / "fig3_8_fault_estimates.png",
-            "Fig. 3.8: faults of case 2 and their IFO estimates (MFC-iPID)",
-        )
+        written.append(save_figure(paths_figure(runs, title), out / fig_p))
+    fig = estimate_figure(
+        traj["case 2", SCHEMES[0]],
+        ("dv", "dw"),
+        "Fig. 3.8: faults of case 2 and their IFO estimates (MFC-iPID)",
     )
+    written.append(save_figure(fig, out / "fig3_8_fault_estimates.png"))
     return written

@@ -26,12 +26,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .. import style
+
 STEMS = ("ch3_2",)
 SCHEMES = (("DOA-SMC", "doa_smc"), ("B-SMC", "b_smc"), ("HiGO-SMC", "higo_smc"))
 SIGNALS = (("direction", "theta_e"), ("euclidean", "pos"))
 STATS = ("MSE", "MAE", "RMSE", "IAE", "ISE")
 TABLE = "3.5-3.6"
-COLORS = {"doa_smc": "C3", "b_smc": "C0", "higo_smc": "C2"}
+COLORS = style.scheme_colors(s for _, s in SCHEMES)
 
 
 def printed_tables() -> pd.DataFrame:
@@ -57,7 +59,7 @@ def table_rows(label: str, scheme: str, metrics: dict, horizon: float, printed) 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
     """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
-    from ..results import write_csv
+    from ..results import save_figure, write_csv
     from . import check
     from .common import run_config
 
@@ -73,33 +75,16 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     windows = _windows(cfg.scenario)
     return [
         write_csv(pd.DataFrame(rows), out / "table3_5_3_6.csv"),
-        _errors_figure(runs, windows, out / "fig3_11_tracking_errors.png"),
-        _torque_figure(runs, windows, out / "fig3_12_torques.png"),
-        _velocity_figure(runs, windows, out / "fig3_13_velocities.png"),
-        _trajectory_figure(runs, out / "fig3_14_trajectories.png"),
+        save_figure(_errors_figure(runs, windows), out / "fig3_11_tracking_errors.png"),
+        save_figure(_torque_figure(runs, windows), out / "fig3_12_torques.png"),
+        save_figure(_velocity_figure(runs, windows), out / "fig3_13_velocities.png"),
+        save_figure(_trajectory_figure(runs), out / "fig3_14_trajectories.png"),
     ]
 
 
 def _windows(p) -> list[tuple[float, float, str]]:
-    spans = [(float(f.t_on), float(f.t_off), "C1") for f in p.faults]
-    return spans + [(float(d.t_on), float(d.t_off), "C7") for d in p.disturbances]
-
-
-def _figure(rows: int, cols: int, size):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(rows, cols, figsize=size, constrained_layout=True, squeeze=False)
-    return plt, fig, ax
-
-
-def _save(plt, fig, path: Path, title: str) -> Path:
-    from ..results import save_figure
-
-    fig.suptitle(title)
-    return save_figure(fig, path)
+    spans = [(float(f.t_on), float(f.t_off), style.FAULT) for f in p.faults]
+    return spans + [(float(d.t_on), float(d.t_off), "#7f7f7f") for d in p.disturbances]
 
 
 def _shade(a, windows, t_end: float) -> None:
@@ -108,25 +93,25 @@ def _shade(a, windows, t_end: float) -> None:
             a.axvspan(t_on, min(t_off, t_end), color=color, alpha=0.08, lw=0)
 
 
-def _time_panels(runs, windows, path, title, panels) -> Path:
-    plt, fig, ax = _figure(len(panels), 1, (10, 2.6 * len(panels)))
-    for a, (ylabel, value) in zip(ax[:, 0], panels, strict=True):
-        t_end = 0.0
-        for scheme, (label, traj) in runs.items():
-            a.plot(traj.t, value(traj), COLORS[scheme], lw=1, label=label)
-            t_end = max(t_end, float(traj.t.iloc[-1]))
-        _shade(a, windows, t_end)
-        a.set(xlabel="t [s]", ylabel=ylabel)
-        a.grid(alpha=0.3)
-        a.legend(loc="best")
-    return _save(plt, fig, path, title)
+def _time_panels(runs, windows, title, panels):
+    with style.context():
+        fig, ax = style.figure(len(panels), 1, width=10, height=2.6 * len(panels))
+        for a, (ylabel, value) in zip(ax[:, 0], panels, strict=True):
+            t_end = 0.0
+            for scheme, (label, traj) in runs.items():
+                a.plot(traj.t, value(traj), color=COLORS[scheme], lw=1, label=label)
+                t_end = max(t_end, float(traj.t.iloc[-1]))
+            _shade(a, windows, t_end)
+            a.set(xlabel="t [s]", ylabel=ylabel)
+            a.legend(loc="best")
+        fig.suptitle(title)
+    return fig
 
 
-def _errors_figure(runs, windows, path) -> Path:
+def _errors_figure(runs, windows):
     return _time_panels(
         runs,
         windows,
-        path,
         "Fig. 3.11: tracking errors (faults shaded orange, disturbance grey)",
         [
             ("$x_e$ [m]", lambda d: d.x_e),
@@ -136,54 +121,55 @@ def _errors_figure(runs, windows, path) -> Path:
     )
 
 
-def _torque_figure(runs, windows, path) -> Path:
+def _torque_figure(runs, windows):
     return _time_panels(
         runs,
         windows,
-        path,
         "Fig. 3.12: wheel torques",
         [(r"$\tau_R$ [N m]", lambda d: d.u1), (r"$\tau_L$ [N m]", lambda d: d.u2)],
     )
 
 
-def _velocity_figure(runs, windows, path) -> Path:
-    plt, fig, ax = _figure(2, 2, (12, 7))
-    panels = [
-        (ax[0, 0], "$v_d - v$ [m/s]", lambda d: d.v_ref - d.v),
-        (ax[0, 1], r"$\omega_d - \omega$ [rad/s]", lambda d: d.omega_ref - d.omega),
-        (ax[1, 1], r"$\theta$ [rad]", lambda d: d.theta),
-    ]
-    for a, ylabel, value in panels:
-        for scheme, (label, traj) in runs.items():
-            a.plot(traj.t, value(traj), COLORS[scheme], lw=1, label=label)
-        a.set(xlabel="t [s]", ylabel=ylabel)
-    traj = next(iter(runs.values()))[1]
-    ax[1, 1].plot(traj.t, np.unwrap(traj.theta_ref), "k--", lw=1, label="reference")
-    a = ax[1, 0]
-    a.plot(traj.t, traj.x_ref, "k--", lw=1, label="$x_d$, $y_d$")
-    a.plot(traj.t, traj.y_ref, "k--", lw=1)
-    for scheme, (label, tr) in runs.items():
-        a.plot(tr.t, tr.x, COLORS[scheme], lw=1, label=label)
-        a.plot(tr.t, tr.y, COLORS[scheme], lw=1, ls=":")
-    a.set(xlabel="t [s]", ylabel="x (solid), y (dotted) [m]")
-    t_end = float(traj.t.iloc[-1])
-    for a in ax.flat:
-        _shade(a, windows, t_end)
-        a.grid(alpha=0.3)
+def _velocity_figure(runs, windows):
+    with style.context():
+        fig, ax = style.figure(2, 2, width=12, height=7)
+        panels = [
+            (ax[0, 0], "$v_d - v$ [m/s]", lambda d: d.v_ref - d.v),
+            (ax[0, 1], r"$\omega_d - \omega$ [rad/s]", lambda d: d.omega_ref - d.omega),
+            (ax[1, 1], r"$\theta$ [rad]", lambda d: d.theta),
+        ]
+        for a, ylabel, value in panels:
+            for scheme, (label, traj) in runs.items():
+                a.plot(traj.t, value(traj), color=COLORS[scheme], lw=1, label=label)
+            a.set(xlabel="t [s]", ylabel=ylabel)
+        traj = next(iter(runs.values()))[1]
+        ax[1, 1].plot(traj.t, np.unwrap(traj.theta_ref), "k--", lw=1, label="reference")
+        a = ax[1, 0]
+        a.plot(traj.t, traj.x_ref, "k--", lw=1, label="$x_d$, $y_d$")
+        a.plot(traj.t, traj.y_ref, "k--", lw=1)
+        for scheme, (label, tr) in runs.items():
+            a.plot(tr.t, tr.x, color=COLORS[scheme], lw=1, label=label)
+            a.plot(tr.t, tr.y, color=COLORS[scheme], lw=1, ls=":")
+        a.set(xlabel="t [s]", ylabel="x (solid), y (dotted) [m]")
+        t_end = float(traj.t.iloc[-1])
+        for a in ax.flat:
+            _shade(a, windows, t_end)
+            a.legend(loc="best")
+        fig.suptitle("Fig. 3.13: velocity errors, position and heading")
+    return fig
+
+
+def _trajectory_figure(runs):
+    with style.context():
+        fig, ax = style.figure(1, 1, width=8, height=6)
+        a = ax[0, 0]
+        traj = next(iter(runs.values()))[1]
+        a.plot(traj.x_ref, traj.y_ref, "k--", lw=1, label="reference")
+        for scheme, (label, tr) in runs.items():
+            a.plot(tr.x, tr.y, color=COLORS[scheme], lw=1.1, label=label)
+            a.plot(tr.x.iloc[0], tr.y.iloc[0], "o", color=COLORS[scheme], ms=4)
+        a.set(xlabel="x [m]", ylabel="y [m]")
+        a.set_aspect("equal", adjustable="datalim")
         a.legend(loc="best")
-    return _save(plt, fig, path, "Fig. 3.13: velocity errors, position and heading")
-
-
-def _trajectory_figure(runs, path) -> Path:
-    plt, fig, ax = _figure(1, 1, (8, 6))
-    a = ax[0, 0]
-    traj = next(iter(runs.values()))[1]
-    a.plot(traj.x_ref, traj.y_ref, "k--", lw=1, label="reference")
-    for scheme, (label, tr) in runs.items():
-        a.plot(tr.x, tr.y, COLORS[scheme], lw=1.1, label=label)
-        a.plot(tr.x.iloc[0], tr.y.iloc[0], COLORS[scheme] + "o", ms=4)
-    a.set(xlabel="x [m]", ylabel="y [m]")
-    a.axis("equal")
-    a.grid(alpha=0.3)
-    a.legend(loc="best")
-    return _save(plt, fig, path, "Fig. 3.14: trajectory tracking with faults")
+        fig.suptitle("Fig. 3.14: trajectory tracking with faults")
+    return fig

@@ -33,7 +33,7 @@ METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
-    from ..results import write_csv
+    from ..results import save_figure, write_csv
 
     rows, traj, onset = [], {}, {}
     for case, stem in CASES:
@@ -54,22 +54,15 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     ):
         runs = {s: traj[case, s] for s in SCHEMES}
         title = f"Section 3.3.3 {case}: tracking errors"
-        written.append(errors_figure(runs, out / fig_e, title, onset[case]))
-        written.append(paths_figure(runs, out / fig_p, f"Section 3.3.3 {case}: paths"))
-    written.append(
-        estimate_figure(
-            traj["case 1", SCHEMES[0]],
-            ("Dv", "Dw"),
-            out / "fig3_21_eso_disturbance.png",
-            "Fig. 3.21: disturbance (3.78) and its ESO estimate (FB-IFO-SMC-ESO)",
-        )
-    )
-    written.append(
-        estimate_figure(
-            traj["case 2", SCHEMES[0]],
-            ("dv", "dw"),
-            out / "fig3_23_ifo_faults.png",
-            "Fig. 3.23: fault (3.79) and its IFO estimate (FB-IFO-SMC-ESO)",
-        )
-    )
+        written.append(save_figure(errors_figure(runs, title, onset[case]), out / fig_e))
+        fig = paths_figure(runs, f"Section 3.3.3 {case}: paths")
+        written.append(save_figure(fig, out / fig_p))
+    for case, names, name, title in (
+        ("case 1", ("Dv", "Dw"), "fig3_21_eso_disturbance.png",
+         "Fig. 3.21: disturbance (3.78) and its ESO estimate (FB-IFO-SMC-ESO)"),
+        ("case 2", ("dv", "dw"), "fig3_23_ifo_faults.png",
+         "Fig. 3.23: fault (3.79) and its IFO estimate (FB-IFO-SMC-ESO)"),
+    ):  # fmt: skip
+        fig = estimate_figure(traj[case, SCHEMES[0]], names, title)
+        written.append(save_figure(fig, out / name))
     return written

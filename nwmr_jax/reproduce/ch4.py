@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .. import style
 from ..results import save_figure as _save
 from .ch3_2 import printed_tables
 from .common import errors_figure, paths_figure, run_config
@@ -79,49 +80,41 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
         row["diverged"] = bool(m["diverged"])
         rows.append(row)
     runs = {s: traj[s] for _, s in SCHEMES}
+    onset = min((float(f.t_on) for f in cfg.scenario.faults), default=None)
     return [
         write_csv(pd.DataFrame(rows), out / "table4_3.csv"),
-        errors_figure(
-            runs,
-            out / "fig4_3_errors.png",
-            "Fig. 4.3: tracking errors",
-            onset=min((float(f.t_on) for f in cfg.scenario.faults), default=None),
-        ),
-        _ido_gain_figure(traj, out / "fig4_4_ido_gain.png"),
-        _ido_estimate_figure(traj["gismc"], out / "fig4_5_ido_estimate.png"),
-        paths_figure(runs, out / "fig4_8_paths.png", "Fig. 4.8: paths"),
+        _save(errors_figure(runs, "Fig. 4.3: tracking errors", onset), out / "fig4_3_errors.png"),
+        _save(_ido_gain_figure(traj), out / "fig4_4_ido_gain.png"),
+        _save(_ido_estimate_figure(traj["gismc"]), out / "fig4_5_ido_estimate.png"),
+        _save(paths_figure(runs, "Fig. 4.8: paths"), out / "fig4_8_paths.png"),
     ]
 
 
-def _ido_gain_figure(traj, path: Path) -> Path:
-    import matplotlib
+def _ido_gain_figure(traj):
+    order = [s for _, s in SCHEMES]  # each scheme's colour in every figure of the target
+    with style.context():
+        fig, ax = style.figure(1, 1, width=8, height=3.5)
+        a = ax[0, 0]
+        for s in ("gismc", "smc_ido"):
+            a.plot(traj[s].t, traj[s].ido_beta_hat, color=style.color(order.index(s)), label=s)
+        a.set(
+            xlabel="t [s]", ylabel=r"$\hat\beta_{IDO}$", title="Fig. 4.4: adaptive gain of the IDO"
+        )
+        a.legend(loc="best")
+    return fig
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 3.5), constrained_layout=True)
-    for j, s in enumerate(("gismc", "smc_ido")):
-        ax.plot(traj[s].t, traj[s].ido_beta_hat, f"C{j}", lw=1.2, label=s)
-    ax.set(xlabel="t [s]", ylabel=r"$\hat\beta_{IDO}$", title="Fig. 4.4: adaptive gain of the IDO")
-    ax.legend(loc="best")
-    ax.grid(alpha=0.3)
-    return _save(fig, path)
-
-
-def _ido_estimate_figure(tr: pd.DataFrame, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
-    ax[0].plot(tr.t, tr.z3a_hat, "C3", lw=1.1)
-    ax[0].set(ylabel=r"$\hat z_{3,x}$ [m/s$^2$]")
-    ax[1].plot(tr.t, tr.z3b_hat, "C3", lw=1.1)
-    ax[1].set(ylabel=r"$\hat z_{3,y}$ [m/s$^2$]")
-    ax[2].step(tr.t, tr.ido_alarm_hat, "k", lw=1.2, where="post")
-    ax[2].set(ylabel="alarm $F_D$ (4.22)", xlabel="t [s]")
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.suptitle("Fig. 4.5: lumped disturbance (faults, slip, model error) from the IDO, gismc")
-    return _save(fig, path)
+def _ido_estimate_figure(tr: pd.DataFrame):
+    c = style.color([s for _, s in SCHEMES].index("gismc"))
+    with style.context():
+        fig, ax = style.figure(3, 1, width=8, height=7)
+        ax[0, 0].plot(tr.t, tr.z3a_hat, color=c, lw=1.1)
+        ax[0, 0].set(ylabel=r"$\hat z_{3,x}$ [m/s$^2$]")
+        ax[1, 0].plot(tr.t, tr.z3b_hat, color=c, lw=1.1)
+        ax[1, 0].set(ylabel=r"$\hat z_{3,y}$ [m/s$^2$]")
+        ax[2, 0].step(tr.t, tr.ido_alarm_hat, color="k", lw=1.2, where="post")
+        ax[2, 0].set(ylabel="alarm $F_D$ (4.22)", xlabel="t [s]")
+        for a in ax[1:, 0]:
+            a.sharex(ax[0, 0])
+        fig.suptitle("Fig. 4.5: lumped disturbance (faults, slip, model error) from the IDO, gismc")
+    return fig

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..results import save_figure
+from .. import style
 from . import config_dir
 
 _COMPILED: dict = {}
@@ -62,67 +61,54 @@ LABELS = {
 }
 
 
-def estimate_figure(traj: pd.DataFrame, names, path: Path, title: str) -> Path:
+def estimate_figure(traj: pd.DataFrame, names, title: str):
     """One panel per signal: the truth and its estimate, and the estimation error below."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(2, len(names), figsize=(6 * len(names), 6), constrained_layout=True)
-    for j, n in enumerate(names):
-        a = ax[0, j]
-        a.plot(traj.t, traj[f"{n}_true"], "k", lw=1.2, label="true")
-        a.plot(traj.t, traj[f"{n}_hat"], "C3--", lw=1.1, label="estimate")
-        a.set(xlabel="t [s]", ylabel=LABELS.get(n, n))
-        a.legend(loc="best")
-        a.grid(alpha=0.3)
-        a = ax[1, j]
-        a.plot(traj.t, traj[f"{n}_hat"] - traj[f"{n}_true"], "C0", lw=1)
-        a.set(xlabel="t [s]", ylabel="estimate - true")
-        a.grid(alpha=0.3)
-    fig.suptitle(title)
-    return save_figure(fig, path)
+    with style.context():
+        fig, ax = style.figure(2, len(names), width=6 * len(names), height=6)
+        for j, n in enumerate(names):
+            a = ax[0, j]
+            a.plot(traj.t, traj[f"{n}_true"], color=style.REFERENCE, lw=1.2, label="true")
+            a.plot(traj.t, traj[f"{n}_hat"], "--", color=style.color(1), lw=1.1, label="estimate")
+            a.set(xlabel="t [s]", ylabel=LABELS.get(n, n))
+            a.legend(loc="best")
+            a = ax[1, j]
+            a.plot(traj.t, traj[f"{n}_hat"] - traj[f"{n}_true"], color=style.color(0), lw=1)
+            a.set(xlabel="t [s]", ylabel=f"estimate - true [{LABELS.get(n, n).split('[')[-1]}")
+        fig.suptitle(title)
+    return fig
 
 
-def errors_figure(
-    runs: dict[str, pd.DataFrame], path: Path, title: str, onset: float | None = None
-) -> Path:
-    """x_e, y_e, theta_e of each scheme, one panel each; a dotted line at the fault onset."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
-    for i, (col, label) in enumerate(
-        (("x_e", "$x_e$ [m]"), ("y_e", "$y_e$ [m]"), ("theta_e", r"$\theta_e$ [rad]"))
-    ):
-        for j, (name, tr) in enumerate(runs.items()):
-            ax[i].plot(tr.t, tr[col], f"C{j}", lw=1.5 if j == 0 else 1.0, label=name)
-        if onset is not None:
-            ax[i].axvline(onset, color="k", ls=":", lw=1)
-        ax[i].set(ylabel=label)
-        ax[i].grid(alpha=0.3)
-    ax[0].legend(loc="best")
-    ax[-1].set(xlabel="t [s]")
-    fig.suptitle(title)
-    return save_figure(fig, path)
+def errors_figure(runs: dict[str, pd.DataFrame], title: str, onset: float | None = None):
+    """x_e, y_e, theta_e of each scheme (coloured by its position in `runs`), one panel each;
+    a dotted line at the fault onset."""
+    with style.context():
+        fig, ax = style.figure(3, 1, width=8, height=7)
+        for i, (col, label) in enumerate(
+            (("x_e", "$x_e$ [m]"), ("y_e", "$y_e$ [m]"), ("theta_e", r"$\theta_e$ [rad]"))
+        ):
+            a = ax[i, 0]
+            for j, (name, tr) in enumerate(runs.items()):
+                a.plot(tr.t, tr[col], color=style.color(j), lw=1.5 if j == 0 else 1.0, label=name)
+            if onset is not None:
+                a.axvline(onset, color="k", ls=":", lw=1, label="fault onset")
+            a.set(ylabel=label)
+            if i:
+                a.sharex(ax[0, 0])
+        ax[0, 0].legend(loc="best")
+        ax[-1, 0].set(xlabel="t [s]")
+        fig.suptitle(title)
+    return fig
 
 
-def paths_figure(runs: dict[str, pd.DataFrame], path: Path, title: str) -> Path:
+def paths_figure(runs: dict[str, pd.DataFrame], title: str):
     """The paths of each scheme against the reference."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
-    first = next(iter(runs.values()))
-    ax.plot(first.x_ref, first.y_ref, "k--", lw=1.2, label="reference")
-    for j, (name, tr) in enumerate(runs.items()):
-        ax.plot(tr.x, tr.y, f"C{j}", lw=1.0, label=name)
-    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title=title)
-    ax.legend(loc="best")
-    ax.grid(alpha=0.3)
-    return save_figure(fig, path)
+    with style.context():
+        fig, ax = style.figure(1, 1, width=7, height=5)
+        a = ax[0, 0]
+        first = next(iter(runs.values()))
+        a.plot(first.x_ref, first.y_ref, "--", color=style.REFERENCE, lw=1.2, label="reference")
+        for j, (name, tr) in enumerate(runs.items()):
+            a.plot(tr.x, tr.y, color=style.color(j), lw=1.0, label=name)
+        a.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title=title)
+        a.legend(loc="best")
+    return fig

@@ -62,9 +62,10 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
     write_csv(hist, out / "history.csv")
     figures = []
     if plot:
+        from ..results import save_figure
         from .plots import tune_figures
 
-        figures = tune_figures(spec, cfg, hist, out)
+        figures = [save_figure(fig, out / name) for name, fig in tune_figures(spec, cfg, hist)]
     manifest = {
         "spec": spec.source,
         "spec_table": spec.table,

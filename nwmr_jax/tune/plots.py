@@ -1,104 +1,118 @@
-"""Figures of `nwmr tune`: the objective's history and before/after comparisons.
+"""Figures of `nwmr tune`: the objective's history and before/after comparisons, returned as
+Figure objects (`output.write_outputs` saves them with `results.save_figure`).
 
-Imported only by `tune.write_outputs` (the CLI's path), never by the jitted core.
+Imported only by `tune.write_outputs` (the CLI's path), never by the jitted core; no backend
+is chosen here.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+from collections.abc import Iterator
+from typing import Any
 
-import matplotlib
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from ..results import save_figure  # noqa: E402
+from .. import style
 
 
-def tune_figures(spec, tuned_cfg, hist: pd.DataFrame, out: str | Path) -> list[Path]:
-    """`history.png` (objective and gains per step) and `compare.png` (the base scenario's
-    run with the start and the tuned gains, and each objective term before and after)."""
-    out = Path(out)
-    return [
-        history_figure(spec, hist, out / "history.png"),
-        compare_figure(spec, tuned_cfg, hist, out / "compare.png"),
-    ]
+def tune_figures(spec, tuned_cfg, hist: pd.DataFrame) -> Iterator[tuple[str, Any]]:
+    """(file name, Figure): `history.png` (objective and gains per step) and `compare.png`
+    (the base scenario's run with the start and the tuned gains, and each objective term
+    before and after)."""
+    yield "history.png", history_figure(spec, hist)
+    yield "compare.png", compare_figure(spec, tuned_cfg, hist)
 
 
-def history_figure(spec, hist: pd.DataFrame, path: Path) -> Path:
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
-    ok = hist[hist.accepted.astype(bool)]
-    bad = hist[~hist.accepted.astype(bool)]
-    a.plot(ok.step, ok.objective, "C0.-", lw=1, ms=3, label="objective")
-    best = ok.loc[ok.objective.idxmin()]
-    a.plot([best.step], [best.objective], "C3*", ms=10, label=f"best (step {int(best.step)})")
-    for s in bad.step:
-        a.axvline(s, color="C3", lw=0.8, alpha=0.5)
-    if len(bad):
-        a.plot([], [], color="C3", lw=0.8, label=f"rejected ({len(bad)}: non-finite)")
-    if (ok.objective > 0).all():
-        a.set_yscale("log")
-    a.set(
-        xlabel="step", ylabel="J", title=" + ".join(f"{w:g} {m}" for m, w in spec.objective.items())
-    )
-    a.legend(loc="best", fontsize=8)
-    a.grid(alpha=0.3)
-    for i, k in enumerate(spec.keys):
-        x0 = hist[k].iloc[0]
-        b.plot(hist.step, hist[k] / x0 if x0 else hist[k], f"C{i}", label=k)
-    b.set(xlabel="step", ylabel="gain / start", title="gains relative to their start")
-    if (hist[list(spec.keys)] > 0).all().all():
-        b.set_yscale("log")
-    b.legend(loc="best", fontsize=8)
-    b.grid(alpha=0.3)
-    return save_figure(fig, path)
+START, TUNED = style.color(0), style.color(1)  # the start and the tuned gains, everywhere
 
 
-def compare_figure(spec, tuned_cfg, hist: pd.DataFrame, path: Path) -> Path:
+def history_figure(spec, hist: pd.DataFrame):
+    with style.context():
+        fig, ax = style.figure(1, 2, height=4)
+        a, b = ax[0]
+        ok = hist[hist.accepted.astype(bool)]
+        bad = hist[~hist.accepted.astype(bool)]
+        a.plot(ok.step, ok.objective, ".-", color=START, lw=1, ms=3, label="objective")
+        best = ok.loc[ok.objective.idxmin()]
+        a.plot([best.step], [best.objective], "*", color=TUNED, ms=10,
+               label=f"best (step {int(best.step)})")  # fmt: skip
+        for s in bad.step:
+            a.axvline(s, color=style.LIMIT, lw=0.8, alpha=0.5)
+        if len(bad):
+            a.plot([], [], color=style.LIMIT, lw=0.8, label=f"rejected ({len(bad)}: non-finite)")
+        if (ok.objective > 0).all():
+            a.set_yscale("log")
+        title = " + ".join(f"{w:g} {m}" for m, w in spec.objective.items())
+        a.set(xlabel="step", ylabel="J", title=f"J = {title}")
+        a.legend(loc="best")
+        for i, k in enumerate(spec.keys):
+            x0 = hist[k].iloc[0]
+            b.plot(hist.step, hist[k] / x0 if x0 else hist[k], color=style.color(i), label=k)
+        b.set(xlabel="step", ylabel="gain / start", title="gains relative to their start")
+        if (hist[list(spec.keys)] > 0).all().all():
+            b.set_yscale("log")
+        b.legend(loc="best")
+        fig.suptitle(f"{spec.config.spec.scheme}: {spec.source} ({spec.n_total} draw(s))")
+    return fig
+
+
+def compare_figure(spec, tuned_cfg, hist: pd.DataFrame):
     import jax
 
+    from ..plots import INPUT_LABELS, run_info
     from ..results import signals_frame
     from ..sim import make_rollout
 
     rollout = jax.jit(make_rollout(spec.config.spec, record=True))
     before = signals_frame(rollout(spec.config.scenario)[1])
     after = signals_frame(rollout(tuned_cfg.scenario)[1])
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
-    a = ax[0, 0]
-    a.plot(before.x_ref, before.y_ref, "k--", lw=1, label="reference")
-    a.plot(before.x, before.y, "C0", lw=1, label="start gains")
-    a.plot(after.x, after.y, "C3", lw=1, label="tuned gains")
-    a.set(xlabel="x [m]", ylabel="y [m]", title="path (base scenario)")
-    a.axis("equal")
-    a.legend(loc="best", fontsize=8)
-    a = ax[0, 1]
-    for df, c, lab in ((before, "C0", "start"), (after, "C3", "tuned")):
-        a.semilogy(df.t, np.hypot(df.x_e, df.y_e) + 1e-12, c, lw=1, label=lab)
-    a.set(xlabel="t [s]", ylabel="|(x_e, y_e)| [m]", title="position error")
-    a.legend(loc="best", fontsize=8)
-    a.grid(alpha=0.3)
-    a = ax[1, 0]
-    for df, c, lab in ((before, "C0", "start"), (after, "C3", "tuned")):
-        a.plot(df.t, df.u1, c, lw=0.8, label=f"$u_1$ {lab}")
-        a.plot(df.t, df.u2, c, lw=0.8, ls="--", label=f"$u_2$ {lab}")
-    a.set(xlabel="t [s]", title="inputs (after saturation)")
-    a.legend(loc="best", fontsize=8, ncol=2)
-    a.grid(alpha=0.3)
-    a = ax[1, 1]
-    ok = hist[hist.accepted.astype(bool)]
-    best = ok.loc[ok.objective.idxmin()]
-    terms = list(spec.objective)
-    pos = np.arange(len(terms))
-    w = spec.objective
-    first = [w[m] * hist[f"term.{m}"].iloc[0] for m in terms]
-    last = [w[m] * best[f"term.{m}"] for m in terms]
-    a.bar(pos - 0.2, first, 0.4, color="C0", label=f"start: J = {hist.objective.iloc[0]:.4g}")
-    a.bar(pos + 0.2, last, 0.4, color="C3", label=f"tuned: J = {best.objective:.4g}")
-    a.set_xticks(pos, [f"{w[m]:g} {m}" for m in terms])
-    a.set(title=f"weighted objective terms, mean over {spec.n_total} draw(s)")
-    a.legend(loc="best", fontsize=8)
-    a.grid(alpha=0.3, axis="y")
-    fig.suptitle(f"{spec.config.spec.scheme}: {spec.source}")
-    return save_figure(fig, path)
+    info = run_info(spec.config)
+    l1, unit1, l2, unit2 = INPUT_LABELS[info.inputs]
+    runs = ((before, START, "start gains"), (after, TUNED, "tuned gains"))
+    with style.context():
+        fig, ax = style.figure(2, 3, width=15, height=8)
+        a = ax[0, 0]
+        a.plot(before.x_ref, before.y_ref, "--", color=style.REFERENCE, lw=1, label="reference")
+        for df, c, lab in runs:
+            a.plot(df.x, df.y, color=c, lw=1, label=lab)
+        a.set(xlabel="x [m]", ylabel="y [m]", title="path (base scenario)")
+        a.set_aspect("equal", adjustable="datalim")
+        a.legend(loc="best")
+        a = ax[0, 1]
+        for df, c, lab in runs:
+            a.semilogy(df.t, np.hypot(df.x_e, df.y_e) + 1e-12, color=c, lw=1, label=lab)
+        a.set(xlabel="t [s]", ylabel="|(x_e, y_e)| [m]", title="position error")
+        a.legend(loc="best")
+        a = ax[0, 2]
+        for df, c, lab in runs:
+            a.plot(df.t, df.theta_e, color=c, lw=1, label=lab)
+        a.set(xlabel="t [s]", ylabel=r"$\theta_e$ [rad]", title="heading error")
+        a.legend(loc="best")
+        for a, col, lab, unit, lim in (
+            (ax[1, 0], "u1", l1, unit1, info.limits[0]),
+            (ax[1, 1], "u2", l2, unit2, info.limits[1]),
+        ):
+            for df, c, name in runs:
+                a.plot(df.t, df[col], color=c, lw=0.8, label=name)
+            a.axhline(lim, color=style.LIMIT, ls="--", lw=1.0, label=f"limit +-{lim:g} {unit}")
+            a.axhline(-lim, color=style.LIMIT, ls="--", lw=1.0)
+            a.set(xlabel="t [s]", ylabel=f"{lab} [{unit}]", title=f"input {col} (after saturation)")
+            a.legend(loc="best")
+        a = ax[1, 2]
+        ok = hist[hist.accepted.astype(bool)]
+        best = ok.loc[ok.objective.idxmin()]
+        terms = list(spec.objective)
+        pos = np.arange(len(terms))
+        w = spec.objective
+        first = [w[m] * hist[f"term.{m}"].iloc[0] for m in terms]
+        last = [w[m] * best[f"term.{m}"] for m in terms]
+        a.bar(pos - 0.2, first, 0.4, color=START, label=f"start: J = {hist.objective.iloc[0]:.4g}")
+        a.bar(pos + 0.2, last, 0.4, color=TUNED, label=f"tuned: J = {best.objective:.4g}")
+        a.set_xticks(pos, [f"{w[m]:g} {m}" for m in terms])
+        a.set(ylabel="contribution to J (weight x metric)",
+              title=f"objective terms, mean over {spec.n_total} draw(s)")  # fmt: skip
+        a.legend(loc="best")
+        horizon = spec.config.spec.horizon
+        fig.suptitle(f"{spec.config.spec.scheme}: {spec.source} (base scenario, {horizon:g} s)")
+    return fig
