@@ -344,7 +344,7 @@ def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(tmp_path, spe
     assert len(hist) == 5 and hist.accepted.all()
     assert man["final_objective"] < 0.97 * man["initial_objective"]
     assert man["final_objective"] == hist.objective.min()
-    assert {"history.png", "compare.png"} <= {p.name for p in out.iterdir()}
+    assert {"history.png", "compare.png", "report.html"} <= {p.name for p in out.iterdir()}
     assert man["versions"]["jax"] == jax.__version__ and man["wall_s"] > 0
 
     vg, batch, x0 = compiled
