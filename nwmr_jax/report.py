@@ -29,19 +29,10 @@ MAX_ROWS = 2000  # a longer CSV shows its first rows and says how many it has
 
 
 def fmt(x: Any) -> str:
-    """A table cell: numbers to 4 significant digits (integers as they are), the rest as text."""
-    if isinstance(x, bool):
-        return str(x)
-    if isinstance(x, int):
-        return str(x)
-    if isinstance(x, float):
-        if math.isnan(x):
-            return "nan"
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        if x == int(x) and abs(x) < 1e15:
-            return str(int(x))
-        return f"{x:.4g}"
+    """A table cell: finite floats to 4 significant digits (whole ones as integers); integers,
+    booleans, text, nan and +-inf as Python writes them."""
+    if isinstance(x, float) and math.isfinite(x):
+        return str(int(x)) if x == int(x) and abs(x) < 1e15 else f"{x:.4g}"
     return str(x)
 
 
