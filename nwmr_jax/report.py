@@ -47,8 +47,15 @@ def kind_of(out: Path, man: dict | None) -> str:
 def write_report(out: str | Path) -> Path:
     """Write `out/report.html` from the files in `out`; returns its path."""
     from .results import atomic_write
+    from .specs import ConfigError
 
     out = Path(out)
+    found = [out / "manifest.json", *out.glob("*.csv"), *out.glob("*.png")]
+    if not any(f.is_file() for f in found):
+        raise ConfigError(
+            f"{out}: has no manifest.json, CSV or PNG; give the --out folder of a sweep, "
+            "tune or reproduce"
+        )
     text = build(out)
     return atomic_write(out / NAME, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 

@@ -428,4 +428,78 @@ def test_sweep_cli_writes_paired_figures_and_report(tmp_path, capsys):
     assert len(page.imgs) == len(list(out.glob("*.png")))
     (out / "report.html").unlink()
     assert main(["report", str(out / "report.html")]) == 2  # not a folder
+    assert main(["report", str(out / "chunks")]) == 2  # no manifest, CSV or PNG
+    assert "has no manifest.json, CSV or PNG" in capsys.readouterr().err
+    assert not (out / "chunks" / "report.html").exists()
     assert main(["report", str(out)]) == 0 and (out / "report.html").is_file()
+
+
+# --- run.png ----------------------------------------------------------------------------
+
+
+def _traj(n: int = 400, est: tuple[str, ...] = ("dv", "Dv")) -> pd.DataFrame:
+    t = np.linspace(0.0, 20.0, n, endpoint=False)
+    cols = {"t": t, "x": np.cos(t), "y": np.sin(t), "x_ref": np.cos(t), "y_ref": np.sin(t)}
+    for c in ("x_e", "y_e", "theta_e", "v", "omega", "v_c", "omega_c"):
+        cols[c] = 0.1 * np.sin(t + len(c))
+    cols["u1"], cols["u2"] = 40.0 * np.sin(t), 10.0 * np.cos(t)
+    for n_ in est:
+        cols[f"{n_}_true"], cols[f"{n_}_hat"] = np.sin(t), np.sin(t) + 0.01
+    cols["beta_hat"] = t  # an estimate without a truth: no panel
+    return pd.DataFrame(cols)
+
+
+def test_run_figure_marks_windows_limits_commands_and_estimates():
+    windows = (
+        (8.0, math.inf, "fault 0: w_a=0.3", "fault"),
+        (10.0, 35.0, "disturbance 0", "disturbance"),
+    )
+    info = plots.RunInfo("demo", "dc_servo", (48.0, 48.0), windows)
+    fig = plots.run_figure(_traj(), info)
+    timed = [a for a in fig.axes if a.get_xlabel() == "t [s]"]
+    assert len(timed) == 2 + 2 + 3 + 2  # errors, velocities, u1 u2 u_R/u_L, two estimates
+    for a in timed:
+        spans = {
+            p.get_gid(): (p.get_x(), p.get_x() + p.get_width())
+            for p in a.patches
+            if (p.get_gid() or "").startswith("window:")
+        }
+        assert spans["window:fault 0: w_a=0.3"] == pytest.approx((8.0, 19.95))  # to the end
+        assert spans["window:disturbance 0"] == pytest.approx((10.0, 19.95))
+        assert {t.get_text().strip() for t in a.texts} >= {"fault 0", "disturbance 0"}
+        assert _label_unit(a.get_ylabel()) is not None  # every time axis has its unit
+    by_title = {a.get_title(): a for a in fig.axes}
+    u1 = by_title["input u1 (after saturation)"]
+    assert _label_unit(u1.get_ylabel()) == "V"
+    flat = [ln for ln in u1.lines if len(set(ln.get_ydata())) == 1]
+    assert sorted(ln.get_ydata()[0] for ln in flat) == [-48.0, 48.0]  # +-2 u_max
+    motors = by_title["motor voltages (each clipped to u_max)"]
+    assert sorted(ln.get_ydata()[0] for ln in motors.lines if len(set(ln.get_ydata())) == 1) == [
+        -24.0,
+        24.0,
+    ]
+    v = by_title["$v$: command vs realised"]
+    cmd, real = v.lines[0], v.lines[1]
+    assert cmd.get_linewidth() > 2 * real.get_linewidth() and cmd.get_zorder() <= real.get_zorder()
+    est = [t for t in by_title if t.startswith("estimate vs truth")]
+    assert len(est) == 2  # dv and Dv; beta (no truth) gets none
+    assert _label_unit(by_title[r"estimate vs truth: $D_v$"].get_ylabel()) == "m/s^2"
+
+
+def test_input_limits_per_plant():
+    from pathlib import Path
+
+    from nwmr_jax import config
+
+    root = Path(__file__).resolve().parent.parent / "configs"
+    cfg = config.load(root / "figure8_faults.toml")  # kanayama_pi on the DC servo
+    info = plots.run_info(cfg)
+    assert info.inputs == "dc_servo"
+    assert info.limits == (2 * float(cfg.scenario.model.u_max),) * 2
+    assert [w[3] for w in info.windows] == ["fault", "disturbance"]
+    assert info.windows[1][:2] == (10.0, 35.0)
+    table = dict(config.read_toml(root / "figure8_faults.toml"), scheme="kanayama")
+    table["disturbances"] = []
+    kin = plots.run_info(config.from_table(table, "kinematic"))
+    assert kin.inputs == "kinematic"
+    assert kin.limits == (float(cfg.scenario.limits.v_max), float(cfg.scenario.limits.w_max))
