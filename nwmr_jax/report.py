@@ -116,7 +116,7 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
     parts.append(f"<p>colours: {swatches}</p>")
     if man.get("draws"):
         parts.append("<h3>What is drawn</h3>")
-        parts.append(_table(pd.DataFrame(man["draws"]).astype(object), "draws"))
+        parts.append(_table(_filled(man["draws"]), "draws"))
     parts += _spec_and_base(man)
     parts.append("<h2>Summary</h2>")
     s = pd.read_csv(out / "summary.csv")
@@ -188,7 +188,7 @@ def _tune(out: Path, man: dict, used: set[str]) -> list[str]:
         parts.append(_table(pd.DataFrame(man["gains"]).astype(object), "gains"))
     if man.get("draws"):
         parts.append("<h3>What is drawn</h3>")
-        parts.append(_table(pd.DataFrame(man["draws"]).astype(object), "draws"))
+        parts.append(_table(_filled(man["draws"]), "draws"))
     parts += _spec_and_base(man)
     for f, title in (("heldout.csv", "Held-out draws"), ("history.csv", "History")):
         if (out / f).is_file():
@@ -226,12 +226,19 @@ def _printed_vs_ours(out: Path) -> list[str]:
     return parts
 
 
+def _filled(records: list[dict]) -> pd.DataFrame:
+    """Records as a table, a key a record lacks left blank (not nan)."""
+    return pd.DataFrame(records).astype(object).where(lambda d: d.notna(), "")
+
+
 def _spec_and_base(man: dict) -> list[str]:
     parts = []
     if man.get("spec_table") is not None:
         parts.append("<details><summary>spec as read</summary>")
         parts.append(f"<pre>{_e(json.dumps(man['spec_table'], indent=2))}</pre></details>")
     base = Path(str(man.get("base", "")))
+    if not base.is_absolute() and not base.is_file():  # relative to the spec file
+        base = Path(str(man.get("spec", ""))).parent / base
     if man.get("base") and base.is_file():
         parts.append(f"<details><summary>base scenario ({_e(base.name)})</summary>")
         parts.append(f"<pre>{_e(base.read_text())}</pre></details>")
