@@ -33,6 +33,7 @@ class Study(NamedTuple):
     schemes: tuple[str, ...]
     inputs: dict[str, str]  # scheme -> what its inputs are (metrics.input_kind)
     t_settle: float | None
+    drawn_units: dict[str, str] = {}  # drawn key -> its unit ("" for a ratio)
 
     def title(self, what: str) -> str:
         return f"{what}  ({self.name}: {self.n_draws} draws, {self.horizon:g} s horizon)"
@@ -69,6 +70,7 @@ def study_from_manifest(man: dict) -> Study:
         schemes=tuple(man["schemes"]),
         inputs=dict(man.get("inputs", {})),
         t_settle=man.get("t_settle"),
+        drawn_units=dict(man.get("drawn_units", {})),
     )
 
 
@@ -147,7 +149,9 @@ def vs_figure(draws: pd.DataFrame, sens: pd.DataFrame, study: Study, metric: str
                 r = sens[(sens.scheme == s) & (sens.parameter == param) & (sens.metric == metric)]
                 rho = f", rho = {r.spearman.iloc[0]:.2f}" if len(r) else ""
                 a.scatter(d[param], d[metric], s=4, alpha=0.4, color=colors[s], label=f"{s}{rho}")
-            a.set(xlabel=param, ylabel=study.label(metric, schemes[0]))
+            unit = study.drawn_units.get(param)
+            a.set(xlabel=style.label(param, unit or ("1" if unit == "" else None)),
+                  ylabel=study.label(metric, schemes[0]))  # fmt: skip
             a.legend(loc="best", markerscale=3)
         fig.suptitle(study.title(f"{metric} vs its most influential draw"))
     return fig

@@ -24,7 +24,7 @@ from .draws import DrawTable
 from .schemes import SCHEMES
 from .sim import float_dtype
 from .specs import ConfigError
-from .sweep_spec import SweepSpec, describe
+from .sweep_spec import SweepSpec, describe, resolve
 
 
 def run_sweep(
@@ -220,6 +220,7 @@ def sweep(
             for n, c in spec.configs.items()
         },
         "t_settle": float(cfg0.scenario.metrics.t_settle),
+        "drawn_units": {k: resolve(cfg0.scenario, k, k, spec.source)["unit"] for k in keys},
     }
     write_json(manifest, out / "manifest.json")
     return manifest
