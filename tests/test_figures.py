@@ -424,6 +424,7 @@ def test_sweep_cli_writes_paired_figures_and_report(tmp_path, capsys):
         assert (out / f).is_file(), f
     man = json.loads((out / "manifest.json").read_text())
     assert man["inputs"] == {"kanayama_pi": "dc_servo", "kanayama": "kinematic"}
+    assert man["drawn_units"]["faults.0.t_on"] == "s" and man["drawn_units"]["initial.dy"] == "m"
     page = _parse(out / "report.html")
     assert len(page.imgs) == len(list(out.glob("*.png")))
     (out / "report.html").unlink()
