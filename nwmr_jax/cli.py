@@ -396,7 +396,7 @@ def cmd_plot(args) -> int:
     from .config import ConfigError
 
     out = Path(args.dir)
-    for f in ("manifest.json", "draws.parquet", "sensitivity.csv"):
+    for f in ("manifest.json", "draws.parquet", "sensitivity.csv", "paired.csv"):
         if not (out / f).is_file():
             raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
     man = json.loads((out / "manifest.json").read_text())
