@@ -92,6 +92,10 @@ def sweep_dir(tmp_path_factory):
         "plots": {"metrics": METRICS, "bins": 30},
     }
     write_json(man, out / "manifest.json")
+    detection = pd.DataFrame(
+        {"scheme": SCHEMES, "threshold": 0.01, "delay_p50": [0.125, 0.25, 0.5]}
+    )
+    write_csv(detection, out / "detection.csv")
     sens = pd.read_csv(out / "sensitivity.csv")
     pair = pd.read_csv(out / "paired.csv")
     study = plots.study_from_manifest(man)
@@ -319,6 +323,7 @@ def test_report_of_a_sweep(sweep_dir):
         assert report.fmt(float(r.win_rate_a)) in cells
         assert report.fmt(float(r.mean_diff)) in cells
     text = " ".join(page.text)
+    assert "Detection" in text and {"0.125", "0.25", "0.5"} <= cells
     for fact in ("12345678", "float32", "cpu:0", "12.5", "faults.0.w_a", "V^2 s"):
         assert fact in text, fact
     assert "http://" not in (sweep_dir / "report.html").read_text().replace("http://www.w3", "")
@@ -433,6 +438,20 @@ def test_sweep_cli_writes_paired_figures_and_report(tmp_path, capsys):
     assert "has no manifest.json, CSV or PNG" in capsys.readouterr().err
     assert not (out / "chunks" / "report.html").exists()
     assert main(["report", str(out)]) == 0 and (out / "report.html").is_file()
+
+
+def test_no_backend_chosen_on_import():
+    """Importing the figure modules leaves the backend to the CLI (matplotlib.use there)."""
+    import os
+    import sys
+
+    code = (
+        "import matplotlib, nwmr_jax.plots, nwmr_jax.report, nwmr_jax.tune.plots, "
+        "nwmr_jax.reproduce.common; print(matplotlib.rcParams._get_backend_or_none())"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "None", out.stderr[-2000:]
 
 
 # --- run.png ----------------------------------------------------------------------------
