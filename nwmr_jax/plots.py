@@ -453,7 +453,10 @@ def run_figure(traj: pd.DataFrame, info: RunInfo):
         ):
             a.plot(t, traj[cmd], color=style.color(4), lw=3.0, alpha=0.45,
                    label=f"${name}_c$ (command)")  # fmt: skip
-            a.plot(t, traj[col], color=style.color(0), lw=1.0, label=f"${name}$ (realised)")
+            a.plot(t, traj[col], color=style.color(0), lw=1.0, label=f"${name}$ (drive)")
+            if f"{col}_real" in traj:  # what the pose moves with: less the faults and slip
+                a.plot(t, traj[f"{col}_real"], ":", color=style.color(1), lw=1.0,
+                       label=rf"${name}_{{real}}$ (pose: less faults, slip)")  # fmt: skip
             a.set(ylabel=f"${name}$ [{unit}]", title=f"${name}$: command vs realised")
             timed.append(a)
         _windows_panel(ax[1, 2], info)

@@ -460,7 +460,7 @@ def test_no_backend_chosen_on_import():
 def _traj(n: int = 400, est: tuple[str, ...] = ("dv", "Dv")) -> pd.DataFrame:
     t = np.linspace(0.0, 20.0, n, endpoint=False)
     cols = {"t": t, "x": np.cos(t), "y": np.sin(t), "x_ref": np.cos(t), "y_ref": np.sin(t)}
-    for c in ("x_e", "y_e", "theta_e", "v", "omega", "v_c", "omega_c"):
+    for c in ("x_e", "y_e", "theta_e", "v", "omega", "v_c", "omega_c", "v_real", "omega_real"):
         cols[c] = 0.1 * np.sin(t + len(c))
     cols["u1"], cols["u2"] = 40.0 * np.sin(t), 10.0 * np.cos(t)
     for n_ in est:
@@ -499,8 +499,11 @@ def test_run_figure_marks_windows_limits_commands_and_estimates():
         24.0,
     ]
     v = by_title["$v$: command vs realised"]
-    cmd, real = v.lines[0], v.lines[1]
-    assert cmd.get_linewidth() > 2 * real.get_linewidth() and cmd.get_zorder() <= real.get_zorder()
+    cmd, drive, real = v.lines[:3]
+    assert (
+        cmd.get_linewidth() > 2 * drive.get_linewidth() and cmd.get_zorder() <= drive.get_zorder()
+    )
+    assert real.get_linestyle() == ":" and "real" in real.get_label()
     est = [t for t in by_title if t.startswith("estimate vs truth")]
     assert len(est) == 2  # dv and Dv; beta (no truth) gets none
     assert _label_unit(by_title[r"estimate vs truth: $D_v$"].get_ylabel()) == "m/s^2"
