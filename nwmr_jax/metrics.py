@@ -205,7 +205,7 @@ def estimation_finalize(acc: dict[str, Array], names, onset: Array) -> dict[str,
 
 # --- units (issue 13): what every metric is measured in, for honest axes and tables ------
 
-SIGNAL_UNITS = {"x_e": "m", "y_e": "m", "theta_e": "rad", "pos": "m"}
+SIGNAL_UNITS = {"x_e": "m", "y_e": "m", "theta_e": "rad", "pos": "m", "com": "m"}
 # the estimated quantities (sim.truths) and their units
 ESTIMATE_UNITS = {
     "dv": "m/s",
@@ -227,7 +227,7 @@ EFFORT_UNITS = {
     "pioneer": "(m/s)^2 s + (rad/s)^2 s",
     "kinematic": "(m/s)^2 s + (rad/s)^2 s",
 }
-SETTLED = {f"{s}_max" for s in ERROR_SIGNALS}  # taken over t >= t_settle only
+SETTLED = {f"{s}_max" for s in ERROR_SIGNALS + COM_SIGNALS}  # over t >= t_settle only
 
 
 def _stat_unit(stat: str, u: str) -> str:

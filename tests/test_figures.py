@@ -265,8 +265,9 @@ def test_units_of_metrics():
     assert met.unit("effort", "torque") == "N^2 m^2 s"
     assert met.unit("effort") is None
     assert met.unit("dv_delay") == "s" and met.unit("Dw_est_rms") == "rad/s^2"
-    for n in met.names():
+    for n in met.names(com=True):
         assert n == "effort" or met.unit(n) is not None
+    assert met.unit("com_ise") == "m^2 s" and "com_max" in met.SETTLED
     assert STUDY.label("pos_max") == "pos_max [m], over t >= t_settle = 5 s"
 
 
