@@ -24,6 +24,12 @@ from . import style
 SCATTER_MAX = 20000
 
 
+def _ticks():
+    from matplotlib.ticker import FuncFormatter
+
+    return FuncFormatter(_tick)
+
+
 class Study(NamedTuple):
     """What a sweep's figures say about the study they come from."""
 
@@ -157,6 +163,10 @@ def vs_figure(draws: pd.DataFrame, sens: pd.DataFrame, study: Study, metric: str
     return fig
 
 
+def _tick(x: float, _pos=None) -> str:
+    return "0" if x == 0 else f"{x:.3g}"
+
+
 def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:.3g}"
 
@@ -226,9 +236,11 @@ def paired_figure(
                 f"[{_fmt(r.win_rate_ci_low)}, {_fmt(r.win_rate_ci_high)}]"
             )
             a.plot([], [], " ", label=win)
-            a.set(xlabel=f"{study.label(metric, A)}, {A} - {B} (< 0: {A} better)", ylabel="draws")
+            a.set_ylim(top=a.get_ylim()[1] * 1.6)  # headroom: the legend above the bars
+            a.set_title(f"{A} - {B}\n(< 0: {A} better)")
+            a.set(xlabel=f"difference of {study.label(metric, A)}", ylabel="draws")
             a.xaxis.set_major_locator(MaxNLocator(6))
-            a.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+            a.xaxis.set_major_formatter(_ticks())  # no offset text to collide with the label
             a.legend(loc="best", fontsize=7)
         for a in flat[len(rows) :]:
             a.remove()
@@ -295,7 +307,7 @@ def forest_figure(paired: pd.DataFrame, study: Study, metrics: list[str]):
             a.set_yticks(range(len(ps)), [f"{A} - {B}" for A, B in ps])
             a.set_ylim(len(ps) - 0.5, -0.5)
             a.xaxis.set_major_locator(MaxNLocator(5))
-            a.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+            a.xaxis.set_major_formatter(_ticks())  # no offset text to collide with the label
             xl = f"mean difference of {study.label(m, ps[0][0])}"
             a.set(xlabel=xl + (f"\n{note}" if note else ""), title=m)
         for a in flat[k:]:
