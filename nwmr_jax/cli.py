@@ -61,6 +61,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default: results/<config name>)")
     r.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     r.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
+    r.add_argument(
+        "--seed", type=int, help="seed of the sensor-noise streams (overrides sensors.seed)"
+    )
     r.set_defaults(func=cmd_run)
 
     ls = sub.add_parser("list", help="list schemes, references, models and fault kinds")
@@ -166,6 +169,8 @@ def cmd_run(args) -> int:
     from .sim import float_dtype, make_rollout
 
     cfg = cfgmod.load(args.config)
+    if args.seed is not None:
+        cfg = cfgmod.with_seed(cfg, args.seed)
     out = _out_dir(args.out, args.config)
     rollout = jax.jit(make_rollout(cfg.spec, record=True))
     t0 = time.perf_counter()

@@ -16,6 +16,7 @@ Layout of a scenario file (every table optional, defaults shown by `nwmr keys`):
     [gains]        the scheme's gains (sub-tables for nested groups, e.g. [gains.inner])
     [[faults]]     any number of fault windows
     [[disturbances]] any number of disturbance windows
+    [sensors]      measurement model: noise, biases, encoder ticks, delay (all off by default)
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from .params import allowed_range, in_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES
+from .sensors import SensorParams, spec_for
 from .sim import InitialCondition, Scenario, SimSpec
 
 
@@ -72,6 +74,12 @@ TOP_KEYS = {
     "gains": "the scheme's gains",
     "faults": "array of fault windows ([[faults]])",
     "disturbances": "array of disturbance windows ([[disturbances]])",
+    "sensors": "measurement model the controllers and observers see (noise, bias, ticks, delay)",
+}
+SENSOR_STATIC = {
+    "delay_max": leaf(
+        0, "largest sensors.delay (static: the length of the delay buffer)", ge=0, le=10000
+    ).metadata
 }
 SECTION_TYPES = {
     "uncertainty": Uncertainty,
@@ -133,16 +141,27 @@ def from_table(table: dict, source: str = "<config>") -> RunConfig:
         _window(DisturbanceWindow, w, f"disturbances.{i}", source)
         for i, w in enumerate(_array(table, "disturbances", source))
     )
+    sensors, delay_max = _sensors(table.get("sensors", {}), source)
+    spec = dataclasses.replace(spec, sensors=spec_for(sensors, delay_max))
     scenario = Scenario(
         reference=reference,
         model=model,
         gains=gains,
         faults=faults,
         disturbances=dists,
+        sensors=sensors,
         **sections,
     )
     _cross_checks(scenario, spec, scheme, source)
     return RunConfig(source, spec, scenario, table)
+
+
+def with_seed(cfg: RunConfig, seed: int) -> RunConfig:
+    """`cfg` with the sensor-noise seed `seed` (`nwmr run --seed`)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise ConfigError(f"--seed {seed!r}: must be an integer in [0, 2**32)")
+    sensors = dataclasses.replace(cfg.scenario.sensors, seed=seed)
+    return dataclasses.replace(cfg, scenario=dataclasses.replace(cfg.scenario, sensors=sensors))
 
 
 def build(cls: type, table: Any, path: str, source: str) -> Any:
@@ -234,6 +253,29 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
     return w
 
 
+def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
+    """The [sensors] table: the leaves of `SensorParams` and the static `delay_max`."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: sensors = {table!r}: must be a table of keys")
+    known = [f.name for f in dataclasses.fields(SensorParams)] + list(SENSOR_STATIC)
+    _check_keys(table, known, "sensors", source)
+    table = dict(table)
+    meta = SENSOR_STATIC["delay_max"]
+    delay_max = _value(table.pop("delay_max", 0), 0, meta, "sensors.delay_max", source)
+    p = build(SensorParams, table, "sensors", source)
+    if p.delay != round(p.delay):
+        raise ConfigError(
+            f"{source}: sensors.delay = {p.delay!r}: must be a whole number of samples; "
+            f"allowed: 0, 1, ..., sensors.delay_max = {delay_max}"
+        )
+    if p.delay > delay_max:
+        raise ConfigError(
+            f"{source}: sensors.delay = {p.delay!r}: above sensors.delay_max = {delay_max}; "
+            f"allowed: 0, 1, ..., {delay_max} (raise sensors.delay_max)"
+        )
+    return p, delay_max
+
+
 def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
     n = round(sim.horizon / sim.dt)
     if n < 1 or not math.isclose(n * sim.dt, sim.horizon, rel_tol=1e-9, abs_tol=1e-12):
@@ -318,6 +360,8 @@ def key_reference() -> str:
     for name, s in SCHEMES.items():
         lines.append(f"| `gains` for scheme {name!r} | | | | {s.doc} |")
         walk(s.gains, "gains")
+    walk(SensorParams, "sensors")
+    row("sensors.delay_max", 0, SENSOR_STATIC["delay_max"])
     walk(FaultWindow, "faults.N")
     walk(DisturbanceWindow, "disturbances.N")
     return "\n".join(lines)

@@ -26,6 +26,7 @@ from jax import Array
 from . import disturbances as _dist
 from . import faults as _faults
 from . import metrics
+from . import sensors as _sensors
 from .barrier import materialize
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
@@ -60,6 +61,7 @@ class Scenario:
     gains: Any = None
     faults: tuple[FaultWindow, ...] = ()
     disturbances: tuple[DisturbanceWindow, ...] = ()
+    sensors: _sensors.SensorParams = group(_sensors.SensorParams, "measurement model")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +73,7 @@ class SimSpec:
     n_steps: int
     substeps: int = 1
     record_every: int = 1
+    sensors: _sensors.SensorSpec = _sensors.SensorSpec()
 
     @property
     def horizon(self) -> float:
@@ -83,6 +86,7 @@ class Carry(NamedTuple):
     acc: dict
     diverged: Array
     sample: tuple  # (x_e, y_e, theta_e, u1, u2) of the previous step, accumulated this step
+    sensor: Any = ()  # the measurement model's state (sensors.SensorState), () without one
 
 
 def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
@@ -199,12 +203,16 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
     scheme = SCHEMES[spec.scheme]
     plant = PLANTS[scheme.plant]
     dt, substeps = spec.dt, spec.substeps
+    sens = spec.sensors
 
     def step(p: Scenario, truth, carry: Carry, k: Array):
         t = k.astype(float_dtype()) * dt
         ref = evaluate(p.reference, t)
         s = carry.plant
-        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, s, ref, t, dt)
+        sensor, meas = carry.sensor, s
+        if sens.on:  # static: without a measurement model the controller reads the state
+            sensor, meas = _sensors.measure(sens, p.sensors, truth, p.model, sensor, s, k, dt)
+        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, meas, ref, t, dt)
         u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
         # the controller's outputs feed every state variable, accumulator and observer update
         cstate, cmd, est, u1, u2 = materialize((cstate, cmd, est, u1, u2), t)
@@ -235,7 +243,7 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
                 carry.acc, est, tr, t, dt, p.metrics, fault_onset(p), live
             )
             acc = {**acc, **est_acc}
-        new = Carry(s1, cstate, acc, now, sample)
+        new = Carry(s1, cstate, acc, now, sample, sensor)
         if not record:
             return new, None
         sig = {
@@ -259,6 +267,9 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             "theta_e": th_e,
             "diverged": now,
         }
+        if sens.on:
+            for name, value in zip(_sensors.CHANNELS, meas, strict=True):
+                sig[f"{name}_meas"] = value
         for name, value in est.items():
             sig[f"{name}_hat"] = value
             if name in tr:
@@ -285,11 +296,14 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         truth = true_model(p)
         s0 = initial_state(p)
         ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
-        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, spec.dt)
+        sensor0, meas0 = (), s0
+        if spec.sensors.on:
+            sensor0, meas0 = _sensors.init(spec.sensors, p.sensors, truth, p.model, s0, spec.dt)
+        c0 = scheme.init(p.gains, p.model, p.limits, meas0, ref0, spec.dt)
         zero = 0.0 * s0.x
-        names = estimated_names(scheme, p, c0, s0, ref0, spec.dt)
+        names = estimated_names(scheme, p, c0, meas0, ref0, spec.dt)
         acc0 = {**metrics.init(zero), **metrics.estimation_init(names, zero)}
-        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * 5)
+        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * 5, sensor0)
 
         def done(c):
             diverged = c.diverged | diverged_state(c.plant, p.metrics.bound)

@@ -1,0 +1,208 @@
+"""Measurement model: what the controllers and observers see instead of the plant's state.
+
+For the measured pose (x, y, theta) and drive velocities (v, omega), in this order:
+
+    velocities  wheel encoders (if ticks > 0): each wheel's angle advances by its true speed
+                (v +- h omega) / r over the control period (true r, h); the encoder counts the
+                whole ticks crossed, keeping the fraction of a tick for the next period, and the
+                robot turns the counts back into (v, omega) with its *nominal* r and h;
+    every channel  + bias + std * n_k, n_k standard normal, white over the steps;
+    delay       the sample of d steps ago (d a whole number <= the static delay_max; before
+                step d the first sample), from a ring buffer of delay_max + 1 samples.
+
+Randomness (DESIGN: Randomness): the noise of step k is `jax.random.normal(key_k, (5,))` with
+key_k = fold_in(fold_in(fold_in(key(seed), draw), k)); channel c is element c (x, y, theta, v,
+omega), so a draw's noise depends only on (seed, draw, step, channel), never on the chunk
+size, device count, process count or on which channels are on. `draw` is a leaf: a sweep
+sets it to the global draw index, `nwmr run` to 0 (or the config's `sensors.draw`).
+
+What is on is static (`SensorSpec`, fixed at trace time from the config and the sweep's drawn
+keys): a scenario without `[sensors]` compiles to exactly the step it had before, with no
+random-number work and the plant state passed through as the measurement.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from .params import leaf, pytree_dataclass
+from .robot import PlantState
+
+CHANNELS = ("x", "y", "theta", "v", "omega")
+
+
+@pytree_dataclass
+class SensorParams:
+    """The numbers of the measurement model (all zero: exact measurements)."""
+
+    std_x: float = leaf(0.0, "white noise std on the measured x", ge=0, unit="m")
+    std_y: float = leaf(0.0, "white noise std on the measured y", ge=0, unit="m")
+    std_theta: float = leaf(0.0, "white noise std on the measured heading", ge=0, unit="rad")
+    std_v: float = leaf(0.0, "white noise std on the measured linear velocity", ge=0, unit="m/s")
+    std_w: float = leaf(0.0, "white noise std on the measured angular velocity", ge=0, unit="rad/s")
+    bias_x: float = leaf(0.0, "constant bias of the measured x", unit="m")
+    bias_y: float = leaf(0.0, "constant bias of the measured y", unit="m")
+    bias_theta: float = leaf(0.0, "constant bias of the measured heading", unit="rad")
+    bias_v: float = leaf(0.0, "constant bias of the measured linear velocity", unit="m/s")
+    bias_w: float = leaf(0.0, "constant bias of the measured angular velocity", unit="rad/s")
+    ticks: float = leaf(
+        0.0, "wheel-encoder ticks per revolution (0: velocities not quantised)", ge=0
+    )
+    delay: float = leaf(
+        0.0,
+        "measurement delay in control samples, a whole number <= sensors.delay_max "
+        "(drawn values are rounded)",
+        ge=0,
+    )
+    seed: int = leaf(
+        0,
+        "seed of the noise streams (`nwmr run --seed`; a sweep sets its seed)",
+        ge=0,
+        le=2**31 - 1,
+    )
+    draw: int = leaf(
+        0, "draw index of the noise stream (a sweep sets the global draw index)", ge=0, le=2**31 - 1
+    )
+
+
+NOISE_KEYS = ("std_x", "std_y", "std_theta", "std_v", "std_w")
+BIAS_KEYS = ("bias_x", "bias_y", "bias_theta", "bias_v", "bias_w")
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorSpec:
+    """Which parts of the measurement model are compiled in (static)."""
+
+    noise: bool = False
+    bias: bool = False
+    ticks: bool = False
+    delay_max: int = 0
+
+    @property
+    def on(self) -> bool:
+        return self.noise or self.bias or self.ticks or self.delay_max > 0
+
+    def with_keys(self, keys) -> SensorSpec:
+        """This spec with the parts switched on that drawn `sensors.*` keys need."""
+        names = {k.split(".", 1)[1] for k in keys if k.startswith("sensors.")}
+        return dataclasses.replace(
+            self,
+            noise=self.noise or bool(names & set(NOISE_KEYS)),
+            bias=self.bias or bool(names & set(BIAS_KEYS)),
+            ticks=self.ticks or "ticks" in names,
+        )
+
+
+def spec_for(p: SensorParams, delay_max: int = 0) -> SensorSpec:
+    """The static spec a scenario's sensor numbers need (a part is on where it is nonzero)."""
+    return SensorSpec(
+        noise=any(getattr(p, k) != 0 for k in NOISE_KEYS),
+        bias=any(getattr(p, k) != 0 for k in BIAS_KEYS),
+        ticks=p.ticks != 0,
+        delay_max=int(delay_max),
+    )
+
+
+class SensorState(NamedTuple):
+    """Carried between steps: the draw's noise key, the encoders' tick fractions, the ring
+    buffer of past samples (one array of delay_max + 1 per channel); () where a part is off."""
+
+    key: Any
+    frac: Any
+    buf: Any
+
+
+def draw_key(p: SensorParams) -> Array:
+    """The draw's key: fold_in(key(seed), draw)."""
+    return jax.random.fold_in(jax.random.key(p.seed), p.draw)
+
+
+def step_noise(key: Array, k: Array, dtype) -> Array:
+    """The 5 standard normals of step k (channel order `CHANNELS`)."""
+    return jax.random.normal(jax.random.fold_in(key, k), (len(CHANNELS),), dtype)
+
+
+def encoder_counts(frac: Array, rate: Array, ticks: Array, dt: float) -> tuple[Array, Array]:
+    """Whole ticks crossed in one period by a wheel turning at `rate` [rad/s], and the new
+    fraction of a tick: c = frac + rate dt ticks / (2 pi), counts = floor(c), frac' = c - counts.
+    """
+    c = frac + rate * dt * ticks / (2.0 * math.pi)
+    n = jnp.floor(c)
+    return n, c - n
+
+
+def _sample(
+    spec: SensorSpec,
+    p: SensorParams,
+    truth,
+    model,
+    s: PlantState,
+    key: Any,
+    frac: Any,
+    k: Array,
+    dt: float,
+) -> tuple[tuple, Any]:
+    """This step's (undelayed) measurement of `s` and the encoders' new fractions."""
+    x, y, th, v, w = s
+    if spec.ticks:
+        tk = p.ticks
+        on = tk > 0
+        n_r, f_r = encoder_counts(frac[0], (v + truth.h * w) / truth.r, tk, dt)
+        n_l, f_l = encoder_counts(frac[1], (v - truth.h * w) / truth.r, tk, dt)
+        scale = 2.0 * math.pi / (jnp.where(on, tk, 1.0) * dt)
+        rate_r, rate_l = n_r * scale, n_l * scale
+        v = jnp.where(on, 0.5 * model.r * (rate_r + rate_l), v)
+        w = jnp.where(on, 0.5 * model.r * (rate_r - rate_l) / model.h, w)
+        frac = (jnp.where(on, f_r, frac[0]), jnp.where(on, f_l, frac[1]))
+    out = [x, y, th, v, w]
+    if spec.bias:
+        out = [a + getattr(p, b) for a, b in zip(out, BIAS_KEYS, strict=True)]
+    if spec.noise:
+        n = step_noise(key, k, jnp.result_type(x))
+        stds = [getattr(p, sd) for sd in NOISE_KEYS]
+        out = [a + sd * n[c] for c, (a, sd) in enumerate(zip(out, stds, strict=True))]
+    return tuple(out), frac
+
+
+def init(spec: SensorSpec, p: SensorParams, truth, model, s0: PlantState, dt: float):
+    """(state, measurement at step 0) for a run starting in plant state `s0`."""
+    key = draw_key(p) if spec.noise else ()
+    frac = (0.0 * s0.v, 0.0 * s0.v) if spec.ticks else ()
+    y0, frac = _sample(spec, p, truth, model, s0, key, frac, jnp.int32(0), dt)
+    buf = ()
+    if spec.delay_max > 0:
+        buf = tuple(jnp.full((spec.delay_max + 1,), a) for a in y0)
+    # step 0 measures again from the initial fractions: keep them, so step 0 repeats y0
+    frac0 = (0.0 * s0.v, 0.0 * s0.v) if spec.ticks else ()
+    return SensorState(key, frac0, buf), PlantState(*y0)
+
+
+def measure(
+    spec: SensorSpec,
+    p: SensorParams,
+    truth,
+    model,
+    state: SensorState,
+    s: PlantState,
+    k: Array,
+    dt: float,
+) -> tuple[SensorState, PlantState]:
+    """One step: the measurement the controller sees at step k of plant state `s`."""
+    y, frac = _sample(spec, p, truth, model, s, state.key, state.frac, k, dt)
+    buf = state.buf
+    if spec.delay_max > 0:
+        size = spec.delay_max + 1
+        slot = jnp.mod(k, size)
+        buf = tuple(
+            jax.lax.dynamic_update_index_in_dim(b, a, slot, 0) for b, a in zip(buf, y, strict=True)
+        )
+        d = jnp.clip(jnp.round(p.delay), 0, spec.delay_max).astype(jnp.int32)
+        read = jnp.mod(k - d, size)
+        y = tuple(jax.lax.dynamic_index_in_dim(b, read, 0, keepdims=False) for b in buf)
+    return SensorState(state.key, frac, buf), PlantState(*y)
