@@ -28,16 +28,18 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
-from .metrics import MetricParams
+from .metrics import DERIVED, DetectionSpec, DetectorParams, MetricParams
 from .params import allowed_range, in_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES
 from .sensors import SensorParams, spec_for
-from .sim import InitialCondition, Scenario, SimSpec
+from .sim import InitialCondition, Scenario, SimSpec, scheme_estimates
 
 
 class ConfigError(ValueError):
@@ -75,7 +77,19 @@ TOP_KEYS = {
     "faults": "array of fault windows ([[faults]])",
     "disturbances": "array of disturbance windows ([[disturbances]])",
     "sensors": "measurement model the controllers and observers see (noise, bias, ticks, delay)",
+    "detection": "fault alarms per estimate ([detection.dv] ...) and their ROC threshold grids",
 }
+DETECTION_STATIC = {
+    "roc_low": leaf(1e-3, "lowest threshold of the ROC grid (log-spaced)", gt=0).metadata,
+    "roc_high": leaf(1.0, "highest threshold of the ROC grid (above roc_low)", gt=0).metadata,
+    "roc_n": leaf(
+        32, "number of ROC thresholds (static: accumulators per draw)", ge=2, le=256
+    ).metadata,
+}
+DETECTION_DEFAULTS = {"roc_low": 1e-3, "roc_high": 1.0, "roc_n": 32}
+TARGET_PFA = leaf(
+    0.01, "false-alarm probability of the reported operating point", gt=0, lt=1
+).metadata
 SENSOR_STATIC = {
     "delay_max": leaf(
         0, "largest sensors.delay (static: the length of the delay buffer)", ge=0, le=10000
@@ -152,6 +166,10 @@ def from_table(table: dict, source: str = "<config>") -> RunConfig:
         sensors=sensors,
         **sections,
     )
+    if "detection" in table:
+        det, params = _detection(table["detection"], scenario, spec, source)
+        spec = dataclasses.replace(spec, detection=det)
+        scenario = dataclasses.replace(scenario, detection=params)
     _cross_checks(scenario, spec, scheme, source)
     return RunConfig(source, spec, scenario, table)
 
@@ -276,6 +294,50 @@ def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
     return p, delay_max
 
 
+def _detection(table: Any, p: Scenario, spec: SimSpec, source: str):
+    """The [detection] table: target_pfa and one sub-table per watched estimate."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: detection = {table!r}: must be a table of keys")
+    have = scheme_estimates(spec.scheme, p, spec.dt)
+    names = have + [d for d, parts in DERIVED.items() if all(n in have for n in parts)]
+    if not names:
+        raise ConfigError(
+            f"{source}: detection: scheme {spec.scheme!r} has no estimates to watch; "
+            f"use a scheme with a fault observer (e.g. kanayama_pi_fo)"
+        )
+    table = dict(table)
+    target = _value(table.pop("target_pfa", 0.01), 0.01, TARGET_PFA, "detection.target_pfa", source)
+    _check_keys(table, names, "detection", source)
+    if not table:
+        raise ConfigError(
+            f"{source}: detection: names no estimate; add a sub-table per estimate, "
+            f"e.g. [detection.{names[0]}]; allowed: {', '.join(names)}"
+        )
+    estimates, grids, params = [], [], []
+    for name, sub in table.items():
+        kp = f"detection.{name}"
+        if not isinstance(sub, dict):
+            raise ConfigError(f"{source}: {kp} = {sub!r}: must be a table of keys")
+        known = [f.name for f in dataclasses.fields(DetectorParams)] + list(DETECTION_STATIC)
+        _check_keys(sub, known, kp, source)
+        sub = dict(sub)
+        grid = {
+            k: _value(sub.pop(k, d), d, DETECTION_STATIC[k], f"{kp}.{k}", source)
+            for k, d in DETECTION_DEFAULTS.items()
+        }
+        if not grid["roc_low"] < grid["roc_high"]:
+            raise ConfigError(
+                f"{source}: {kp}.roc_high = {grid['roc_high']!r}: must be above "
+                f"{kp}.roc_low = {grid['roc_low']!r}"
+            )
+        params.append(build(DetectorParams, sub, kp, source))
+        estimates.append(name)
+        g = [float(x) for x in np.geomspace(grid["roc_low"], grid["roc_high"], grid["roc_n"])]
+        grids.append(tuple(g))
+    det = DetectionSpec(tuple(estimates), tuple(grids), target)
+    return det, tuple(params)
+
+
 def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
     n = round(sim.horizon / sim.dt)
     if n < 1 or not math.isclose(n * sim.dt, sim.horizon, rel_tol=1e-9, abs_tol=1e-12):
@@ -360,6 +422,10 @@ def key_reference() -> str:
     for name, s in SCHEMES.items():
         lines.append(f"| `gains` for scheme {name!r} | | | | {s.doc} |")
         walk(s.gains, "gains")
+    row("detection.target_pfa", 0.01, TARGET_PFA)
+    walk(DetectorParams, "detection.NAME")
+    for key, meta in DETECTION_STATIC.items():
+        row(f"detection.NAME.{key}", DETECTION_DEFAULTS[key], meta)
     walk(SensorParams, "sensors")
     row("sensors.delay_max", 0, SENSOR_STATIC["delay_max"])
     walk(FaultWindow, "faults.N")

@@ -56,6 +56,19 @@ def windows_on(windows: tuple, t: Array) -> tuple[Array, ...]:
     return tuple(jnp.where((t >= w.t_on) & (t < w.t_off), 1.0, 0.0) for w in windows)
 
 
+# the fields whose value at rest (no fault) is listed: a window with all of them there is no fault
+NO_FAULT = {
+    **{k: 0.0 for k in ("v_a", "v_b", "v_c", "w_a", "w_b", "w_c", "du_1", "du_2", "mu_R", "mu_L")},
+    "alpha_1": 1.0,
+    "alpha_2": 1.0,
+}
+
+
+def is_fault(w: FaultWindow) -> Array:
+    """Whether window `w` changes anything (a magnitude drawn as 0 makes a fault-free draw)."""
+    return jnp.any(jnp.stack([jnp.asarray(getattr(w, k) != v) for k, v in NO_FAULT.items()]))
+
+
 def velocity_deviation(
     faults: tuple[FaultWindow, ...],
     t: Array,

@@ -11,6 +11,8 @@ reaches an aggregate.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 from jax import Array
 
@@ -176,4 +178,126 @@ def estimation_finalize(acc: dict[str, Array], names, onset: Array) -> dict[str,
         if n in FAULT_ESTIMATES:
             t_d = acc[f"{n}_t_detect"]
             out[f"{n}_delay"] = jnp.where(jnp.isinf(t_d), jnp.inf, t_d - onset)
+    return out
+
+
+# --- fault detection and ROC (issue 10): only with a [detection] table (static) -----------
+
+INF = float("inf")
+
+
+@pytree_dataclass
+class DetectorParams:
+    """The alarm on one estimate: |estimate| > threshold for at least `hold`."""
+
+    threshold: float = leaf(0.05, "alarm level on |estimate|", gt=0, unit="estimate units")
+    hold: float = leaf(
+        0.0, "the alarm needs |estimate| > threshold on every sample of this long", ge=0, unit="s"
+    )
+    window: float = leaf(
+        INF, "an alarm at most this long after the onset counts as a detection", gt=0, unit="s"
+    )
+    t_start: float = leaf(
+        0.0, "alarms are armed from this time on (skips the observers' start-up)", ge=0, unit="s"
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectionSpec:
+    """Static part of [detection]: the watched estimates, each with its ROC threshold grid."""
+
+    estimates: tuple[str, ...]
+    grids: tuple[tuple[float, ...], ...]
+    target_pfa: float = 0.01
+
+
+# derived estimates a detector may watch: the IDO's ||z3_hat|| of the alarm (4.22)
+DERIVED = {"z3": ("z3a", "z3b")}
+
+
+def watched(est: dict[str, Array], name: str) -> Array:
+    """The estimate `name` (or the norm of the pair a derived name stands for)."""
+    if name in DERIVED:
+        a, b = (est[n] for n in DERIVED[name])
+        return jnp.sqrt(a * a + b * b)
+    return est[name]
+
+
+def detection_init(spec: DetectionSpec, zero: Array) -> dict[str, Array]:
+    """Per estimate, for the configured threshold (index 0) and each grid threshold: the run
+    of consecutive samples above it and the first alarm before / at-or-after the onset."""
+    acc = {}
+    for n, grid in zip(spec.estimates, spec.grids, strict=True):
+        z = zero + jnp.zeros((len(grid) + 1,), dtype=jnp.result_type(zero))
+        acc[f"det_{n}_run"] = z
+        acc[f"det_{n}_tb"] = z + INF
+        acc[f"det_{n}_ta"] = z + INF
+    return acc
+
+
+def detection_update(
+    acc: dict[str, Array],
+    spec: DetectionSpec,
+    params: tuple[DetectorParams, ...],
+    est: dict[str, Array],
+    t: Array,
+    dt: float,
+    onset: Array,
+    live: Array,
+) -> dict[str, Array]:
+    """The detection accumulators after the sample at time t (only those keys).
+
+    An alarm is raised at sample t_k when |estimate| exceeded the threshold on every sample of
+    [t_k - hold, t_k] (hold / dt + 1 samples, to half a sample), t_k >= t_start. The first
+    alarm before the onset and the first at or after it are kept. Alarm times are monotone in
+    the threshold (a run above c2 is a run above every c1 < c2), so ROC curves are too.
+    """
+    out = {}
+    for n, grid, dp in zip(spec.estimates, spec.grids, params, strict=True):
+        a = jnp.abs(watched(est, n))
+        c = jnp.concatenate([jnp.reshape(dp.threshold, (1,)), jnp.asarray(grid, a.dtype)])
+        armed = live & (t >= dp.t_start)
+        above = armed & (a > c)
+        run = jnp.where(above, acc[f"det_{n}_run"] + 1.0, 0.0)
+        alarm = above & ((run - 1.0) * dt >= dp.hold - 0.5 * dt)
+        tb, ta = acc[f"det_{n}_tb"], acc[f"det_{n}_ta"]
+        before = t < onset
+        out[f"det_{n}_run"] = jnp.where(live, run, acc[f"det_{n}_run"])
+        out[f"det_{n}_tb"] = jnp.where(alarm & before & jnp.isinf(tb), t, tb)
+        out[f"det_{n}_ta"] = jnp.where(alarm & ~before & jnp.isinf(ta), t, ta)
+    return out
+
+
+def detection_names(spec: DetectionSpec) -> list[str]:
+    """The metric names `detection_finalize` returns (in that order)."""
+    out = ["det_onset"]
+    for n, grid in zip(spec.estimates, spec.grids, strict=True):
+        out += [f"det_{n}_{s}" for s in ("t_alarm", "false_alarm", "detected", "delay", "window")]
+        out += [f"roc_{n}_{w}_{j:02d}" for w in ("tb", "ta") for j in range(len(grid))]
+    return out
+
+
+def detection_finalize(
+    acc: dict[str, Array],
+    spec: DetectionSpec,
+    params: tuple[DetectorParams, ...],
+    onset: Array,
+) -> dict[str, Array]:
+    """Per estimate at its threshold: the first alarm time (inf: none), false_alarm (an alarm
+    before the onset; every alarm of a draw without fault), detected (an alarm at or after the
+    onset, at most `window` later), delay (inf unless detected); per grid threshold j the
+    first alarm before (roc_<n>_tb_<j>) and at or after (roc_<n>_ta_<j>) the onset."""
+    out = {"det_onset": onset}
+    for n, grid, dp in zip(spec.estimates, spec.grids, params, strict=True):
+        tb, ta = acc[f"det_{n}_tb"], acc[f"det_{n}_ta"]
+        delay = ta[..., 0] - onset
+        hit = jnp.isfinite(ta[..., 0]) & (delay <= dp.window)
+        out[f"det_{n}_t_alarm"] = jnp.minimum(tb[..., 0], ta[..., 0])
+        out[f"det_{n}_false_alarm"] = jnp.where(jnp.isfinite(tb[..., 0]), 1.0, 0.0)
+        out[f"det_{n}_detected"] = jnp.where(hit, 1.0, 0.0)
+        out[f"det_{n}_delay"] = jnp.where(hit, delay, INF)
+        out[f"det_{n}_window"] = dp.window + 0.0 * onset
+        for j in range(len(grid)):
+            out[f"roc_{n}_tb_{j:02d}"] = tb[..., j + 1]
+            out[f"roc_{n}_ta_{j:02d}"] = ta[..., j + 1]
     return out

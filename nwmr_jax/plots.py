@@ -112,3 +112,48 @@ def _save(fig, path: Path) -> Path:
     out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     return out
+
+
+def roc_figure(table: pd.DataFrame, ops: pd.DataFrame, estimate: str):
+    """ROC of the alarm on `estimate`: p_d against p_fa over the threshold grid, the schemes
+    overlaid (AUC in the legend), the operating point at the target p_fa marked."""
+    fig, a = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    t = table[table["estimate"] == estimate]
+    for i, (scheme, g) in enumerate(t.groupby("scheme", sort=False)):
+        op = ops[(ops["scheme"] == scheme) & (ops["estimate"] == estimate)].iloc[0]
+        a.plot(g["p_fa"], g["p_d"], "o-", ms=3, color=f"C{i}", label=f"{scheme} (AUC {op.auc:.3f})")
+        if op.threshold == op.threshold:  # not NaN
+            a.plot(op.p_fa, op.p_d, "*", ms=14, color=f"C{i}", mec="k")
+    target = float(ops["target_pfa"].iloc[0])
+    a.axvline(target, color="0.4", ls="--", lw=1, label=f"target p_fa = {target:g}")
+    a.set(xlabel="false-alarm probability p_fa", ylabel="detection probability p_d")
+    a.set(xlim=(-0.02, 1.02), ylim=(-0.02, 1.02), title=f"ROC of the alarm on |{estimate}|")
+    a.legend(loc="lower right", fontsize=8)
+    a.grid(alpha=0.3)
+    return fig
+
+
+def delay_figure(draws: pd.DataFrame, ops: pd.DataFrame, grids: dict, estimate: str):
+    """ECDF of the detection delay at each scheme's operating point, over the draws with a
+    fault (so each curve ends at that scheme's p_d)."""
+    import numpy as np
+
+    fig, a = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
+    ok = draws[~draws["diverged"].astype(bool)]
+    for i, op in enumerate(ops[ops["estimate"] == estimate].itertuples()):
+        if op.threshold != op.threshold:
+            continue
+        j = int(np.argmin(np.abs(np.asarray(grids[op.scheme][estimate]) - op.threshold)))
+        d = ok[(ok["scheme"] == op.scheme) & np.isfinite(ok["det_onset"])]
+        delay = d[f"roc_{estimate}_ta_{j:02d}"].to_numpy(float) - d["det_onset"].to_numpy(float)
+        window = d[f"det_{estimate}_window"].to_numpy(float)
+        delay = np.sort(delay[np.isfinite(delay) & (delay <= window)])
+        if len(d) and len(delay):
+            y = np.arange(1, len(delay) + 1) / len(d)
+            label = f"{op.scheme} (threshold {op.threshold:.3g}, p_d {op.p_d:.2f})"
+            a.step(delay, y, where="post", color=f"C{i}", label=label)
+    a.set(xlabel="detection delay [s]", ylabel="fraction of faulty draws detected <= x")
+    a.set(ylim=(0, 1.02), title=f"delay of the alarm on |{estimate}| at p_fa <= target")
+    a.legend(loc="lower right", fontsize=8)
+    a.grid(alpha=0.3)
+    return fig

@@ -62,6 +62,7 @@ class Scenario:
     faults: tuple[FaultWindow, ...] = ()
     disturbances: tuple[DisturbanceWindow, ...] = ()
     sensors: _sensors.SensorParams = group(_sensors.SensorParams, "measurement model")
+    detection: tuple[metrics.DetectorParams, ...] = ()  # one per SimSpec.detection estimate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +75,7 @@ class SimSpec:
     substeps: int = 1
     record_every: int = 1
     sensors: _sensors.SensorSpec = _sensors.SensorSpec()
+    detection: metrics.DetectionSpec | None = None
 
     @property
     def horizon(self) -> float:
@@ -164,6 +166,15 @@ def fault_onset(p: Scenario) -> Array:
     return onset
 
 
+def detection_onset(p: Scenario) -> Array:
+    """The earliest t_on of the fault windows that change anything (inf if none does): a draw
+    whose magnitudes are all drawn at rest is fault-free for the detection statistics."""
+    onset = jnp.asarray(jnp.inf, dtype=float_dtype())
+    for f in p.faults:
+        onset = jnp.minimum(onset, jnp.where(_faults.is_fault(f), f.t_on, jnp.inf))
+    return onset
+
+
 def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
     """The estimates of `scheme` that have a truth, found by tracing its step (no compute)."""
     out = jax.eval_shape(
@@ -176,6 +187,19 @@ def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
         ref0,
     )
     return [n for n in out if n in truth_names(PLANTS[scheme.plant])]
+
+
+def scheme_estimates(scheme_name: str, p: Scenario, dt: float) -> list[str]:
+    """Every estimate `scheme_name`'s step returns, with or without a truth (traced only)."""
+    scheme = SCHEMES[scheme_name]
+
+    def estimates(p):
+        s0 = initial_state(p)
+        ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
+        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, dt)
+        return scheme.step(p.gains, p.model, p.limits, c0, s0, ref0, 0.0 * s0.x, dt)[2]
+
+    return list(jax.eval_shape(estimates, p))
 
 
 def diverged_state(s: PlantState, bound: Array) -> Array:
@@ -203,7 +227,7 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
     scheme = SCHEMES[spec.scheme]
     plant = PLANTS[scheme.plant]
     dt, substeps = spec.dt, spec.substeps
-    sens = spec.sensors
+    sens, det = spec.sensors, spec.detection
 
     def step(p: Scenario, truth, carry: Carry, k: Array):
         t = k.astype(float_dtype()) * dt
@@ -243,6 +267,11 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
                 carry.acc, est, tr, t, dt, p.metrics, fault_onset(p), live
             )
             acc = {**acc, **est_acc}
+        if det is not None:  # static: the alarm and ROC accumulators only with [detection]
+            det_acc = metrics.detection_update(
+                carry.acc, det, p.detection, est, t, dt, detection_onset(p), live
+            )
+            acc = {**acc, **det_acc}
         new = Carry(s1, cstate, acc, now, sample, sensor)
         if not record:
             return new, None
@@ -303,13 +332,21 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         zero = 0.0 * s0.x
         names = estimated_names(scheme, p, c0, meas0, ref0, spec.dt)
         acc0 = {**metrics.init(zero), **metrics.estimation_init(names, zero)}
+        if spec.detection is not None:
+            acc0.update(metrics.detection_init(spec.detection, zero))
         carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * 5, sensor0)
 
         def done(c):
             diverged = c.diverged | diverged_state(c.plant, p.metrics.bound)
             acc = accumulate(c.acc, c.sample, jnp.int32(n - 1), spec.dt, p.metrics, ~c.diverged)
             out = metrics.finalize(acc, spec.horizon, diverged)
-            return {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
+            out = {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
+            if spec.detection is not None:
+                det_out = metrics.detection_finalize(
+                    c.acc, spec.detection, p.detection, detection_onset(p)
+                )
+                out.update(det_out)
+            return out
 
         def body(c, k):
             return step(p, truth, c, k)

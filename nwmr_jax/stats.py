@@ -113,7 +113,8 @@ def wilson(k: int, n: int, level: float) -> tuple[float, float]:
 
 def metric_columns(df: pd.DataFrame, drawn: list[str]) -> list[str]:
     skip = {"draw", "scheme", "diverged", *drawn}
-    return [c for c in df.columns if c not in skip]
+    # detection outputs (alarm times per threshold) have their own statistics: `detection`
+    return [c for c in df.columns if c not in skip and not c.startswith(("det_", "roc_"))]
 
 
 def summary(
@@ -287,3 +288,90 @@ def most_influential(sens: pd.DataFrame, metric: str) -> str | None:
         return None
     score = d.assign(a=d["spearman"].abs()).groupby("parameter", sort=False)["a"].mean()
     return str(score.idxmax())
+
+
+# --- fault detection and ROC (issue 10) ----------------------------------------------------
+#
+# From the per-draw first alarm times of a sweep with [detection]: for each scheme, watched
+# estimate and grid threshold c_j, over the draws that did not diverge,
+#   p_fa = P(an alarm before the onset) over all draws (a fault-free draw: any alarm),
+#   p_d  = P(an alarm at or after the onset, at most `window` later) over the draws with a fault,
+# each with its Wilson score interval, and the delay (alarm - onset) of the detected draws:
+# median and p95. AUC: the trapezoid area under (p_fa, p_d) with the ends (0, 0) and (1, 1).
+# The operating point at a target p_fa is the smallest grid threshold with p_fa <= target
+# (the most sensitive admissible alarm); none where even the largest threshold alarms more.
+
+DETECTION_COLUMNS = (
+    "scheme", "estimate", "threshold", "n_draws", "n_fault", "n_diverged",
+    "p_fa", "p_fa_ci_low", "p_fa_ci_high", "p_d", "p_d_ci_low", "p_d_ci_high",
+    "delay_median", "delay_p95",
+)  # fmt: skip
+
+
+def alarm_columns(df: pd.DataFrame, estimate: str, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """(first alarm before the onset, first at or after it) at grid threshold j, per row."""
+    tb = df[f"roc_{estimate}_tb_{j:02d}"].to_numpy(np.float64)
+    ta = df[f"roc_{estimate}_ta_{j:02d}"].to_numpy(np.float64)
+    return tb, ta
+
+
+def detection(
+    df: pd.DataFrame, grids: dict[str, dict[str, tuple]], level: float = 0.95
+) -> pd.DataFrame:
+    """One row per scheme, estimate and grid threshold (`grids[scheme][estimate]`)."""
+    rows = []
+    for scheme, per in grids.items():
+        d = df[df["scheme"] == scheme]
+        bad = d["diverged"].astype(bool).to_numpy()
+        ok = d[~bad]
+        onset = ok["det_onset"].to_numpy(np.float64)
+        fault = np.isfinite(onset)
+        for est, thresholds in per.items():
+            window = ok[f"det_{est}_window"].to_numpy(np.float64)
+            for j, c in enumerate(thresholds):
+                tb, ta = alarm_columns(ok, est, j)
+                fa = np.isfinite(tb)
+                delay = ta - np.where(fault, onset, 0.0)
+                hit = fault & np.isfinite(ta) & (delay <= window)
+                n, nf = len(ok), int(fault.sum())
+                k_fa, k_d = int(fa.sum()), int(hit.sum())
+                lo_fa, hi_fa = wilson(k_fa, n, level)
+                lo_d, hi_d = wilson(k_d, nf, level)
+                dl = delay[hit]
+                rows.append(
+                    dict(zip(DETECTION_COLUMNS, (
+                        scheme, est, c, n, nf, int(bad.sum()),
+                        k_fa / n if n else math.nan, lo_fa, hi_fa,
+                        k_d / nf if nf else math.nan, lo_d, hi_d,
+                        float(np.median(dl)) if len(dl) else math.nan,
+                        float(np.quantile(dl, 0.95)) if len(dl) else math.nan,
+                    ), strict=True))
+                )  # fmt: skip
+    return pd.DataFrame(rows, columns=list(DETECTION_COLUMNS))
+
+
+def auc(p_fa: np.ndarray, p_d: np.ndarray) -> float:
+    """Trapezoid area under the ROC points with the ends (0, 0) and (1, 1) added."""
+    x = np.concatenate([[0.0], np.asarray(p_fa, float), [1.0]])
+    y = np.concatenate([[0.0], np.asarray(p_d, float), [1.0]])
+    order = np.lexsort((y, x))
+    x, y = x[order], y[order]
+    return float(np.sum(np.diff(x) * (y[1:] + y[:-1]) / 2.0))
+
+
+def operating_points(table: pd.DataFrame, target_pfa: float) -> pd.DataFrame:
+    """Per scheme and estimate: the AUC and the row of the operating point at `target_pfa`
+    (threshold NaN where no grid threshold keeps p_fa <= target)."""
+    rows = []
+    for (scheme, est), g in table.groupby(["scheme", "estimate"], sort=False):
+        g = g.sort_values("threshold")
+        ok = g[g["p_fa"] <= target_pfa]
+        row = {"scheme": scheme, "estimate": est, "target_pfa": target_pfa}
+        row["auc"] = auc(g["p_fa"].to_numpy(), g["p_d"].to_numpy())
+        pick = ok.iloc[0] if len(ok) else None
+        for col in ("threshold", "p_fa", "p_d", "p_d_ci_low", "p_d_ci_high"):
+            row[col] = float(pick[col]) if pick is not None else math.nan
+        row["delay_median"] = float(pick["delay_median"]) if pick is not None else math.nan
+        row["delay_p95"] = float(pick["delay_p95"]) if pick is not None else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
