@@ -290,6 +290,8 @@ def cmd_sweep(args) -> int:
     if not args.no_plot:
         _sweep_figures(out, spec.plot_metrics, spec.bins)
     print(_summary_table(out, spec.plot_metrics))
+    if man.get("detection"):
+        print(_detection_lines(out, man["detection"]))
     print(
         f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
         f"({man['robot_steps_per_s']:.3g} robot-steps/s, compile "
@@ -308,7 +310,48 @@ def _sweep_figures(out: Path, metrics, bins: int) -> list:
     man = json.loads((out / "manifest.json").read_text())
     draws = pd.read_parquet(out / "draws.parquet")
     sens = pd.read_csv(out / "sensitivity.csv")
-    return sweep_figures(draws, man["schemes"], list(metrics), sens, out, bins)
+    written = sweep_figures(draws, man["schemes"], list(metrics), sens, out, bins)
+    if man.get("detection"):
+        written += _detection_figures(out, draws, man["detection"])
+    return written
+
+
+def _detection_figures(out: Path, draws, det: dict) -> list:
+    """`roc_<estimate>.png` and `delay_<estimate>.png` from detection.csv / _summary.csv."""
+    import pandas as pd
+
+    from .plots import delay_figure, roc_figure
+    from .results import save_figure
+
+    table = pd.read_csv(out / "detection.csv")
+    ops = pd.read_csv(out / "detection_summary.csv")
+    by = det["by"]
+    written = []
+    for est in dict.fromkeys(e for es in det["estimates"].values() for e in es):
+        written.append(save_figure(roc_figure(table, ops, est, by), out / f"roc_{est}.png"))
+        fig = delay_figure(draws, table, ops, est, by)
+        written.append(save_figure(fig, out / f"delay_{est}.png"))
+    return written
+
+
+def _detection_lines(out: Path, det: dict) -> str:
+    """Per scheme (and grid cell) and estimate: the operating point at the target p_fa."""
+    import pandas as pd
+
+    ops = pd.read_csv(out / "detection_summary.csv")
+    rows = [f"\ndetection at p_fa <= {det['target_pfa']:g} (detection_summary.csv):"]
+    for r in ops.to_dict("records"):
+        cell = ", ".join(f"{k}={r[k]:g}" for k in det["by"])
+        head = f"  {r['scheme']}{f' [{cell}]' if cell else ''} {r['estimate']}:"
+        if r["threshold"] != r["threshold"]:
+            rows.append(f"{head} no grid threshold reaches the target (AUC {r['auc']:.3f})")
+            continue
+        rows.append(
+            f"{head} threshold {r['threshold']:.4g}, p_fa {r['p_fa']:.3f}, p_d {r['p_d']:.3f} "
+            f"[{r['p_d_ci_low']:.3f}, {r['p_d_ci_high']:.3f}], delay median "
+            f"{r['delay_median']:.3g} s, p95 {r['delay_p95']:.3g} s, AUC {r['auc']:.3f}"
+        )
+    return "\n".join(rows)
 
 
 def _summary_table(out: Path, metrics) -> str:

@@ -106,46 +106,70 @@ def sweep_figures(
     return written
 
 
-def roc_figure(table: pd.DataFrame, ops: pd.DataFrame, estimate: str):
-    """ROC of the alarm on `estimate`: p_d against p_fa over the threshold grid, the schemes
-    overlaid (AUC in the legend), the operating point at the target p_fa marked."""
-    fig, a = plt.subplots(figsize=(6, 5), constrained_layout=True)
+def _cells(t: pd.DataFrame, by) -> list:
+    """(label, rows) per scheme and cell of the `by` columns, in table order."""
+    keys = ["scheme", *by]
+    out = []
+    for cell, g in t.groupby(keys, sort=False):
+        cell = cell if isinstance(cell, tuple) else (cell,)
+        extra = ", ".join(f"{k.split('.')[-1]}={v:g}" for k, v in zip(by, cell[1:], strict=True))
+        out.append((cell, f"{cell[0]}" + (f" ({extra})" if extra else ""), g))
+    return out
+
+
+def _op(ops: pd.DataFrame, by, cell, estimate: str):
+    sel = ops["estimate"] == estimate
+    for k, v in zip(["scheme", *by], cell, strict=True):
+        sel &= ops[k] == v
+    return ops[sel].iloc[0]
+
+
+def roc_figure(table: pd.DataFrame, ops: pd.DataFrame, estimate: str, by=()):
+    """ROC of the alarm on `estimate`: p_d against p_fa over the threshold grid, one curve per
+    scheme (and cell of the `by` grid axes), AUC in the legend, the operating point at the
+    target p_fa marked with a star."""
+    fig, a = plt.subplots(figsize=(6.5, 5.5), constrained_layout=True)
     t = table[table["estimate"] == estimate]
-    for i, (scheme, g) in enumerate(t.groupby("scheme", sort=False)):
-        op = ops[(ops["scheme"] == scheme) & (ops["estimate"] == estimate)].iloc[0]
-        a.plot(g["p_fa"], g["p_d"], "o-", ms=3, color=f"C{i}", label=f"{scheme} (AUC {op.auc:.3f})")
+    for i, (cell, label, g) in enumerate(_cells(t, by)):
+        op = _op(ops, by, cell, estimate)
+        a.plot(g["p_fa"], g["p_d"], "o-", ms=3, color=f"C{i}", label=f"{label}, AUC {op.auc:.3f}")
         if op.threshold == op.threshold:  # not NaN
             a.plot(op.p_fa, op.p_d, "*", ms=14, color=f"C{i}", mec="k")
     target = float(ops["target_pfa"].iloc[0])
     a.axvline(target, color="0.4", ls="--", lw=1, label=f"target p_fa = {target:g}")
     a.set(xlabel="false-alarm probability p_fa", ylabel="detection probability p_d")
     a.set(xlim=(-0.02, 1.02), ylim=(-0.02, 1.02), title=f"ROC of the alarm on |{estimate}|")
-    a.legend(loc="lower right", fontsize=8)
+    a.legend(loc="lower right", fontsize=7)
     a.grid(alpha=0.3)
     return fig
 
 
-def delay_figure(draws: pd.DataFrame, ops: pd.DataFrame, grids: dict, estimate: str):
-    """ECDF of the detection delay at each scheme's operating point, over the draws with a
-    fault (so each curve ends at that scheme's p_d)."""
+def delay_figure(draws: pd.DataFrame, table: pd.DataFrame, ops: pd.DataFrame, estimate: str, by=()):
+    """ECDF of the detection delay at each operating point over the draws with a fault (so a
+    curve ends at its p_d); the threshold index is the operating point's row in `table`."""
     import numpy as np
 
-    fig, a = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
+    fig, a = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
     ok = draws[~draws["diverged"].astype(bool)]
-    for i, op in enumerate(ops[ops["estimate"] == estimate].itertuples()):
+    t = table[table["estimate"] == estimate]
+    for i, (cell, label, g) in enumerate(_cells(t, by)):
+        op = _op(ops, by, cell, estimate)
         if op.threshold != op.threshold:
             continue
-        j = int(np.argmin(np.abs(np.asarray(grids[op.scheme][estimate]) - op.threshold)))
-        d = ok[(ok["scheme"] == op.scheme) & np.isfinite(ok["det_onset"])]
+        j = int(np.flatnonzero(g["threshold"].to_numpy() == op.threshold)[0])
+        sel = (ok["scheme"] == cell[0]) & np.isfinite(ok["det_onset"])
+        for k, v in zip(by, cell[1:], strict=True):
+            sel &= ok[k] == v
+        d = ok[sel]
         delay = d[f"roc_{estimate}_ta_{j:02d}"].to_numpy(float) - d["det_onset"].to_numpy(float)
         window = d[f"det_{estimate}_window"].to_numpy(float)
         delay = np.sort(delay[np.isfinite(delay) & (delay <= window)])
         if len(d) and len(delay):
             y = np.arange(1, len(delay) + 1) / len(d)
-            label = f"{op.scheme} (threshold {op.threshold:.3g}, p_d {op.p_d:.2f})"
-            a.step(delay, y, where="post", color=f"C{i}", label=label)
+            lab = f"{label}: threshold {op.threshold:.3g}, p_d {op.p_d:.2f}"
+            a.step(delay, y, where="post", color=f"C{i}", label=lab)
     a.set(xlabel="detection delay [s]", ylabel="fraction of faulty draws detected <= x")
     a.set(ylim=(0, 1.02), title=f"delay of the alarm on |{estimate}| at p_fa <= target")
-    a.legend(loc="lower right", fontsize=8)
+    a.legend(loc="lower right", fontsize=7)
     a.grid(alpha=0.3)
     return fig

@@ -6,7 +6,7 @@ For the measured pose (x, y, theta) and drive velocities (v, omega), in this ord
                 (v +- h omega) / r over the control period (true r, h); the encoder counts the
                 whole ticks crossed, keeping the fraction of a tick for the next period, and the
                 robot turns the counts back into (v, omega) with its *nominal* r and h;
-    every channel  + bias + std * n_k, n_k standard normal, white over the steps;
+    every channel  + bias + std_scale * std * n_k, n_k standard normal, white over the steps;
     delay       the sample of d steps ago (d a whole number <= the static delay_max; before
                 step d the first sample), from a ring buffer of delay_max + 1 samples.
 
@@ -46,6 +46,9 @@ class SensorParams:
     std_theta: float = leaf(0.0, "white noise std on the measured heading", ge=0, unit="rad")
     std_v: float = leaf(0.0, "white noise std on the measured linear velocity", ge=0, unit="m/s")
     std_w: float = leaf(0.0, "white noise std on the measured angular velocity", ge=0, unit="rad/s")
+    std_scale: float = leaf(
+        1.0, "multiplies every std_* (one noise-level axis for sweeps to draw or grid)", ge=0
+    )
     bias_x: float = leaf(0.0, "constant bias of the measured x", unit="m")
     bias_y: float = leaf(0.0, "constant bias of the measured y", unit="m")
     bias_theta: float = leaf(0.0, "constant bias of the measured heading", unit="rad")
@@ -165,7 +168,7 @@ def _sample(
         out = [a + getattr(p, b) for a, b in zip(out, BIAS_KEYS, strict=True)]
     if spec.noise:
         n = step_noise(key, k, jnp.result_type(x))
-        stds = [getattr(p, sd) for sd in NOISE_KEYS]
+        stds = [p.std_scale * getattr(p, sd) for sd in NOISE_KEYS]
         out = [a + sd * n[c] for c, (a, sd) in enumerate(zip(out, stds, strict=True))]
     return tuple(out), frac
 

@@ -316,38 +316,46 @@ def alarm_columns(df: pd.DataFrame, estimate: str, j: int) -> tuple[np.ndarray, 
 
 
 def detection(
-    df: pd.DataFrame, grids: dict[str, dict[str, tuple]], level: float = 0.95
+    df: pd.DataFrame,
+    grids: dict[str, dict[str, tuple]],
+    level: float = 0.95,
+    by: list[str] | tuple = (),
 ) -> pd.DataFrame:
-    """One row per scheme, estimate and grid threshold (`grids[scheme][estimate]`)."""
+    """One row per scheme, cell of the `by` columns (a sweep's grid axes), estimate and grid
+    threshold (`grids[scheme][estimate]`, in that order)."""
     rows = []
+    by = list(by)
     for scheme, per in grids.items():
         d = df[df["scheme"] == scheme]
-        bad = d["diverged"].astype(bool).to_numpy()
-        ok = d[~bad]
-        onset = ok["det_onset"].to_numpy(np.float64)
-        fault = np.isfinite(onset)
-        for est, thresholds in per.items():
-            window = ok[f"det_{est}_window"].to_numpy(np.float64)
-            for j, c in enumerate(thresholds):
-                tb, ta = alarm_columns(ok, est, j)
-                fa = np.isfinite(tb)
-                delay = ta - np.where(fault, onset, 0.0)
-                hit = fault & np.isfinite(ta) & (delay <= window)
-                n, nf = len(ok), int(fault.sum())
-                k_fa, k_d = int(fa.sum()), int(hit.sum())
-                lo_fa, hi_fa = wilson(k_fa, n, level)
-                lo_d, hi_d = wilson(k_d, nf, level)
-                dl = delay[hit]
-                rows.append(
-                    dict(zip(DETECTION_COLUMNS, (
+        cells = d.groupby(by, sort=True) if by else [((), d)]
+        for cell, dc in cells:
+            cell = cell if isinstance(cell, tuple) else (cell,)
+            bad = dc["diverged"].astype(bool).to_numpy()
+            ok = dc[~bad]
+            onset = ok["det_onset"].to_numpy(np.float64)
+            fault = np.isfinite(onset)
+            for est, thresholds in per.items():
+                window = ok[f"det_{est}_window"].to_numpy(np.float64)
+                for j, c in enumerate(thresholds):
+                    tb, ta = alarm_columns(ok, est, j)
+                    delay = ta - np.where(fault, onset, 0.0)
+                    hit = fault & np.isfinite(ta) & (delay <= window)
+                    n, nf = len(ok), int(fault.sum())
+                    k_fa, k_d = int(np.isfinite(tb).sum()), int(hit.sum())
+                    lo_fa, hi_fa = wilson(k_fa, n, level)
+                    lo_d, hi_d = wilson(k_d, nf, level)
+                    dl = delay[hit]
+                    row = dict(zip(DETECTION_COLUMNS, (
                         scheme, est, c, n, nf, int(bad.sum()),
                         k_fa / n if n else math.nan, lo_fa, hi_fa,
                         k_d / nf if nf else math.nan, lo_d, hi_d,
                         float(np.median(dl)) if len(dl) else math.nan,
                         float(np.quantile(dl, 0.95)) if len(dl) else math.nan,
-                    ), strict=True))
-                )  # fmt: skip
-    return pd.DataFrame(rows, columns=list(DETECTION_COLUMNS))
+                    ), strict=True))  # fmt: skip
+                    row.update(zip(by, cell, strict=True))
+                    rows.append(row)
+    cols = ["scheme", *by, *DETECTION_COLUMNS[1:]]
+    return pd.DataFrame(rows, columns=cols)
 
 
 def auc(p_fa: np.ndarray, p_d: np.ndarray) -> float:
@@ -359,14 +367,17 @@ def auc(p_fa: np.ndarray, p_d: np.ndarray) -> float:
     return float(np.sum(np.diff(x) * (y[1:] + y[:-1]) / 2.0))
 
 
-def operating_points(table: pd.DataFrame, target_pfa: float) -> pd.DataFrame:
-    """Per scheme and estimate: the AUC and the row of the operating point at `target_pfa`
-    (threshold NaN where no grid threshold keeps p_fa <= target)."""
+def operating_points(
+    table: pd.DataFrame, target_pfa: float, by: list[str] | tuple = ()
+) -> pd.DataFrame:
+    """Per scheme, `by` cell and estimate: the AUC and the row of the operating point at
+    `target_pfa` (threshold NaN where no grid threshold keeps p_fa <= target)."""
     rows = []
-    for (scheme, est), g in table.groupby(["scheme", "estimate"], sort=False):
+    keys = ["scheme", *by, "estimate"]
+    for cell, g in table.groupby(keys, sort=False):
         g = g.sort_values("threshold")
         ok = g[g["p_fa"] <= target_pfa]
-        row = {"scheme": scheme, "estimate": est, "target_pfa": target_pfa}
+        row = dict(zip(keys, cell, strict=True)) | {"target_pfa": target_pfa}
         row["auc"] = auc(g["p_fa"].to_numpy(), g["p_d"].to_numpy())
         pick = ok.iloc[0] if len(ok) else None
         for col in ("threshold", "p_fa", "p_d", "p_d_ci_low", "p_d_ci_high"):

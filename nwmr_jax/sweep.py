@@ -8,6 +8,7 @@ shared output folder and process 0 merges.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -22,7 +23,7 @@ from .chunks import chunk_path, chunk_size, fingerprint, merge_chunks, wait_for_
 from .draws import DrawTable
 from .sim import float_dtype
 from .specs import ConfigError
-from .sweep_spec import SweepSpec, describe
+from .sweep_spec import NOISE_DRAW, SweepSpec, describe, noise_keys
 
 
 def run_sweep(
@@ -66,6 +67,7 @@ def run_sweep(
     todo = [i for i in mine if not (resume and chunk_path(out, i).exists())]
 
     table = DrawTable(spec)
+    noisy = any(noise_keys(cfg) for cfg in spec.configs.values())
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     steps = spec.configs[spec.schemes[0]].spec.n_steps
     compiled, compile_s = {}, {}
@@ -79,12 +81,15 @@ def run_sweep(
         idx[hi - lo :] = hi - 1  # pad the last chunk with copies of its last draw
         vals = table.values(idx)
         on_devices = {k: jax.device_put(v, row) for k, v in vals.items()}
+        if noisy:  # the noise stream of each draw is its global draw index
+            on_devices[NOISE_DRAW] = jax.device_put(idx.astype(np.int32), row)
         frames = []
         for name, cfg in spec.configs.items():
-            p = batched_scenario(cfg.scenario, on_devices)
+            keys = spec.keys + noise_keys(cfg)
+            p = batched_scenario(cfg.scenario, {k: on_devices[k] for k in keys})
             if name not in compiled:
                 t0 = time.perf_counter()
-                compiled[name] = compile_batch(cfg, spec.keys, mesh, p)
+                compiled[name] = compile_batch(cfg, keys, mesh, p)
                 compile_s[name] = time.perf_counter() - t0
             t0 = time.perf_counter()
             m = compiled[name](p)
@@ -183,6 +188,7 @@ def sweep(
     write_csv(st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed), out / "summary.csv")
     write_csv(st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed), out / "paired.csv")
     write_csv(st.sensitivity(df, schemes, keys), out / "sensitivity.csv")
+    detection = detection_outputs(spec, df, out)
     cfg0 = spec.configs[schemes[0]]
     manifest = {
         "spec": spec.source,
@@ -212,9 +218,39 @@ def sweep(
         "robot_steps_run": info["robot_steps"],
         "robot_steps_per_s": round(info["robot_steps"] / info["run_s"]) if info["run_s"] else 0,
         "plots": {"metrics": list(spec.plot_metrics), "bins": spec.bins},
+        "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
+        "detection": detection,
     }
     write_json(manifest, out / "manifest.json")
     return manifest
+
+
+def detection_grids(spec: SweepSpec) -> dict[str, dict[str, tuple]]:
+    """{scheme: {estimate: ROC thresholds}} of the schemes with a [detection] table."""
+    return {
+        n: dict(zip(c.spec.detection.estimates, c.spec.detection.grids, strict=True))
+        for n, c in spec.configs.items()
+        if c.spec.detection is not None
+    }
+
+
+def detection_outputs(spec: SweepSpec, df, out: Path) -> dict | None:
+    """`detection.csv` (per scheme, grid cell, estimate and threshold: p_fa, p_d with Wilson
+    intervals, delay median / p95) and `detection_summary.csv` (AUC and the operating point at
+    detection.target_pfa); None without [detection]. The grid axes are the cells."""
+    from . import stats as st
+    from .results import write_csv
+
+    grids = detection_grids(spec)
+    if not grids:
+        return None
+    by = [d.key for d in spec.grid_draws]
+    table = st.detection(df, grids, spec.settings.confidence, by)
+    target = next(c.spec.detection.target_pfa for n, c in spec.configs.items() if n in grids)
+    ops = st.operating_points(table, target, by)
+    write_csv(table, out / "detection.csv")
+    write_csv(ops, out / "detection_summary.csv")
+    return {"target_pfa": target, "by": by, "estimates": {n: list(g) for n, g in grids.items()}}
 
 
 def versions(own: str) -> dict:

@@ -206,8 +206,30 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             raise ConfigError(f"{source}: draw.{i}.key = {d.key!r}: drawn twice")
         seen.add(d.key)
     _cross_check(draws, tables, source)
+    keys = [d.key for d in draws]
+    configs = {n: with_noise(c, keys, settings.seed) for n, c in configs.items()}
     plot_metrics, bins = _plots(table.get("plots", {}), source)
     return SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
+
+
+# the sensor-noise stream of a draw: set by the sweep to the global draw index, never drawn
+NOISE_DRAW = "sensors.draw"
+SET_BY_SWEEP = {NOISE_DRAW: "the global draw index", "sensors.seed": "the sweep's seed"}
+
+
+def with_noise(cfg: RunConfig, keys, seed: int) -> RunConfig:
+    """`cfg` with the measurement-model parts its drawn `sensors.*` keys need compiled in and
+    the noise seed set to the sweep's `seed` (the noise of draw d then depends only on
+    (seed, d, step, channel), as `nwmr run` with sensors.seed = seed, sensors.draw = d)."""
+    spec = dataclasses.replace(cfg.spec, sensors=cfg.spec.sensors.with_keys(keys))
+    sensors = dataclasses.replace(cfg.scenario.sensors, seed=seed)
+    scenario = dataclasses.replace(cfg.scenario, sensors=sensors)
+    return dataclasses.replace(cfg, spec=spec, scenario=scenario)
+
+
+def noise_keys(cfg: RunConfig) -> tuple[str, ...]:
+    """The leaves the sweep sets per draw besides the drawn ones: the noise stream index."""
+    return (NOISE_DRAW,) if cfg.spec.sensors.noise else ()
 
 
 def _settings(table: dict, source: str) -> SweepSettings:
@@ -271,6 +293,11 @@ def resolve(scenario: Scenario, key: Any, kp: str, source: str) -> dict:
 def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Draw:
     check_keys(d, DRAW_KEYS, path, source)
     key = d.get("key")
+    if key in SET_BY_SWEEP:
+        raise ConfigError(
+            f"{source}: {path}.key = {key!r}: set by the sweep ({SET_BY_SWEEP[key]}); "
+            f"it cannot be drawn"
+        )
     metas = [resolve(c.scenario, key, f"{path}.key", source) for c in configs.values()]
     dist = d.get("dist")
     if not isinstance(dist, str) or dist not in DIST_KEYS:
