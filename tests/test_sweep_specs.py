@@ -135,3 +135,14 @@ def test_grid_and_overrides_are_read(tmp_path):
 def test_shipped_specs_are_valid(name):
     s = load_sweep_spec(ROOT / "sweeps" / f"{name}.toml")
     assert s.n_total >= 100 and len(s.schemes) >= 2
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.toml")), ids=lambda p: p.name)
+def test_shipped_sweep_specs_load(path):
+    spec = load_sweep_spec(path)
+    assert spec.n_total >= 1
+    if "detection" in path.name:  # the detection studies: noise on, alarms watched, a grid
+        for cfg in spec.configs.values():
+            assert cfg.spec.sensors.noise and cfg.spec.detection is not None
+            assert cfg.spec.detection.target_pfa == 0.01
+        assert "sensors.std_scale" in [d.key for d in spec.grid_draws]
