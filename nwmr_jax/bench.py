@@ -30,6 +30,13 @@ from .schemes import SCHEMES
 DT = 0.001
 DEFAULT_SIZES = (1, 64, 1024, 8192, 65536)
 DRAWN = ("initial.dx", "initial.dy", "faults.0.w_a")
+# noisy variants (issue 10): pose and velocity noise, each draw its own stream (sensors.draw);
+# the target is >= 0.6x the noise-free throughput of the same scheme
+NOISY = {
+    "kanayama_pi_fo": {"std_x": 0.002, "std_y": 0.002, "std_theta": 0.002, "std_v": 0.01,
+                       "std_w": 0.02},
+}  # fmt: skip
+NOISY_SUFFIX = "+noise"
 
 
 def bench_table(scheme: str, steps: int) -> dict:
@@ -70,22 +77,32 @@ def draws(n: int, dtype) -> dict[str, np.ndarray]:
     }
 
 
-def measure(scheme: str, n: int, steps: int, devices) -> dict:
-    """Compile and time one metrics-only batch of `n` draws on `devices`."""
+def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> dict:
+    """Compile and time one metrics-only batch of `n` draws on `devices` (with the sensor
+    noise of `NOISY[scheme]` and one noise stream per draw if `noisy`)."""
     import jax
 
     from . import config
     from .batch import batched_scenario, make_batch
     from .sim import float_dtype
+    from .sweep_spec import NOISE_DRAW
 
-    cfg = config.from_table(bench_table(scheme, steps), "<bench>")
+    table = bench_table(scheme, steps)
+    if noisy:
+        table["sensors"] = dict(NOISY[scheme])
+    cfg = config.from_table(table, "<bench>")
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     dtype = np.dtype(float_dtype())
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    vals = {k: jax.device_put(v, row) for k, v in draws(n, dtype).items()}
+    values = draws(n, dtype)
+    keys = DRAWN
+    if noisy:
+        values[NOISE_DRAW] = np.arange(n, dtype=np.int32)
+        keys = (*DRAWN, NOISE_DRAW)
+    vals = {k: jax.device_put(v, row) for k, v in values.items()}
     p = batched_scenario(cfg.scenario, vals)
     t0 = time.perf_counter()
-    compiled = make_batch(cfg, DRAWN, mesh).lower(p).compile()
+    compiled = make_batch(cfg, keys, mesh).lower(p).compile()
     t1 = time.perf_counter()
     jax.block_until_ready(compiled(p))
     t2 = time.perf_counter()
@@ -97,7 +114,7 @@ def measure(scheme: str, n: int, steps: int, devices) -> dict:
             for k in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes")
         )
     return {
-        "scheme": scheme,
+        "scheme": scheme + (NOISY_SUFFIX if noisy else ""),
         "impl": "jax",
         "batch": n,
         "devices": len(devices),
@@ -275,7 +292,8 @@ def machine() -> dict:
 
 def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[dict], dict]:
     """Every measurement: kanayama_pi over sizes x {1, all devices} x {float32, float64}, every
-    scheme at the largest size <= 8192 (float32, all devices), and the NumPy peer."""
+    scheme at the largest size <= 8192 (float32, all devices), the noisy variants of `NOISY`
+    at that size, and the NumPy peer."""
     import jax
 
     all_dev = jax.local_devices()
@@ -299,6 +317,10 @@ def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[d
                 continue
             if main_n % len(all_dev) == 0:
                 rows.append(measure(s, main_n, steps, all_dev))
+                progress(_line(rows[-1]))
+        for s in schemes:
+            if s in NOISY and main_n % len(all_dev) == 0:
+                rows.append(measure(s, main_n, steps, all_dev, noisy=True))
                 progress(_line(rows[-1]))
         rows.append(measure_numpy(main_n, steps))
         progress(_line(rows[-1]))

@@ -198,6 +198,13 @@ def cmd_run(args) -> int:
 
         run_figure(traj, out / "run.png", f"{cfg.spec.scheme}: {args.config}")
     print(_metrics_table(metrics, met))
+    if cfg.spec.detection is not None:
+        for n in cfg.spec.detection.estimates:
+            print(
+                f"detection {n}: first alarm {metrics[f'det_{n}_t_alarm']:.4g} s, false alarm "
+                f"{bool(metrics[f'det_{n}_false_alarm'])}, detected "
+                f"{bool(metrics[f'det_{n}_detected'])}, delay {metrics[f'det_{n}_delay']:.4g} s"
+            )
     print(
         f"\n{cfg.spec.scheme}: {cfg.spec.n_steps} steps of {cfg.spec.dt:g} s in "
         f"{info['run_s']:.2f} s (compile {info['compile_s']:.2f} s), {info['dtype']}; "

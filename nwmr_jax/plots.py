@@ -127,20 +127,32 @@ def _op(ops: pd.DataFrame, by, cell, estimate: str):
 def roc_figure(table: pd.DataFrame, ops: pd.DataFrame, estimate: str, by=()):
     """ROC of the alarm on `estimate`: p_d against p_fa over the threshold grid, one curve per
     scheme (and cell of the `by` grid axes), AUC in the legend, the operating point at the
-    target p_fa marked with a star."""
-    fig, a = plt.subplots(figsize=(6.5, 5.5), constrained_layout=True)
+    target p_fa marked with a star; linear axes left, log p_fa right (p_fa = 0 drawn at half
+    a draw, 0.5 / n_draws)."""
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), constrained_layout=True)
     t = table[table["estimate"] == estimate]
+    target = float(ops["target_pfa"].iloc[0])
     for i, (cell, label, g) in enumerate(_cells(t, by)):
         op = _op(ops, by, cell, estimate)
-        a.plot(g["p_fa"], g["p_d"], "o-", ms=3, color=f"C{i}", label=f"{label}, AUC {op.auc:.3f}")
-        if op.threshold == op.threshold:  # not NaN
-            a.plot(op.p_fa, op.p_d, "*", ms=14, color=f"C{i}", mec="k")
-    target = float(ops["target_pfa"].iloc[0])
-    a.axvline(target, color="0.4", ls="--", lw=1, label=f"target p_fa = {target:g}")
-    a.set(xlabel="false-alarm probability p_fa", ylabel="detection probability p_d")
-    a.set(xlim=(-0.02, 1.02), ylim=(-0.02, 1.02), title=f"ROC of the alarm on |{estimate}|")
-    a.legend(loc="lower right", fontsize=7)
-    a.grid(alpha=0.3)
+        floor = 0.5 / max(int(g["n_draws"].max()), 1)
+        for a, lo in zip(axes, (None, floor), strict=True):
+            x = g["p_fa"].to_numpy(float)
+            x = x if lo is None else np.maximum(x, lo)
+            lab = f"{label}, AUC {op.auc:.3f}" if lo is None else None
+            a.plot(x, g["p_d"], "o-", ms=3, color=f"C{i}", label=lab)
+            if op.threshold == op.threshold:  # not NaN
+                xo = op.p_fa if lo is None else max(op.p_fa, lo)
+                a.plot(xo, op.p_d, "*", ms=14, color=f"C{i}", mec="k")
+    for a in axes:
+        a.axvline(target, color="0.4", ls="--", lw=1, label=f"target p_fa = {target:g}")
+        a.set(xlabel="false-alarm probability p_fa", ylabel="detection probability p_d")
+        a.set(ylim=(-0.02, 1.02))
+        a.grid(alpha=0.3)
+    axes[0].set(xlim=(-0.02, 1.02), title=f"ROC of the alarm on |{estimate}|")
+    axes[1].set(xscale="log", xlim=(None, 1.05), title="the same, log p_fa")
+    axes[0].legend(loc="lower right", fontsize=7)
     return fig
 
 
