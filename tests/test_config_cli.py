@@ -28,6 +28,7 @@ t_on = 0.1
 w_a = 0.3
 """
 
+FO = 'scheme = "kanayama_pi_fo"\n'
 # (TOML text, the key path the message must name, a fragment of what it must say)
 BAD = [
     ('schem = "kanayama"', "schem", "did you mean 'scheme'"),
@@ -52,6 +53,28 @@ BAD = [
     ('scheme = "kanayama"\n[[disturbances]]\nv_amp = 1.0', "disturbances", "kinematic plant"),
     ('scheme = "kanayama"\n[[faults]]\nalpha_1 = 0.5', "faults.0", "need a plant with motors"),
     ("[uncertainty]\neta = 2.0", "uncertainty.eta", "allowed: [0, 1]"),
+    # the measurement model (issue 10)
+    ("[sensors]\nstd_x = -0.1", "sensors.std_x", "out of range; allowed: >= 0"),
+    ("[sensors]\ndelay = 3\ndelay_max = 2", "sensors.delay", "above sensors.delay_max = 2"),
+    ("[sensors]\ndelay = 1.5\ndelay_max = 2", "sensors.delay", "whole number"),
+    ("[sensors]\ndelay_max = -1", "sensors.delay_max", "out of range"),
+    ("[sensors]\nstd_xx = 0.1", "sensors.std_xx", "did you mean 'std_x'"),
+    ("[sensors]\nticks = -5", "sensors.ticks", "out of range"),
+    ("sensors = 3", "sensors", "must be a table"),
+    # fault detection (issue 10)
+    (FO + "[detection.dv]\nhold = -0.1", "detection.dv.hold", "out of range; allowed: >= 0"),
+    (
+        FO + "[detection.dv]\nroc_low = 0.5\nroc_high = 0.1",
+        "detection.dv.roc_high",
+        "must be above detection.dv.roc_low = 0.5",
+    ),
+    (FO + "[detection.dv]\nroc_low = 0.5\nroc_high = 0.5", "detection.dv.roc_high", "above"),
+    (FO + "[detection.dx]\nthreshold = 0.1", "detection.dx", "allowed here: dv, dw"),
+    (FO + "[detection.dv]\nthreshold = 0", "detection.dv.threshold", "allowed: > 0"),
+    (FO + "[detection]\ntarget_pfa = 1.5", "detection.target_pfa", "out of range"),
+    (FO + "[detection.dv]\nroc_n = 1", "detection.dv.roc_n", "out of range"),
+    (FO + "[detection.dv]\nthreshhold = 1", "detection.dv.threshhold", "did you mean 'threshold'"),
+    ("[detection.dv]\nthreshold = 0.1", "detection", "has no estimates to watch"),
 ]
 
 

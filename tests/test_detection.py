@@ -16,8 +16,8 @@ import pytest
 from scipy import linalg
 from scipy import stats as sps
 
-from nwmr_jax import cli, metrics, sensors
 from nwmr_jax import config as cfgmod
+from nwmr_jax import metrics, sensors
 from nwmr_jax import stats as st
 from nwmr_jax.observers import fo
 from nwmr_jax.robot import DCServo, PlantState, tracking_error
@@ -246,39 +246,3 @@ def test_operating_point_and_auc():
     want = 0.005 * 0.3 + 0.015 * 0.75 + 0.48 * 0.95 + 0.5 * 1.0
     assert ops.auc.iloc[0] == pytest.approx(want, abs=1e-12)
     assert math.isnan(st.operating_points(table, 0.001).threshold.iloc[0])
-
-
-BAD = [
-    ("[detection.dv]\nhold = -0.1\n", "detection.dv.hold", "out of range; allowed: >= 0"),
-    (
-        "[detection.dv]\nroc_low = 0.5\nroc_high = 0.1\n",
-        "detection.dv.roc_high",
-        "must be above detection.dv.roc_low = 0.5",
-    ),
-    ("[detection.dv]\nroc_low = 0.5\nroc_high = 0.5\n", "detection.dv.roc_high", "must be above"),
-    ("[detection.dx]\nthreshold = 0.1\n", "detection.dx", "allowed here: dv, dw"),
-    ("[detection.dv]\nthreshold = 0\n", "detection.dv.threshold", "out of range; allowed: > 0"),
-    ("[detection]\ntarget_pfa = 1.5\n", "detection.target_pfa", "out of range"),
-    ("[detection.dv]\nroc_n = 1\n", "detection.dv.roc_n", "out of range"),
-    ("[detection.dv]\nthreshhold = 1\n", "detection.dv.threshhold", "did you mean 'threshold'"),
-]
-
-
-@pytest.mark.parametrize("text,key,fragment", BAD, ids=[f"{b[1]}-{i}" for i, b in enumerate(BAD)])
-def test_bad_detection_table_one_line_error_nothing_written(tmp_path, capsys, text, key, fragment):
-    path = tmp_path / "bad.toml"
-    path.write_text('scheme = "kanayama_pi_fo"\n' + text)
-    out = tmp_path / "out"
-    assert cli.main(["run", str(path), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0, err
-    assert err.startswith(f"error: {path}: {key}"), err
-    assert fragment in err, err
-    assert not out.exists()
-
-
-def test_detection_needs_a_scheme_with_estimates(tmp_path, capsys):
-    path = tmp_path / "bad.toml"
-    path.write_text('scheme = "kanayama_pi"\n[detection.dv]\nthreshold = 0.1\n')
-    assert cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
-    assert "has no estimates to watch" in capsys.readouterr().err

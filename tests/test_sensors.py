@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from nwmr_jax import cli, sensors
 from nwmr_jax import config as cfgmod
+from nwmr_jax import sensors
 from nwmr_jax.robot import DCServo, PlantState
 from nwmr_jax.sim import make_rollout
 
@@ -219,27 +219,3 @@ def test_noise_reaches_the_controller_and_truth_stays_in_the_outputs(tmp_path):
     assert not np.array_equal(np.asarray(sig2["x_meas"]), np.asarray(sig["x_meas"]))
     m3, sig3 = jax.jit(make_rollout(cfg.spec, record=True))(cfgmod.with_seed(cfg, 0).scenario)
     np.testing.assert_array_equal(np.asarray(sig3["x_meas"]), np.asarray(sig["x_meas"]))
-
-
-BAD = [
-    ("[sensors]\nstd_x = -0.1\n", "sensors.std_x", "out of range; allowed: >= 0"),
-    ("[sensors]\ndelay = 3\ndelay_max = 2\n", "sensors.delay", "above sensors.delay_max = 2"),
-    ("[sensors]\ndelay = 1.5\ndelay_max = 2\n", "sensors.delay", "whole number"),
-    ("[sensors]\ndelay_max = -1\n", "sensors.delay_max", "out of range"),
-    ("[sensors]\nstd_xx = 0.1\n", "sensors.std_xx", "did you mean 'std_x'"),
-    ("[sensors]\nticks = -5\n", "sensors.ticks", "out of range"),
-    ("sensors = 3\n", "sensors", "must be a table"),
-]
-
-
-@pytest.mark.parametrize("text,key,fragment", BAD, ids=[b[1] + str(i) for i, b in enumerate(BAD)])
-def test_bad_sensors_table_one_line_error_nothing_written(tmp_path, capsys, text, key, fragment):
-    path = tmp_path / "bad.toml"
-    path.write_text(text)
-    out = tmp_path / "out"
-    assert cli.main(["run", str(path), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0, err
-    assert err.startswith(f"error: {path}: {key}"), err
-    assert fragment in err, err
-    assert not out.exists()
