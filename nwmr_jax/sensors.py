@@ -10,10 +10,11 @@ For the measured pose (x, y, theta) and drive velocities (v, omega), in this ord
     delay       the sample of d steps ago (d a whole number <= the static delay_max; before
                 step d the first sample), from a ring buffer of delay_max + 1 samples.
 
-Randomness (DESIGN: Randomness): the noise of step k is `jax.random.normal(key_k, (5,))` with
-key_k = fold_in(fold_in(fold_in(key(seed), draw), k)); channel c is element c (x, y, theta, v,
-omega), so a draw's noise depends only on (seed, draw, step, channel), never on the chunk
-size, device count, process count or on which channels are on. `draw` is a leaf: a sweep
+Randomness (DESIGN: Randomness): the draw's key is jax.random's fold_in(key(seed), draw); the
+noise of step k and channel c (x, y, theta, v, omega) is a counter-based hash of (that key,
+k, c) turned into a standard normal (`step_noise`), so a draw's noise depends only on (seed,
+draw, step, channel), never on the chunk size, device count, process count or on which
+channels are on. `draw` is a leaf: a sweep
 sets it to the global draw index, `nwmr run` to 0 (or the config's `sensors.draw`).
 
 What is on is static (`SensorSpec`, fixed at trace time from the config and the sweep's drawn
@@ -29,10 +30,13 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
+from .barrier import materialize
 from .params import leaf, pytree_dataclass
 from .robot import PlantState
+from .trig import cos_sin
 
 CHANNELS = ("x", "y", "theta", "v", "omega")
 
@@ -121,14 +125,51 @@ class SensorState(NamedTuple):
     buf: Any
 
 
-def draw_key(p: SensorParams) -> Array:
-    """The draw's key: fold_in(key(seed), draw)."""
-    return jax.random.fold_in(jax.random.key(p.seed), p.draw)
+def draw_key(p: SensorParams) -> tuple[Array, Array]:
+    """The draw's key, fold_in(key(seed), draw), as its two uint32 words (carried)."""
+    kd = jax.random.key_data(jax.random.fold_in(jax.random.key(p.seed), p.draw))
+    return kd[..., 0], kd[..., 1]
 
 
-def step_noise(key: Array, k: Array, dtype) -> Array:
-    """The 5 standard normals of step k (channel order `CHANNELS`)."""
-    return jax.random.normal(jax.random.fold_in(key, k), (len(CHANNELS),), dtype)
+_GOLDEN = np.uint32(0x9E3779B9)
+
+
+def _mix(x: Array) -> Array:
+    """lowbias32 (C. Wellons' integer hash): a bijection of uint32 with full avalanche."""
+    x = x ^ (x >> 16)
+    x = x * np.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * np.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def _uniform(bits: Array, dtype) -> Array:
+    """A uniform in (0, 1) from 32 random bits (24 of them in float32)."""
+    if np.dtype(dtype) == np.float32:
+        return ((bits >> 8).astype(dtype) + 0.5) * np.float32(2.0**-24)
+    return (bits.astype(dtype) + 0.5) * (2.0**-32)
+
+
+def step_noise(key: tuple[Array, Array], k: Array, dtype) -> tuple[Array, ...]:
+    """The 5 standard normals of step k, channel order `CHANNELS`.
+
+    Counter-based: 6 uniforms u_j = mix(h_k + (j + 1) golden) from the step's hash
+    h_k = mix(mix(k ^ key_1) + key_0), paired by Box-Muller into normals (the sixth unused).
+    Not `jax.random` per step: on CPU a fold_in and a `normal` per step cost about 4x the whole
+    closed-loop step (measured with `nwmr bench`), this about a third of it; the draw's key
+    itself is jax.random's fold_in(key(seed), draw).
+    """
+    k0, k1 = key
+    t = jnp.asarray(k).astype(dtype)
+    h = materialize(_mix(_mix(jnp.asarray(k).astype(jnp.uint32) ^ k1) + k0), t)
+    u = [_uniform(_mix(h + np.uint32((int(_GOLDEN) * (j + 1)) % 2**32)), dtype) for j in range(6)]
+    u = materialize(u, t)
+    out = []
+    for a, b in ((0, 1), (2, 3), (4, 5)):
+        r = jnp.sqrt(-2.0 * jnp.log(u[a]))
+        c, s = cos_sin((2.0 * math.pi) * u[b])
+        out += [r * c, r * s]
+    return tuple(out[: len(CHANNELS)])
 
 
 def encoder_counts(frac: Array, rate: Array, ticks: Array, dt: float) -> tuple[Array, Array]:
@@ -167,7 +208,7 @@ def _sample(
     if spec.bias:
         out = [a + getattr(p, b) for a, b in zip(out, BIAS_KEYS, strict=True)]
     if spec.noise:
-        n = step_noise(key, k, jnp.result_type(x))
+        n = step_noise(key, k, jnp.result_type(x))  # a tuple of 5 scalars
         stds = [p.std_scale * getattr(p, sd) for sd in NOISE_KEYS]
         out = [a + sd * n[c] for c, (a, sd) in enumerate(zip(out, stds, strict=True))]
     return tuple(out), frac

@@ -236,6 +236,7 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         sensor, meas = carry.sensor, s
         if sens.on:  # static: without a measurement model the controller reads the state
             sensor, meas = _sensors.measure(sens, p.sensors, truth, p.model, sensor, s, k, dt)
+            meas = materialize(meas, t)  # computed once, not inside each consumer's fusion
         cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, meas, ref, t, dt)
         u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
         # the controller's outputs feed every state variable, accumulator and observer update
