@@ -204,7 +204,8 @@ def test_noise_free_scenario_has_no_random_number_work_and_reads_the_state(tmp_p
 
 def test_noise_reaches_the_controller_and_truth_stays_in_the_outputs(tmp_path):
     cfg = _cfg(tmp_path, "[sensors]\nstd_x = 0.02\nstd_theta = 0.01\n")
-    m, sig = jax.jit(make_rollout(cfg.spec, record=True))(cfg.scenario)
+    roll = jax.jit(make_rollout(cfg.spec, record=True))
+    m, sig = roll(cfg.scenario)
     base = _cfg(tmp_path)
     m0, sig0 = jax.jit(make_rollout(base.spec, record=True))(base.scenario)
     nx = np.asarray(sig["x_meas"]) - np.asarray(sig["x"])
@@ -215,7 +216,7 @@ def test_noise_reaches_the_controller_and_truth_stays_in_the_outputs(tmp_path):
     rough = np.std(np.diff(np.asarray(sig["dv_hat"])))
     assert rough > 10 * np.std(np.diff(np.asarray(sig0["dv_hat"])))
     # --seed changes the stream, same seed reproduces it
-    m2, sig2 = jax.jit(make_rollout(cfg.spec, record=True))(cfgmod.with_seed(cfg, 1).scenario)
+    m2, sig2 = roll(cfgmod.with_seed(cfg, 1).scenario)
     assert not np.array_equal(np.asarray(sig2["x_meas"]), np.asarray(sig["x_meas"]))
-    m3, sig3 = jax.jit(make_rollout(cfg.spec, record=True))(cfgmod.with_seed(cfg, 0).scenario)
+    m3, sig3 = roll(cfgmod.with_seed(cfg, 0).scenario)
     np.testing.assert_array_equal(np.asarray(sig3["x_meas"]), np.asarray(sig["x_meas"]))

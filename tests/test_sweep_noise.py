@@ -158,16 +158,20 @@ def _cli_sweep(spec: Path, out: Path, devices: int) -> subprocess.Popen:
 
 
 def test_noise_identical_across_device_counts_and_cli_outputs(runs, spec_path, tmp_path):
-    """2 and 4 emulated CPU devices (subprocesses); the CLI writes the figures and prints
-    the operating point per scheme and noise level."""
+    """2 and 4 emulated CPU devices (subprocesses, one scheme to keep them short); the CLI
+    writes the figures and prints the operating point per scheme and noise level."""
     spec, root = runs
-    procs = {n: _cli_sweep(spec_path, tmp_path / f"d{n}", n) for n in (2, 4)}
+    one = spec_path.parent / "one_scheme.toml"
+    one.write_text(SPEC.replace('"kanayama_pi_fo", "kanayama_pi_ifo"', '"kanayama_pi_ifo"'))
+    want = read(root / "c64")
+    want = want[want.scheme == "kanayama_pi_ifo"].reset_index(drop=True)
+    procs = {n: _cli_sweep(one, tmp_path / f"d{n}", n) for n in (2, 4)}
     for n, p in procs.items():
         log = p.communicate(timeout=600)[0].decode()
         assert p.returncode == 0, log
         out = tmp_path / f"d{n}"
         assert len(json.loads((out / "manifest.json").read_text())["devices"]) == n
-        pd.testing.assert_frame_equal(read(out), read(root / "c64"), check_exact=True)
+        pd.testing.assert_frame_equal(read(out), want, check_exact=True)
         for f in ("roc_dv.png", "delay_dv.png"):
             assert (out / f).stat().st_size > 10_000, f
         assert "detection at p_fa <= 0.01" in log
@@ -182,3 +186,18 @@ def test_noise_stream_keys_cannot_be_drawn(spec_path, tmp_path, capsys):
         load_spec(tmp_path / "bad.toml")
     assert cli.main(["sweep", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_a_sweep_without_draws_gives_replicates_that_differ_in_their_noise(tmp_path):
+    (tmp_path / "base.toml").write_text(BASE)
+    (tmp_path / "s.toml").write_text('base = "base.toml"\nn_draws = 4\nbootstrap = 0\n')
+    spec = load_spec(tmp_path / "s.toml")
+    assert spec.keys == () and spec.configs["kanayama_pi_fo"].spec.sensors.noise
+    run_study(spec, tmp_path / "o", progress=False)
+    df = read(tmp_path / "o")
+    assert df["pos_rmse"].nunique() == 4 and df["effort"].nunique() == 4
+    # the same replicate of the same sweep seed is the same noise: draw 2 of a 3-draw sweep
+    (tmp_path / "s3.toml").write_text('base = "base.toml"\nn_draws = 3\nbootstrap = 0\n')
+    run_study(load_spec(tmp_path / "s3.toml"), tmp_path / "o3", progress=False)
+    d3 = read(tmp_path / "o3")
+    pd.testing.assert_frame_equal(d3, df.iloc[:3], check_exact=True)
