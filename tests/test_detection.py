@@ -158,6 +158,9 @@ roc_n = {GRID_N}
     return cfgmod.load(path)
 
 
+_BATCHES: dict = {}
+
+
 def _batch(cfg):
     """N_ROC draws: noise stream = draw index, fault magnitude 0 (fault-free) for a third."""
     p = cfg.scenario
@@ -172,8 +175,10 @@ def _batch(cfg):
         sensors=dataclasses.replace(axes.sensors, draw=0),
         faults=(dataclasses.replace(axes.faults[0], v_a=0),),
     )
-    rollout = make_rollout(cfg.spec)
-    m = jax.jit(jax.vmap(lambda q: rollout(q)[0], in_axes=(axes,)))(pb)
+    if cfg.spec not in _BATCHES:  # thresholds and holds are leaves: one compile for all
+        rollout = make_rollout(cfg.spec)
+        _BATCHES[cfg.spec] = jax.jit(jax.vmap(lambda q: rollout(q)[0], in_axes=(axes,)))
+    m = _BATCHES[cfg.spec](pb)
     df = pd.DataFrame({k: np.asarray(v) for k, v in m.items()})
     df["scheme"] = "kanayama_pi_fo"
     df["v_a"] = np.asarray(mag)
