@@ -141,11 +141,12 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
             "units for A and B is not comparable.</p>"
         )
         parts += _split(p, plot, "paired")
-    d_path = out / "detection.csv"
-    if d_path.is_file():
-        used.add("detection.csv")
+    found = [f for f in ("detection_summary.csv", "detection.csv") if (out / f).is_file()]
+    if found:
         parts.append("<h2>Detection</h2>")
-        parts.append(_csv_section(d_path, open_=True, heading=False))
+    for f in found:  # the operating points first, then every threshold of the ROC
+        used.add(f)
+        parts.append(_csv_section(out / f, open_=f == "detection_summary.csv"))
     return parts
 
 
