@@ -5,7 +5,10 @@ draw d come from `jax.random` keyed by (seed, r, key path) through `fold_in`, so
 scheme sees the same values (common random numbers: comparisons are paired), (2) every grid
 cell sees the same random values, (3) a draw is the same whatever the chunk size or device
 count: random values are computed in fixed blocks of `SAMPLE_BLOCK` replicates aligned to the
-replicate index.
+replicate index, (4) a draw is the same whatever the dtype: jax.random gives each draw's
+standard random number (U[0, 1), N(0, 1), the truncated normal, a choice's index) in float32
+always, and the host maps it to the value in the run's dtype (`Draw.finish`), so a float64
+draw equals the float32 draw to float32 rounding (a --x64 sweep draws the same scenarios).
 """
 
 from __future__ import annotations
@@ -65,37 +68,54 @@ class Draw:
         lo, hi = self.support()
         return 0.5 * (lo + hi)
 
-    def sample(self, key: jax.Array, dtype) -> jax.Array:
-        """One value from `key` (pure JAX; vmapped over replicates)."""
+    def unit(self, key: jax.Array) -> jax.Array:
+        """The draw's standard random number from `key`, always float32 (pure JAX, vmapped).
+
+        uniform: U[0, 1); normal, lognormal: N(0, 1); truncnormal: N(0, 1) truncated to the
+        standardized support; choice: the index of the chosen value (int32). `finish` maps it
+        to the value in the run's dtype on the host, so a draw does not depend on the dtype.
+        """
         a = self.args
         if self.dist == "uniform":
-            return jax.random.uniform(key, (), dtype, a["low"], a["high"])
-        if self.dist == "normal":
-            return a["mean"] + a["std"] * jax.random.normal(key, (), dtype)
-        if self.dist == "lognormal":
-            return jnp.exp(a["mu"] + a["sigma"] * jax.random.normal(key, (), dtype))
+            return jax.random.uniform(key, (), jnp.float32)
+        if self.dist in ("normal", "lognormal"):
+            return jax.random.normal(key, (), jnp.float32)
         if self.dist == "truncnormal":
             lo = (a["low"] - a["mean"]) / a["std"]
             hi = (a["high"] - a["mean"]) / a["std"]
-            z = jax.random.truncated_normal(key, lo, hi, (), dtype)
-            return jnp.clip(a["mean"] + a["std"] * z, a["low"], a["high"])
+            return jax.random.truncated_normal(key, lo, hi, (), jnp.float32)
         if self.dist == "choice":
-            values = jnp.asarray(self.values, dtype)
-            p = jnp.asarray(self.weights, dtype)
-            return values[jax.random.choice(key, len(self.values), (), p=p / jnp.sum(p))]
+            p = np.asarray(self.weights, np.float32)
+            return jax.random.choice(key, len(self.values), (), p=jnp.asarray(p / p.sum()))
         raise ValueError(f"{self.dist} is not a random distribution")
+
+    def finish(self, unit: np.ndarray, dtype) -> np.ndarray:
+        """The values (in `dtype`, on the host) of the standard random numbers `unit`."""
+        a = self.args
+        dtype = np.dtype(dtype)
+        if self.dist == "choice":
+            return np.asarray(self.values, dtype)[np.asarray(unit, np.int64)]
+        z = np.asarray(unit).astype(dtype)
+        c = {k: dtype.type(v) for k, v in a.items()}
+        if self.dist == "uniform":
+            return np.maximum(c["low"], z * (c["high"] - c["low"]) + c["low"])
+        if self.dist == "normal":
+            return c["mean"] + c["std"] * z
+        if self.dist == "lognormal":
+            return np.exp(c["mu"] + c["sigma"] * z)
+        return np.clip(c["mean"] + c["std"] * z, c["low"], c["high"])  # truncnormal
 
 
 # --- sampling ----------------------------------------------------------------------------------
 
 
 def _sampler(draws: tuple[Draw, ...]) -> Callable:
-    """`sample(key, replicates) -> {key path: values}`: jit(vmap) over replicate indices."""
-    dtype = float_dtype()
+    """`sample(key, replicates) -> {key path: standard random numbers}`: jit(vmap) over
+    replicate indices, float32 (int32 for a choice) whatever jax_enable_x64 says."""
 
     def one(key, r):
         k = jax.random.fold_in(key, r)
-        return {d.key: d.sample(jax.random.fold_in(k, d.salt), dtype) for d in draws}
+        return {d.key: d.unit(jax.random.fold_in(k, d.salt)) for d in draws}
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
@@ -108,16 +128,19 @@ class DrawTable:
         self._sample = _sampler(spec.random_draws) if spec.random_draws else None
         self._key = jax.random.key(spec.settings.seed)
         self._blocks: dict[int, dict[str, np.ndarray]] = {}
-        dtype = np.dtype(float_dtype())
-        grids = spec.grid_draws
-        self._grid = [np.asarray(d.values, dtype) for d in grids]
+        self._dtype = dtype = np.dtype(float_dtype())
+        self._grid = [np.asarray(d.values, dtype) for d in spec.grid_draws]
 
     def _block(self, b: int) -> dict[str, np.ndarray]:
         if b not in self._blocks:
             if len(self._blocks) > 8:
                 self._blocks.clear()
             r = jnp.arange(b * SAMPLE_BLOCK, (b + 1) * SAMPLE_BLOCK, dtype=jnp.uint32)
-            self._blocks[b] = {k: np.asarray(v) for k, v in self._sample(self._key, r).items()}
+            units = self._sample(self._key, r)
+            self._blocks[b] = {
+                d.key: d.finish(np.asarray(units[d.key]), self._dtype)
+                for d in self.spec.random_draws
+            }
         return self._blocks[b]
 
     def values(self, draw_index: np.ndarray) -> dict[str, np.ndarray]:

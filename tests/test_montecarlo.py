@@ -139,7 +139,8 @@ def test_resume_refuses_a_different_sweep(runs, spec_path):
 
 def test_common_random_numbers_and_keying(runs):
     """Both schemes see the same values; the grid cells share the random draws; the values are
-    jax.random keyed by fold_in(fold_in(key(seed), replicate), crc32(key path))."""
+    jax.random keyed by fold_in(fold_in(key(seed), replicate), crc32(key path)), the standard
+    random numbers drawn in float32 (whatever the dtype) and mapped to the value in float64."""
     df = read(runs["c64"])
     a = df[df.scheme == "kanayama_pi"].reset_index(drop=True)
     b = df[df.scheme == "kanayama"].reset_index(drop=True)
@@ -151,10 +152,11 @@ def test_common_random_numbers_and_keying(runs):
     key = jax.random.key(7)
     for r in (0, 5, 19):
         kr = jax.random.fold_in(key, r)
-        u = jax.random.uniform(jax.random.fold_in(kr, zlib.crc32(b"faults.0.w_a")), (), float)
-        n = jax.random.normal(jax.random.fold_in(kr, zlib.crc32(b"initial.dy")), (), float)
-        assert a.loc[r, "faults.0.w_a"] == pytest.approx(0.6 * float(u), rel=1e-12)
-        assert a.loc[r, "initial.dy"] == pytest.approx(0.2 * float(n), rel=1e-12)
+        f32 = jax.numpy.float32
+        u = jax.random.uniform(jax.random.fold_in(kr, zlib.crc32(b"faults.0.w_a")), (), f32)
+        n = jax.random.normal(jax.random.fold_in(kr, zlib.crc32(b"initial.dy")), (), f32)
+        assert a.loc[r, "faults.0.w_a"] == pytest.approx(0.6 * float(u), rel=1e-15)
+        assert a.loc[r, "initial.dy"] == pytest.approx(0.2 * float(n), rel=1e-15)
     assert ((a["faults.0.t_on"] >= 0.05) & (a["faults.0.t_on"] < 0.3)).all()
     assert set(a["uncertainty.mass_rel"]) <= {0.0, -0.9999}
 
