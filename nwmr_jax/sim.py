@@ -269,15 +269,43 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
     return step
 
 
-def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
+def checkpointed_scan(body: Callable, carry: Any, ks: Array, segments: int) -> Any:
+    """`lax.scan(body, carry, ks)`'s final carry, as `segments` segments under `jax.checkpoint`.
+
+    An outer scan over segments, an inner scan over a segment's steps (the last segment takes
+    the remainder). Reverse mode then stores one carry per segment and the residuals of one
+    segment at a time (recomputing each segment's forward pass once): memory
+    O(segments x carry + steps per segment x residuals) instead of O(steps x residuals).
+    The values are those of the plain scan.
+    """
+    n = ks.shape[0]
+    length = n // segments
+
+    @jax.checkpoint
+    def segment(c, kb):
+        return jax.lax.scan(body, c, kb)[0]
+
+    head = ks[: segments * length].reshape(segments, length)
+    carry, _ = jax.lax.scan(lambda c, kb: (segment(c, kb), None), carry, head)
+    if n > segments * length:
+        carry = segment(carry, ks[segments * length :])
+    return carry
+
+
+def make_rollout(spec: SimSpec, record: bool = False, segments: int | None = None) -> Callable:
     """`rollout(p) -> (metrics, signals)`: the whole run of `spec` for scenario `p`.
 
     With `record=False` the scan keeps only the running accumulators (signals is None); with
-    `record=True` it also returns every `spec.record_every`-th step's signals.
+    `record=True` it also returns every `spec.record_every`-th step's signals. `segments`
+    (static, metrics only): run the scan as that many segments under `jax.checkpoint`
+    (`checkpointed_scan`), for reverse-mode gradients whose memory does not grow with the
+    horizon; None (the default) compiles the plain scan.
     """
     scheme = SCHEMES[spec.scheme]
     step = make_step(spec, record)
     n, every = spec.n_steps, spec.record_every
+    if segments is not None and (record or segments < 1):
+        raise ValueError(f"segments={segments}: a positive count, for metrics-only rollouts")
     if record and n % every:
         raise ValueError(f"record_every={every} must divide the number of steps {n}")
 
@@ -302,7 +330,10 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
 
         ks = jnp.arange(n, dtype=jnp.int32)
         if not record:
-            carry, _ = jax.lax.scan(body, carry, ks)
+            if segments is None or segments >= n:
+                carry, _ = jax.lax.scan(body, carry, ks)
+            else:
+                carry = checkpointed_scan(body, carry, ks, segments)
             return done(carry), None
 
         def block(c, kb):

@@ -60,12 +60,14 @@ last update's point is evaluated too).
 
 from __future__ import annotations
 
+from .gradients import FORWARD_MAX_GAINS, SEGMENT_STEPS, gradient_mode, make_value_and_grad
 from .loop import TuneState, evaluate, init_state, make_optimizer, make_update, tune
-from .objective import Batch, make_batch, make_objective, make_value_and_grad
+from .objective import Batch, make_batch, make_objective, make_value
 from .output import dumps_toml, tuned_table, write_outputs
 from .param import Transform, make_transform, set_gains
 from .spec import (
     GAIN_KEYS,
+    GRADIENTS,
     INTEGRAL_SUFFIXES,
     MAX_BATCH,
     OPTIMIZER_KEYS,
@@ -84,6 +86,9 @@ from .spec import (
 
 __all__ = [
     "Batch",
+    "FORWARD_MAX_GAINS",
+    "GRADIENTS",
+    "SEGMENT_STEPS",
     "GAIN_KEYS",
     "Gain",
     "INTEGRAL_SUFFIXES",
@@ -99,6 +104,7 @@ __all__ = [
     "differentiable",
     "dumps_toml",
     "evaluate",
+    "gradient_mode",
     "init_state",
     "leaf_value",
     "load_spec",
@@ -107,6 +113,7 @@ __all__ = [
     "make_optimizer",
     "make_transform",
     "make_update",
+    "make_value",
     "make_value_and_grad",
     "metric_names",
     "set_gains",

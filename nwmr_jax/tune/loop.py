@@ -14,7 +14,8 @@ from ..batch import local_mesh
 from ..config import RunConfig
 from ..sim import float_dtype
 from ..specs import ConfigError
-from .objective import make_batch, make_value_and_grad
+from .gradients import make_value_and_grad
+from .objective import make_batch
 from .param import Transform, make_transform
 from .spec import OptimizerSettings, TuneSpec, leaf_value
 

@@ -1,4 +1,4 @@
-"""The objective: the weighted metric means of a batch of draws, and its value and gradient."""
+"""The objective: the weighted metric means of a batch of draws (its gradient: gradients.py)."""
 
 from __future__ import annotations
 
@@ -40,15 +40,17 @@ def make_batch(spec: TuneSpec, mesh: jax.sharding.Mesh | None = None) -> Batch:
     return Batch(on, jax.device_put(np.arange(size) < n, row), n)
 
 
-def make_objective(spec: TuneSpec) -> Callable:
+def make_objective(spec: TuneSpec, segments: int | None = None, cfg=None) -> Callable:
     """`J(x, values, mask) -> (objective, (terms, n_diverged))`: pure, not jitted.
 
     x: the tuned gains (physical units), in spec.keys order. terms: each objective metric's
     mean over the real draws. The objective is NaN when a real draw diverged (its frozen
-    accumulators would otherwise reward divergence).
+    accumulators would otherwise reward divergence). segments: the rollout's checkpointed
+    segments (`sim.make_rollout`), for reverse mode. cfg: another scenario than the spec's
+    (the held-out check at the base scenario's horizon), with the same gains and draws.
     """
-    cfg = spec.config
-    rollout = make_rollout(cfg.spec, record=False)
+    cfg = cfg or spec.config
+    rollout = make_rollout(cfg.spec, record=False, segments=segments)
     keys, weights = spec.keys, spec.objective
     drawn = spec.sweep.keys
 
@@ -73,13 +75,14 @@ def make_objective(spec: TuneSpec) -> Callable:
     return objective
 
 
-def make_value_and_grad(spec: TuneSpec, batch: Batch, mesh=None) -> Callable:
-    """jit(value_and_grad(J)) of the batched objective, drawn values sharded over devices."""
+def make_value(spec: TuneSpec, batch: Batch, mesh=None, cfg=None) -> Callable:
+    """jit of the batched objective alone (the held-out check), drawn values sharded over the
+    devices like `gradients.make_value_and_grad`'s."""
     mesh = mesh or local_mesh()
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    vg = jax.value_and_grad(make_objective(spec), has_aux=True)
+    J = make_objective(spec, cfg=cfg)
     if not spec.sweep.draws:
-        return jax.jit(vg)
+        return jax.jit(J)
     shard = {k: row for k in batch.values}
-    return jax.jit(vg, in_shardings=(rep, shard, row), out_shardings=rep)
+    return jax.jit(J, in_shardings=(rep, shard, row), out_shardings=rep)

@@ -23,6 +23,12 @@ OPTIMIZERS = {
     "adam": "optax.adam(learning_rate)",
     "sgd": "optax.sgd(learning_rate, momentum) (momentum 0: plain gradient descent)",
     "rmsprop": "optax.rmsprop(learning_rate)",
+    "cmaes": "CMA-ES (the cmaes library) in the same coordinates, a generation as one batch",
+}
+GRADIENTS = {
+    "auto": "forward up to 12 gains, else reverse",
+    "forward": "forward mode, all gain tangents in one pass (memory flat in the horizon)",
+    "reverse": "reverse mode over a checkpointed scan (memory flat in the horizon)",
 }
 INTEGRAL_SUFFIXES = ("_ise", "_iae", "_mse", "_mae", "_rmse", "_est_rms")
 MAX_BATCH = 4096
@@ -45,6 +51,26 @@ class OptimizerSettings:
     max_retries: int = leaf(
         8, "consecutive rejected (non-finite) steps before tuning stops", ge=0, le=60
     )
+    tol: float = leaf(
+        1e-3,
+        "stop when the best objective improved by less than this fraction over the last "
+        "`window` steps (generations for cmaes); 0: run all steps",
+        ge=0,
+        lt=1,
+    )
+    window: int = leaf(10, "steps (generations) over which `tol` is judged", ge=1, le=10000)
+    population: int = leaf(
+        0, "cmaes candidates per generation (0: 4 + 3 ln(number of gains))", ge=0, le=4096
+    )
+    sigma: float = leaf(
+        0.5, "cmaes initial step size in the unconstrained coordinates", gt=0, le=10
+    )
+    polish: int = leaf(
+        0,
+        "cmaes: adam steps (learning_rate, clip, gradient) from the best candidate",
+        ge=0,
+        le=100000,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +81,16 @@ class TuneSettings:
         8, "random draws of the robust objective (with [[draw]])", ge=1, le=MAX_BATCH
     )
     seed: int = leaf(0, "seed of jax.random for the draws", ge=0, le=2**31 - 1)
+    heldout_draws: int = leaf(
+        256,
+        "fresh draws (seed heldout_seed) that judge the tuned gains against the start, at "
+        "the tune horizon and at the base scenario's horizon (0: no held-out check)",
+        ge=0,
+        le=MAX_BATCH,
+    )
+    heldout_seed: int = leaf(
+        -1, "seed of the held-out draws (-1: seed + 1, another seed)", ge=-1, le=2**31 - 1
+    )
 
 
 SPEC_KEYS = {
@@ -63,7 +99,8 @@ SPEC_KEYS = {
     "override": "a table merged into the base scenario (e.g. override.sim.horizon = 20)",
     "gain": "array of tuned gains ([[gain]]): key, optional low and high",
     "objective": "table of metric = weight: the objective is the weighted sum of draw means",
-    "optimizer": "name (adam, sgd, rmsprop), learning_rate, steps, clip, momentum, max_retries",
+    "optimizer": "name (adam, sgd, rmsprop, cmaes), gradient, learning_rate, steps, clip, "
+    "momentum, max_retries, tol, window, population, sigma, polish",
     "draw": "array of draws ([[draw]]) in the sweep syntax: the robust objective's batch",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(TuneSettings)},
 }
@@ -73,7 +110,8 @@ GAIN_KEYS = {
     "high": "upper end of the tuning box (default: the key's upper bound)",
 }
 OPTIMIZER_KEYS = {
-    "name": "adam, sgd or rmsprop",
+    "name": "adam, sgd, rmsprop or cmaes",
+    "gradient": "auto, forward or reverse (gradient methods and cmaes' polish)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(OptimizerSettings)},
 }
 
@@ -119,6 +157,10 @@ class TuneSpec:
     optimizer: str
     settings: OptimizerSettings
     sweep: SweepSpec  # the draws (none: the base scenario alone)
+    gradient: str = "auto"  # optimizer.gradient
+    heldout_draws: int = 256
+    heldout_seed: int = 1
+    base_config: RunConfig | None = None  # the base scenario without override.sim (held-out)
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -175,8 +217,45 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> TuneSpe
     cfg = sweep.configs[sweep.schemes[0]]
     gains = _gains(table, cfg, sweep, source)
     objective = _objective(table.get("objective"), cfg, source)
-    name, opt = _optimizer(table.get("optimizer", {}), source)
-    return TuneSpec(source, table, table["base"], cfg, gains, objective, name, opt, sweep)
+    name, gradient, opt = _optimizer(table.get("optimizer", {}), source)
+    seed = settings.get("seed", TuneSettings.seed)
+    heldout_seed = settings.get("heldout_seed", -1)
+    heldout_seed = (seed + 1) % 2**31 if heldout_seed < 0 else heldout_seed
+    heldout = settings.get("heldout_draws", TuneSettings.heldout_draws)
+    if sweep.draws and heldout and heldout_seed == seed:
+        raise ConfigError(
+            f"{source}: heldout_seed = {heldout_seed}: equals seed; the held-out draws need "
+            "another seed than the training draws"
+        )
+    return TuneSpec(
+        source,
+        table,
+        table["base"],
+        cfg,
+        gains,
+        objective,
+        name,
+        opt,
+        sweep,
+        gradient,
+        heldout if sweep.draws else 0,
+        heldout_seed,
+        _base_config(table, root, cfg, source),
+    )
+
+
+def _base_config(table: dict, root, cfg: RunConfig, source: str) -> RunConfig:
+    """The tuned scenario at the base scenario's own horizon, dt and substeps (override.sim
+    dropped, every other override kept)."""
+    sim = table.get("override", {}).get("sim")
+    if not isinstance(sim, dict) or not ({"horizon", "dt", "substeps"} & set(sim)):
+        return cfg
+    base_sim = read_toml(Path(root) / table["base"]).get("sim", {})
+    keep = {k: v for k, v in sim.items() if k not in ("horizon", "dt", "substeps")}
+    keep.update({k: base_sim[k] for k in ("horizon", "dt", "substeps") if k in base_sim})
+    over = {**table.get("override", {}), "sim": keep}
+    sweep_table = {"base": table["base"], "override": over, "schemes": [cfg.spec.scheme]}
+    return sweep_spec_from_table(sweep_table, source, root).configs[cfg.spec.scheme]
 
 
 def _gains(table: dict, cfg: RunConfig, sweep: SweepSpec, source: str) -> tuple[Gain, ...]:
@@ -318,10 +397,26 @@ def _optimizer(raw: Any, source: str) -> tuple[str, OptimizerSettings]:
             f"{source}: optimizer.name = {name!r}: unknown optimizer"
             f"{suggest(name, OPTIMIZERS)}; allowed: {', '.join(OPTIMIZERS)}"
         )
+    gradient = raw.get("gradient", "auto")
+    if not isinstance(gradient, str) or gradient not in GRADIENTS:
+        raise ConfigError(
+            f"{source}: optimizer.gradient = {gradient!r}: unknown gradient mode"
+            f"{suggest(gradient, GRADIENTS)}; allowed: {', '.join(GRADIENTS)}"
+        )
+    for key in ("population", "sigma", "polish"):
+        if key in raw and name != "cmaes":
+            raise ConfigError(
+                f"{source}: optimizer.{key}: only for name = 'cmaes' (name is {name!r})"
+            )
     kwargs = {}
     for f in dataclasses.fields(OptimizerSettings):
         if f.name in raw:
             kwargs[f.name] = check_value(
                 raw[f.name], f.default, f.metadata, f"optimizer.{f.name}", source
             )
-    return name, OptimizerSettings(**kwargs)
+    out = OptimizerSettings(**kwargs)
+    if out.population == 1:
+        raise ConfigError(
+            f"{source}: optimizer.population = 1: out of range; allowed: 0 (default) or >= 2"
+        )
+    return name, gradient, out
