@@ -359,7 +359,8 @@ def cmd_tune(args) -> int:
     print(
         f"{spec.source}: {len(spec.keys)} gains of {spec.config.spec.scheme}, "
         f"{spec.n_total} draw(s) x {spec.config.spec.n_steps} steps, {spec.optimizer} "
-        f"{spec.settings.steps} steps, {jax.local_device_count()} {jax.default_backend()} "
+        f"up to {spec.settings.steps} steps (tol {spec.settings.tol:g} over "
+        f"{spec.settings.window}), {jax.local_device_count()} {jax.default_backend()} "
         f"device(s)"
     )
     result = tune.tune(spec, progress=not args.no_progress)
@@ -375,9 +376,18 @@ def cmd_tune(args) -> int:
         )
     print(
         f"\nobjective {man['initial_objective']:.6g} -> {man['final_objective']:.6g} "
-        f"(best at step {man['best_step']}) in {man['wall_s']:.1f} s "
-        f"(compile {man['compile_s']:.1f} s); wrote {out}/"
+        f"(best at step {man['best_step']}; stopped: {man['stop_reason']}) in "
+        f"{man['wall_s']:.1f} s (compile {man['compile_s']:.1f} s); wrote {out}/"
     )
+    held = man["heldout"]
+    for r in held["rows"]:
+        if r["quantity"] == "objective" or len(held["rows"]) <= 8:
+            print(
+                f"  held-out ({r['n_draws']} draws, seed {held['seed']}, {r['horizon_s']:g} s) "
+                f"{r['quantity']}: {r['start_mean']:.6g} -> {r['tuned_mean']:.6g} "
+                f"({100 * r['change']:+.1f} %; diff CI [{r['mean_diff_ci_low']:.3g}, "
+                f"{r['mean_diff_ci_high']:.3g}]), tuned wins {100 * r['win_rate']:.0f} %"
+            )
     return 0
 
 

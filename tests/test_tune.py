@@ -23,6 +23,7 @@ from nwmr_jax import config
 from nwmr_jax import tune as T
 from nwmr_jax.cli import main
 from nwmr_jax.params import in_range
+from nwmr_jax.tune.heldout import heldout_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "configs" / "figure8_faults.toml").as_posix()
@@ -58,7 +59,7 @@ dist = "uniform"
 low = -0.3
 high = 0.3
 """
-SPEC = HEAD + "n_draws = 3\nseed = 5\n" + OVERRIDE + GAINS + OBJECTIVE + OPTIMIZER + DRAWS
+SPEC = HEAD + "n_draws = 3\nseed = 5\nheldout_draws = 16\n" + OVERRIDE + GAINS + OBJECTIVE + OPTIMIZER + DRAWS
 
 
 @pytest.fixture(scope="module")
@@ -342,6 +343,7 @@ def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(tmp_path, spe
     hist = pd.read_csv(out / "history.csv")
     assert list(hist.columns[: 2 + len(KEYS) + 1]) == ["step", "objective", *KEYS, "grad_norm"]
     assert len(hist) == 5 and hist.accepted.all()
+    assert man["stop_reason"] == "steps" and man["gradient_mode"] == "forward"
     assert man["final_objective"] < 0.97 * man["initial_objective"]
     assert man["final_objective"] == hist.objective.min()
     assert {"history.png", "compare.png"} <= {p.name for p in out.iterdir()}
@@ -359,6 +361,25 @@ def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(tmp_path, spe
         value = T.leaf_value(tuned.scenario, g["key"])
         assert value == g["final"] == pytest.approx(best[g["key"]], rel=1e-15)
         assert value != g["initial"]
+
+    # the held-out check: 16 fresh draws (seed 6, not the training seed 5) at the tune horizon
+    # (1 s) and the base config's (45 s), recomputed here through the tune objective
+    held = pd.read_csv(out / "heldout.csv")
+    assert set(held.horizon) == {"tune", "base"} and set(held.horizon_s) == {1.0, 45.0}
+    assert set(held.quantity) == {"objective", *spec.objective} and (held.n_draws == 16).all()
+    assert man["heldout"]["seed"] == 6 and len(man["heldout"]["rows"]) == len(held)
+    h_spec = dataclasses.replace(spec, sweep=heldout_sweep(spec))
+    h_batch = T.make_batch(h_spec)
+    h_vg = T.make_value_and_grad(h_spec, h_batch)
+    obj = held[(held.horizon == "tune") & (held.quantity == "objective")].iloc[0]
+    for gains, col in ((None, "start_mean"), (tuned, "tuned_mean")):
+        ref = T.evaluate(h_spec, gains, vg=h_vg, batch=h_batch)
+        assert obj[col] == pytest.approx(ref["objective"], rel=1e-10)
+    assert obj.mean_diff == pytest.approx(obj.tuned_mean - obj.start_mean, rel=1e-9)
+    assert obj.mean_diff_ci_low <= obj.mean_diff <= obj.mean_diff_ci_high
+    assert 0 <= obj.win_rate <= 1
+    train = T.make_batch(spec).values["initial.dy"]
+    assert not set(np.asarray(train)) & set(np.asarray(h_batch.values["initial.dy"]))
 
 
 def test_toml_writer_round_trips_every_shipped_config():

@@ -14,7 +14,7 @@ from ..batch import local_mesh
 from ..config import RunConfig
 from ..sim import float_dtype
 from ..specs import ConfigError
-from .gradients import make_value_and_grad
+from .gradients import gradient_mode, make_value_and_grad
 from .objective import make_batch
 from .param import Transform, make_transform
 from .spec import OptimizerSettings, TuneSpec, leaf_value
@@ -86,51 +86,117 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
     }
 
 
-def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None) -> dict:
-    """Run the optimizer; return the history and the best gains (nothing is written)."""
+def converged(best: list[float], tol: float, window: int) -> bool:
+    """The best objective improved by at most `tol` (relative) over the last `window` steps."""
+    if tol <= 0 or len(best) <= window:
+        return False
+    old, new = best[-1 - window], best[-1]
+    return old - new <= tol * abs(old)
+
+
+def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None, value=None) -> dict:
+    """Run the optimizer; return the history and the best gains (nothing is written).
+
+    Gradient methods (adam, sgd, rmsprop) run `_descend`; cmaes runs `cmaes.search` and then,
+    with `optimizer.polish = N`, N adam steps from its best point. The stop reason is
+    "converged" (`optimizer.tol` over `optimizer.window`), "steps" or "max_retries".
+    vg, value: stand-ins for the compiled value-and-gradient and population objective.
+    """
     t_start = time.perf_counter()
-    dtype = float_dtype()
     mesh = local_mesh()
     batch = batch or make_batch(spec, mesh)
+    s = spec.settings
+    if spec.optimizer == "cmaes":
+        from .cmaes import search
+
+        res = search(spec, batch, mesh, progress, value)
+        if s.polish:
+            start = np.asarray([res["best"][k] for k in spec.keys], np.float64)
+            pol = _descend(
+                spec,
+                batch,
+                mesh,
+                "adam",
+                s.polish,
+                progress,
+                vg,
+                x_start=start,
+                first_step=len(res["history"]),
+                evals=res["evaluations"],
+            )
+            res = _join(res, pol)
+    else:
+        res = _descend(spec, batch, mesh, spec.optimizer, s.steps, progress, vg)
+    res["wall_s"] = time.perf_counter() - t_start
+    res["t_start"] = t_start
+    return res
+
+
+def _join(search: dict, polish: dict) -> dict:
+    """CMA-ES followed by its polish: one history; the best of both."""
+    out = dict(polish)
+    out["history"] = search["history"] + polish["history"]
+    out["initial"] = search["initial"]
+    best = [r for r in (search["best"], polish["best"]) if r is not None]
+    out["best"] = min(best, key=lambda r: r["objective"])
+    out["rejected"] = search["rejected"] + polish["rejected"]
+    out["stop_reason"] = f"{search['stop_reason']}; polish: {polish['stop_reason']}"
+    out["compile_s"] = search["compile_s"] + polish["compile_s"]
+    out["run_s"] = search["run_s"] + polish["run_s"]
+    return out
+
+
+def _descend(
+    spec, batch, mesh, name, steps, progress, vg=None, x_start=None, first_step=0, evals=0
+) -> dict:
+    """Gradient steps of optimizer `name` from the start gains (or `x_start`)."""
+    dtype = float_dtype()
     t0 = time.perf_counter()
+    mode = gradient_mode(spec)
     vg = vg or make_value_and_grad(spec, batch, mesh)
     rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    x0 = jax.device_put(jnp.asarray([g.start for g in spec.gains], dtype), rep)
+    start = [g.start for g in spec.gains] if x_start is None else list(x_start)
+    x0 = jax.device_put(jnp.asarray(start, dtype), rep)
     if hasattr(vg, "lower"):  # compiled here, once, for the timing; reused for every step
         vg = vg.lower(x0, batch.values, batch.mask).compile()
     compile_s = time.perf_counter() - t0
     transform = make_transform(spec.gains, dtype)
     forward = jax.jit(transform.forward, out_shardings=rep)
-    tx = make_optimizer(spec.optimizer, spec.settings)
+    tx = make_optimizer(name, spec.settings)
     update = make_update(tx, transform)
-    z0 = jax.device_put(jnp.asarray(transform.inverse([g.start for g in spec.gains]), dtype), rep)
+    z0 = jax.device_put(jnp.asarray(transform.inverse(start), dtype), rep)
     state = init_state(tx, z0)
     s = spec.settings
-    rows, rejected = [], []
+    rows, rejected, bests = [], [], []
     best = None
-    bar = _bar(progress, s.steps + 1)
+    stop = "steps"
+    bar = _bar(progress, steps + 1)
     t_run = time.perf_counter()
-    for k in range(s.steps + 1):
+    for k in range(steps + 1):
         x = x0 if k == 0 else forward(state.z)  # the start exactly, not T(T^-1(start))
         (value, (terms, n_div)), gx = vg(x, batch.values, batch.mask)
         new, gz, ok = update(state, value, gx)
         ok = bool(ok)
+        evals += 1
         xs = np.asarray(x, np.float64)
         gz_np = np.asarray(gz, np.float64)
         row = {
-            "step": k,
+            "step": first_step + k,
             "objective": float(value),
             **{key: float(v) for key, v in zip(spec.keys, xs, strict=True)},
             "grad_norm": float(np.sqrt(np.sum(gz_np**2))),
             "accepted": ok,
+            "phase": "polish" if first_step else name,
             "n_diverged": int(n_div),
+            "gradient_evaluations": evals,
+            "wall_s": time.perf_counter() - t_run,
             **{f"term.{m}": float(v) for m, v in terms.items()},
         }
         rows.append(row)
         if ok and (best is None or row["objective"] < best["objective"]):
             best = row
         if not ok:
-            rejected.append(k)
+            rejected.append(first_step + k)
             if k == 0:
                 if bar is not None:
                     bar.close()
@@ -139,11 +205,16 @@ def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None) -> dict:
                     f"({int(n_div)} of {batch.n} draws diverged): start from gains that keep "
                     "every draw bounded (override.gains...)"
                 )
+        bests.append(best["objective"])
         if bar is not None:
             bar.set_postfix_str(f"J={row['objective']:.5g} best={best['objective']:.5g}", False)
             bar.update(1)
         state = new
         if int(state.fails) > s.max_retries:
+            stop = "max_retries"
+            break
+        if converged(bests, s.tol, s.window):
+            stop = "converged"
             break
     if bar is not None:
         bar.close()
@@ -151,13 +222,14 @@ def tune(spec: TuneSpec, progress: bool = True, vg=None, batch=None) -> dict:
     return {
         "history": rows,
         "rejected": rejected,
-        "stopped_early": len(rows) < s.steps + 1,
+        "stopped_early": len(rows) < steps + 1,
+        "stop_reason": stop,
+        "gradient": mode,
         "initial": rows[0],
         "best": best,
+        "evaluations": evals,
         "compile_s": compile_s,
         "run_s": run_s,
-        "wall_s": time.perf_counter() - t_start,
-        "t_start": t_start,
         "devices": [str(d) for d in mesh.devices.flat],
         "vg": vg,
         "batch": batch,

@@ -37,7 +37,8 @@ def _short(v: float, dtype) -> float:
 
 
 def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = True) -> dict:
-    """Write tuned.toml, history.csv, manifest.json (and figures); return the manifest."""
+    """Write tuned.toml, history.csv, heldout.csv (the held-out check, `heldout.py`, run
+    here unless `result` has it), manifest.json (and figures); return the manifest."""
     import pandas as pd
 
     from .. import __version__
@@ -59,7 +60,15 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
     text = "\n".join(head) + "\n\n" + dumps_toml(table)
     atomic_write(out / "tuned.toml", lambda tmp: Path(tmp).write_text(text))
     hist = pd.DataFrame(result["history"])
+    held = result.get("heldout")
+    if held is None:
+        from .heldout import heldout
+
+        x0 = [init[k] for k in spec.keys]
+        held = heldout(spec, x0, [gains[k] for k in spec.keys])
     write_csv(hist, out / "history.csv")
+    if len(held):
+        write_csv(held, out / "heldout.csv")
     figures = []
     if plot:
         from .plots import tune_figures
@@ -82,7 +91,12 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
             for g in spec.gains
         ],
         "objective": spec.objective,
-        "optimizer": {"name": spec.optimizer, **dataclasses.asdict(spec.settings)},
+        "optimizer": {
+            "name": spec.optimizer,
+            "gradient": spec.gradient,
+            **dataclasses.asdict(spec.settings),
+        },
+        "gradient_mode": result.get("gradient"),
         "draws": describe(spec.sweep),
         "n_draws": spec.n_total,
         "seed": spec.sweep.settings.seed,
@@ -100,6 +114,13 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "evaluations": len(result["history"]),
         "rejected_steps": result["rejected"],
         "stopped_early": result["stopped_early"],
+        "stop_reason": result["stop_reason"],
+        "objective_evaluations": result["evaluations"],
+        "heldout": {
+            "n_draws": spec.heldout_draws,
+            "seed": spec.heldout_seed,
+            "rows": held.to_dict(orient="records"),
+        },
         "compile_s": round(result["compile_s"], 3),
         "run_s": round(result["run_s"], 3),
         "tune_s": round(result["wall_s"], 3),
