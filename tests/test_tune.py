@@ -59,7 +59,15 @@ dist = "uniform"
 low = -0.3
 high = 0.3
 """
-SPEC = HEAD + "n_draws = 3\nseed = 5\nheldout_draws = 16\n" + OVERRIDE + GAINS + OBJECTIVE + OPTIMIZER + DRAWS
+SPEC = (
+    HEAD
+    + "n_draws = 3\nseed = 5\nheldout_draws = 16\n"
+    + OVERRIDE
+    + GAINS
+    + OBJECTIVE
+    + OPTIMIZER
+    + DRAWS
+)
 
 
 @pytest.fixture(scope="module")
@@ -479,6 +487,29 @@ BAD = {
         "gain.0.key = 'gains.kinematic.k_x': is also drawn ([[draw]])",
     ),
     "no gains": (dict(gains=""), "gain: no gains to tune"),
+    "unknown gradient mode": (
+        dict(rest='[optimizer]\ngradient = "backward"\n'),
+        "optimizer.gradient = 'backward': unknown gradient mode; allowed: auto, forward, reverse",
+    ),
+    "population without cmaes": (
+        dict(rest="[optimizer]\npopulation = 8\n"),
+        "optimizer.population: only for name = 'cmaes' (name is 'adam')",
+    ),
+    "population of one": (
+        dict(rest='[optimizer]\nname = "cmaes"\npopulation = 1\n'),
+        "optimizer.population = 1: out of range; allowed: 0 (default) or >= 2",
+    ),
+    "tol of one": (
+        dict(rest="[optimizer]\ntol = 1.0\n"),
+        "optimizer.tol = 1.0: out of range; allowed: [0, 1)",
+    ),
+    "held-out seed equals the seed": (
+        dict(
+            head="seed = 4\nheldout_seed = 4\n",
+            rest='[[draw]]\nkey = "initial.dy"\ndist = "uniform"\nlow = -0.1\nhigh = 0.1\n',
+        ),
+        "heldout_seed = 4: equals seed; the held-out draws need another seed",
+    ),
 }
 
 
