@@ -270,20 +270,26 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
 
 
 def checkpointed_scan(body: Callable, carry: Any, ks: Array, segments: int) -> Any:
-    """`lax.scan(body, carry, ks)`'s final carry, as `segments` segments under `jax.checkpoint`.
+    """`lax.scan(body, carry, ks)`'s final carry, for reverse mode: each step under
+    `jax.checkpoint`, and the scan split into `segments` segments, each under `jax.checkpoint`.
 
-    An outer scan over segments, an inner scan over a segment's steps (the last segment takes
-    the remainder). Reverse mode then stores one carry per segment and the residuals of one
-    segment at a time (recomputing each segment's forward pass once): memory
-    O(segments x carry + steps per segment x residuals) instead of O(steps x residuals).
-    The values are those of the plain scan.
+    Step: the transposed scan stores only the step's input carry and recomputes the step
+    (its residuals, about 175 arrays per step for kanayama_pi, each a dynamic-update-slice
+    into a stacked buffer and a dynamic-slice back, made the plain reverse pass cost 20-28
+    forward passes; recomputing costs one more forward pass). Segments (segments > 1): an
+    outer scan over segments, an inner scan over a segment's steps (the last segment takes
+    the remainder): one carry per segment and one segment's carries at a time are stored,
+    memory O(segments + steps per segment) carries. The values are those of the plain scan.
     """
     n = ks.shape[0]
+    step = jax.checkpoint(body)
+    if segments <= 1:
+        return jax.lax.scan(step, carry, ks)[0]
     length = n // segments
 
     @jax.checkpoint
     def segment(c, kb):
-        return jax.lax.scan(body, c, kb)[0]
+        return jax.lax.scan(step, c, kb)[0]
 
     head = ks[: segments * length].reshape(segments, length)
     carry, _ = jax.lax.scan(lambda c, kb: (segment(c, kb), None), carry, head)
@@ -297,9 +303,9 @@ def make_rollout(spec: SimSpec, record: bool = False, segments: int | None = Non
 
     With `record=False` the scan keeps only the running accumulators (signals is None); with
     `record=True` it also returns every `spec.record_every`-th step's signals. `segments`
-    (static, metrics only): run the scan as that many segments under `jax.checkpoint`
-    (`checkpointed_scan`), for reverse-mode gradients whose memory does not grow with the
-    horizon; None (the default) compiles the plain scan.
+    (static, metrics only): `checkpointed_scan` with that many segments (1: the steps under
+    jax.checkpoint, no segments), for cheap reverse-mode gradients whose memory does not
+    grow with the horizon; None (the default) compiles the plain scan.
     """
     scheme = SCHEMES[spec.scheme]
     step = make_step(spec, record)
@@ -330,7 +336,7 @@ def make_rollout(spec: SimSpec, record: bool = False, segments: int | None = Non
 
         ks = jnp.arange(n, dtype=jnp.int32)
         if not record:
-            if segments is None or segments >= n:
+            if segments is None:
                 carry, _ = jax.lax.scan(body, carry, ks)
             else:
                 carry = checkpointed_scan(body, carry, ks, segments)

@@ -136,13 +136,14 @@ def _temp_bytes(spec: T.TuneSpec, segments) -> int:
 
 def test_checkpointed_gradient_memory_does_not_grow_with_the_horizon(tmp_path):
     """XLA's memory analysis (compiled, not run) of the gradient at 400 and 1600 steps,
-    segments of 100 steps: the checkpointed temp memory stays within 1.2x; the plain scan's
+    segments of 200 steps (2 and 8 segments): the checkpointed temp memory (segments + 200
+    stored carries) stays within 1.2x; the plain scan's
     (residuals of every step) grows about 4x, so the check can fail."""
     temps = {}
     for h in (2.0, 8.0):
         spec = _spec(KANAYAMA.replace("HORIZON", str(h)), tmp_path, f"h{h}")
         n = spec.config.spec.n_steps
-        temps[h] = (_temp_bytes(spec, segments_for(n, 100)), _temp_bytes(spec, None))
+        temps[h] = (_temp_bytes(spec, segments_for(n, 200)), _temp_bytes(spec, None))
     (c2, p2), (c8, p8) = temps[2.0], temps[8.0]
     assert c8 <= 1.2 * c2, temps
     assert p8 >= 3.0 * p2 and p8 > 3 * c8, temps
@@ -153,5 +154,5 @@ def test_auto_mode_by_number_of_gains(tmp_path):
     assert spec.gradient == "auto" and T.gradient_mode(spec) == "forward"
     many = spec.__class__(**{**spec.__dict__, "gains": spec.gains * 4})
     assert len(many.gains) > T.FORWARD_MAX_GAINS and T.gradient_mode(many) == "reverse"
-    assert segments_for(45000) == 45 and segments_for(900) is None
+    assert segments_for(45000) == 45 and segments_for(900) == 1
     assert math.ceil(2001 / 1000) == segments_for(2001)

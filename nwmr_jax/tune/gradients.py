@@ -5,21 +5,41 @@ optimizer.gradient = "auto" | "forward" | "reverse":
 - forward: `jax.jvp` of the objective vmapped over the n unit tangents, so one scan carries
   the primal and all n tangents (the primal is computed once: vmap leaves what does not
   depend on the tangent unbatched). Memory is that of the forward pass (n + 1 copies of the
-  carry), independent of the horizon; cost grows with n. "auto" takes it up to
-  `FORWARD_MAX_GAINS` gains.
-- reverse: `jax.value_and_grad` of a rollout whose scan runs as segments of `SEGMENT_STEPS`
-  steps under `jax.checkpoint` (`sim.checkpointed_scan`): the backward pass recomputes each
-  segment's forward pass once and stores one segment's residuals, so memory is
-  (n_steps / SEGMENT_STEPS) carries + SEGMENT_STEPS steps of residuals. A segment count of
-  sqrt(n_steps) minimizes the sum, but then memory grows as sqrt(n_steps); a fixed segment
-  length keeps it flat in the horizon while the stored carries (a few hundred bytes per draw
-  each) stay small against one segment's residuals (about a kB per draw-step), i.e. up to
-  horizons of 10^5-10^6 steps. Cost: about 1 forward + 1 recomputed forward + the backward.
-- plain_reverse (tests and bench only): value_and_grad of the plain scan, residuals of every
-  step stored (memory linear in the horizon; what `nwmr tune` did before).
+  carry), independent of the horizon; cost about 1 + 0.65 n forward passes.
+- reverse: `jax.value_and_grad` of a rollout through `sim.checkpointed_scan`: every step
+  under `jax.checkpoint` and the scan split into segments of `SEGMENT_STEPS` steps, each
+  under `jax.checkpoint`. The backward pass recomputes each segment's forward pass once (the
+  carries) and each step once (its residuals). Memory: (n_steps / SEGMENT_STEPS) +
+  SEGMENT_STEPS carries; sqrt(n_steps) segments would minimize the sum but grow as
+  sqrt(n_steps), while a fixed segment length keeps memory flat until the stored segment
+  carries rival one segment's, i.e. up to ~10^6 steps. Cost about 8 forward passes,
+  whatever the number of gains.
+- "auto": forward up to `FORWARD_MAX_GAINS` gains (where 1 + 0.65 n stays below ~8).
+- plain_reverse (tests and bench only): value_and_grad of the plain scan (what `nwmr tune`
+  did before: memory linear in the horizon).
 
-Why the plain reverse pass cost 16-28 forward passes (kanayama_pi, 7 gains, 8 draws, CPU):
-see `docs/tuning.md` and the bench (`nwmr bench --tune`) for the measured split.
+Why the plain reverse pass cost 16-28 forward passes, and what fixed it (kanayama_pi, 7
+gains, 8 draws, 6 s, float32, this 2-core CPU under load; CPU time, min of 6):
+
+    program                       CPU ms   x forward   XLA temp   fusions  dyn.-update-slices
+    forward (the objective)         11.7      1.0       0.03 MB        47               0
+    forward mode, 7 tangents        66        5.6       0.03 MB        98               0
+    plain reverse                  290       24.7      25.2 MB        263             162
+    checkpointed segments only     255       23.3       4.2 MB        332             175
+    + every step checkpointed       97        8.3       0.43 MB        212              26
+
+The forward program is bound by the per-step cost of its ~47 small kernels (8 draws: a few
+hundred flops each), not by flops. The transposed scan stores ~170 residual arrays per step,
+each one a dynamic-update-slice into its stacked buffer in the forward sweep and a
+dynamic-slice back in the backward sweep: ~330 kernels per step plus 8.4 MB of memory
+traffic against 30 kB, so it cost 20-28 forward passes although its flops are only ~6x.
+Checkpointing segments alone bounds the memory but keeps the per-step residual traffic;
+checkpointing each step (storing only its input carry, recomputing the step in the backward
+sweep) removes it, for one more forward pass of flops. `barrier.materialize` (the
+conditional that makes XLA's CPU fusions read the controller's outputs from buffers)
+stays in the differentiated programs: with and without it the gradient programs measured
+the same within the noise (forward mode 5.2x vs 5.6x, reverse 8.1x vs 7.4x), so it is not
+what made reverse mode expensive.
 """
 
 from __future__ import annotations
@@ -34,7 +54,7 @@ from ..batch import local_mesh
 from .objective import Batch, make_objective
 from .spec import TuneSpec
 
-FORWARD_MAX_GAINS = 12
+FORWARD_MAX_GAINS = 10
 SEGMENT_STEPS = 1000
 MODES = ("forward", "reverse", "plain_reverse")
 
@@ -47,10 +67,9 @@ def gradient_mode(spec: TuneSpec) -> str:
     return mode
 
 
-def segments_for(n_steps: int, segment_steps: int = SEGMENT_STEPS) -> int | None:
-    """The checkpointed segment count of a horizon of `n_steps` (None: too short to split)."""
-    k = math.ceil(n_steps / segment_steps)
-    return k if k > 1 else None
+def segments_for(n_steps: int, segment_steps: int = SEGMENT_STEPS) -> int:
+    """The checkpointed segment count of a horizon of `n_steps` (1: not split)."""
+    return max(1, math.ceil(n_steps / segment_steps))
 
 
 def forward_value_and_grad(J: Callable) -> Callable:
@@ -71,7 +90,8 @@ def value_and_grad(spec: TuneSpec, mode: str) -> Callable:
     if mode == "forward":
         return forward_value_and_grad(make_objective(spec))
     if mode == "reverse":
-        J = make_objective(spec, segments=segments_for(spec.config.spec.n_steps))
+        n = spec.config.spec.n_steps
+        J = make_objective(spec, segments=segments_for(n))
         return jax.value_and_grad(J, has_aux=True)
     if mode == "plain_reverse":
         return jax.value_and_grad(make_objective(spec), has_aux=True)

@@ -26,7 +26,7 @@ OPTIMIZERS = {
     "cmaes": "CMA-ES (the cmaes library) in the same coordinates, a generation as one batch",
 }
 GRADIENTS = {
-    "auto": "forward up to 12 gains, else reverse",
+    "auto": "forward up to 10 gains, else reverse",
     "forward": "forward mode, all gain tangents in one pass (memory flat in the horizon)",
     "reverse": "reverse mode over a checkpointed scan (memory flat in the horizon)",
 }
