@@ -351,6 +351,11 @@ def markdown(rows: list[dict], info: dict) -> str:
 def main(args) -> int:
     from .config import ConfigError
 
+    if getattr(args, "tune", False):  # gradient costs and the tuners' race (tune/bench.py)
+        from .tune.bench import main as tune_main
+
+        return tune_main(args)
+
     sizes = tuple(args.sizes or DEFAULT_SIZES)
     if any(s < 1 for s in sizes) or args.steps < 1:
         raise ConfigError("--sizes and --steps must be >= 1")

@@ -115,6 +115,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--schemes", nargs="+", help="schemes (default: all)")
     b.add_argument("--quick", action="store_true", help="float32 and all devices only")
     b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    b.add_argument(
+        "--tune",
+        action="store_true",
+        help="instead: gradient costs and the tuners' race on the shipped tune specs",
+    )
     b.set_defaults(func=cmd_bench)
 
     from .reproduce import TARGETS
