@@ -283,6 +283,8 @@ def cmd_sweep(args) -> int:
         f"({', '.join(spec.schemes)}), {jax.local_device_count()} {jax.default_backend()} "
         f"device(s), {jax.process_count()} process(es)"
     )
+    if spec.tune is not None:  # a tuned comparison (compare.py)
+        return _tuned_comparison(spec, out, args)
     man = sw.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
     if man is None:
         print(f"process {jax.process_index()}: chunks written to {out}/chunks")
@@ -346,6 +348,35 @@ def cmd_plot(args) -> int:
             raise ConfigError(f"--metrics {m}: unknown metric; allowed: {', '.join(met.names())}")
     written = _sweep_figures(out, metrics, man["plots"]["bins"])
     print(f"wrote {len(written)} figures to {out}/")
+    return 0
+
+
+def _tuned_comparison(spec, out, args) -> int:
+    import jax
+
+    from . import compare
+
+    if args.resume or jax.process_count() > 1:
+        from .config import ConfigError
+
+        raise ConfigError(
+            f"{spec.source}: tune: a tuned comparison runs in one process without --resume"
+        )
+
+    def figures(folder, s):
+        if not args.no_plot:
+            _sweep_figures(folder, s.plot_metrics, s.bins)
+
+    man = compare.run(spec, out, args.chunk, not args.no_progress, figures)
+    for name, t in man["tunes"].items():
+        print(
+            f"tuned {name}: objective {t['objective_start']:.6g} -> {t['objective_tuned']:.6g} "
+            f"({t['evaluations']} evaluations, {t['stop_reason']})"
+        )
+    for kind in ("default", "tuned"):
+        print(f"\n{kind} gains:")
+        print(_summary_table(out / kind, spec.plot_metrics))
+    print(f"\ntuned comparison in {man['wall_s']:.1f} s; wrote {out}/ (comparison.csv)")
     return 0
 
 

@@ -92,6 +92,7 @@ SPEC_KEYS = {
     "scheme_override": "per-scheme tables merged into the base, e.g. [scheme_override.kanayama]",
     "draw": "array of draws ([[draw]]): key, dist and its parameters",
     "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
+    "tune": "tune every scheme first, then compare at default and tuned gains (compare.py)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
 }
 PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
@@ -109,6 +110,7 @@ class SweepSpec:
     settings: SweepSettings
     plot_metrics: tuple[str, ...]
     bins: int
+    tune: Any = None  # compare.TunePlan of a [tune] table
 
     @property
     def schemes(self) -> tuple[str, ...]:
@@ -207,7 +209,12 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
         seen.add(d.key)
     _cross_check(draws, tables, source)
     plot_metrics, bins = _plots(table.get("plots", {}), source)
-    return SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
+    spec = SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
+    if "tune" in table:  # validated here so that a bad [tune] fails before anything runs
+        from .compare import plan
+
+        spec = dataclasses.replace(spec, tune=plan(table, spec, source, root))
+    return spec
 
 
 def _settings(table: dict, source: str) -> SweepSettings:

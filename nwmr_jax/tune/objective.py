@@ -25,6 +25,18 @@ class Batch(NamedTuple):
     n: int
 
 
+def draw_indices(spec: TuneSpec):
+    """(sweep spec, draw indices) of the objective's draws: replicates first_replicate ...
+    first_replicate + n_draws - 1 of every grid cell (0 ... n_draws - 1 for a plain tune; a
+    tuned comparison moves them past the compared sweep's replicates, `compare.py`)."""
+    f, n = spec.first_replicate, spec.sweep.settings.n_draws
+    if not f:
+        return spec.sweep, np.arange(spec.sweep.n_total)
+    table = spec.sweep.with_overrides(n_draws=f + n)
+    d = np.arange(spec.sweep.n_total)
+    return table, (d // n) * (f + n) + f + d % n
+
+
 def make_batch(spec: TuneSpec, mesh: jax.sharding.Mesh | None = None) -> Batch:
     """The spec's draws (the sweep's common random numbers), padded to the device count."""
     if not spec.sweep.draws:
@@ -33,8 +45,9 @@ def make_batch(spec: TuneSpec, mesh: jax.sharding.Mesh | None = None) -> Batch:
     n_dev = mesh.devices.size
     n = spec.sweep.n_total
     size = n_dev * math.ceil(n / n_dev)
-    idx = np.minimum(np.arange(size), n - 1)  # pad with copies of the last draw, masked out
-    vals = DrawTable(spec.sweep).values(idx)
+    table, idx = draw_indices(spec)
+    idx = idx[np.minimum(np.arange(size), n - 1)]  # pad with copies of the last draw, masked
+    vals = DrawTable(table).values(idx)
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     on = {k: jax.device_put(v, row) for k, v in vals.items()}
     return Batch(on, jax.device_put(np.arange(size) < n, row), n)

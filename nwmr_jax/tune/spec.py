@@ -161,6 +161,7 @@ class TuneSpec:
     heldout_draws: int = 256
     heldout_seed: int = 1
     base_config: RunConfig | None = None  # the base scenario without override.sim (held-out)
+    first_replicate: int = 0  # the draws' first replicate index (objective.draw_indices)
 
     @property
     def keys(self) -> tuple[str, ...]:
