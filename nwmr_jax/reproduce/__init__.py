@@ -27,7 +27,7 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
     ),
     "ch3_2": (
         "nwmr_jax.reproduce.ch3_2:run",
-        ("ch3_2",),
+        ("ch3_2", "ch3_2_far"),
         "section 3.2.3, DOA-SMC vs B-SMC and HiGO-SMC, Tables 3.5-3.6",
     ),
     "ch3_3": (
@@ -68,6 +68,9 @@ def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
     """Check `name`'s arguments and configs, then run it; returns the files written."""
     import importlib
 
+    from .printed import explain
+
     check(name, horizon)
     module, func = TARGETS[name][0].split(":")
-    return getattr(importlib.import_module(module), func)(out, horizon)
+    written = getattr(importlib.import_module(module), func)(out, horizon)
+    return written + explain(name, TARGETS[name][1], config_dir(), Path(out))
