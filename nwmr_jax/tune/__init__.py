@@ -46,8 +46,15 @@ moved inwards by one normal-float step), so every value, also at z = +-1e4, is a
 value; a start on a bound (log or logit infinite) is rejected. A learning rate is thus a step
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
-The loop: `jit(value_and_grad(J))` of the batched objective in physical gains is compiled
-once (the batch axis sharded over the local devices, padded to a multiple of their number
+Optimizers (docs/tuning.md): the gradient methods adam / sgd / rmsprop, with gradients by
+forward mode or checkpointed reverse mode (`gradients.py`, `optimizer.gradient`), and CMA-ES
+(`cmaes.py`, a generation as one jitted batch; `optimizer.polish` adam steps after it).
+Every method stops on `optimizer.steps` or on convergence (`optimizer.tol` over
+`optimizer.window`), and every tune ends with the held-out check (`heldout.py`:
+`heldout_draws` fresh draws at the tune and the base horizon, start vs tuned, paired).
+
+The gradient loop: the jitted value and gradient of the batched objective in physical gains
+is compiled once (the batch axis sharded over the local devices, padded to a multiple of their number
 and masked; `nwmr tune` asks for one CPU device unless --devices says more, since a small
 batch's reverse pass is bound by the per-step cost, not by the batch width); the chain rule
 through T and the optax update are a second, tiny jitted function. A draw that diverges
