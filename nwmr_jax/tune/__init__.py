@@ -54,13 +54,13 @@ Every method stops on `optimizer.steps` or on convergence (`optimizer.tol` over
 `heldout_draws` fresh draws at the tune and the base horizon, start vs tuned, paired).
 
 The gradient loop: the jitted value and gradient of the batched objective in physical gains
-is compiled once (the batch axis sharded over the local devices, padded to a multiple of their number
-and masked; `nwmr tune` asks for one CPU device unless --devices says more, since a small
-batch's reverse pass is bound by the per-step cost, not by the batch width); the chain rule
-through T and the optax update are a second, tiny jitted function. A draw that diverges
-makes J non-finite; such a step (or one with a non-finite gradient) is rejected: the
-accepted gains and the optimizer state stay as they were, the trial point moves halfway back
-to the accepted gains, and it is reported. Tuning stops after `optimizer.max_retries`
+is compiled once (the batch axis sharded over the local devices, padded to a multiple of
+their number and masked; `nwmr tune` asks for one CPU device unless --devices says more,
+since a small batch's gradient is bound by the per-step cost, not by the batch width); the
+chain rule through T and the optax update are a second, tiny jitted function. A draw that
+diverges makes J non-finite; such a step (or one with a non-finite gradient) is rejected:
+the accepted gains and the optimizer state stay as they were, the trial point moves halfway
+back to the accepted gains, and it is reported. Tuning stops after `optimizer.max_retries`
 consecutive rejections. The tuned gains are those of the lowest objective evaluated (the
 last update's point is evaluated too).
 """
