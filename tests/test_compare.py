@@ -150,3 +150,16 @@ def test_tuned_comparison_end_to_end(tmp_path, capsys):
     assert (comp.kind == "win_rate").any()
     text = (out / "tuned_gains.toml").read_text()
     assert "[scheme_override.kanayama.gains]" in text
+
+
+@pytest.mark.parametrize("name", ["ch4_tuned", "ch3_2_tuned"])
+def test_shipped_tuned_comparisons_are_valid(name):
+    spec = load_spec(ROOT / "sweeps" / f"{name}.toml")
+    plans = spec.tune.specs
+    assert set(plans) == set(spec.schemes)
+    assert {p.settings.population for p in plans.values()} == {8}
+    assert {p.settings.steps for p in plans.values()} == {12}
+    for p in plans.values():
+        assert p.optimizer == "cmaes" and p.settings.tol == 0.0 and len(p.gains) == 4
+        assert p.sweep.settings.seed != spec.settings.seed
+        assert p.first_replicate == spec.settings.n_draws
