@@ -128,6 +128,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--schemes", nargs="+", help="schemes (default: all)")
     b.add_argument("--quick", action="store_true", help="float32 and all devices only")
     b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    b.add_argument(
+        "--tune",
+        action="store_true",
+        help="instead: gradient costs and the tuners' race on the shipped tune specs",
+    )
     b.set_defaults(func=cmd_bench)
 
     from .reproduce import TARGETS
@@ -303,6 +308,8 @@ def cmd_sweep(args) -> int:
         f"({', '.join(spec.schemes)}), {jax.local_device_count()} {jax.default_backend()} "
         f"device(s), {jax.process_count()} process(es)"
     )
+    if spec.tune is not None:  # a tuned comparison (compare.py)
+        return _tuned_comparison(spec, out, args)
     man = sw.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
     if man is None:
         print(f"process {jax.process_index()}: chunks written to {out}/chunks")
@@ -483,6 +490,39 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _tuned_comparison(spec, out, args) -> int:
+    import jax
+
+    from . import compare
+
+    if args.resume or jax.process_count() > 1:
+        from .config import ConfigError
+
+        raise ConfigError(
+            f"{spec.source}: tune: a tuned comparison runs in one process without --resume"
+        )
+
+    def figures(folder, s):
+        if not args.no_plot:
+            _sweep_figures(folder, s.plot_metrics, s.bins)
+
+    man = compare.run(spec, out, args.chunk, not args.no_progress, figures)
+    for name, t in man["tunes"].items():
+        print(
+            f"tuned {name}: objective {t['objective_start']:.6g} -> {t['objective_tuned']:.6g} "
+            f"({t['evaluations']} evaluations, {t['stop_reason']})"
+        )
+    for kind in ("default", "tuned"):
+        print(f"\n{kind} gains:")
+        print(_summary_table(out / kind, spec.plot_metrics))
+    print(f"\ntuned comparison in {man['wall_s']:.1f} s; wrote {out}/ (comparison.csv)")
+    if not args.no_report:
+        for kind in ("default", "tuned"):
+            _report(out / kind)
+        _report(out)
+    return 0
+
+
 def cmd_tune(args) -> int:
     from . import tune
     from .config import ConfigError
@@ -498,7 +538,8 @@ def cmd_tune(args) -> int:
     print(
         f"{spec.source}: {len(spec.keys)} gains of {spec.config.spec.scheme}, "
         f"{spec.n_total} draw(s) x {spec.config.spec.n_steps} steps, {spec.optimizer} "
-        f"{spec.settings.steps} steps, {jax.local_device_count()} {jax.default_backend()} "
+        f"up to {spec.settings.steps} steps (tol {spec.settings.tol:g} over "
+        f"{spec.settings.window}), {jax.local_device_count()} {jax.default_backend()} "
         f"device(s)"
     )
     result = tune.tune(spec, progress=not args.no_progress)
@@ -514,9 +555,18 @@ def cmd_tune(args) -> int:
         )
     print(
         f"\nobjective {man['initial_objective']:.6g} -> {man['final_objective']:.6g} "
-        f"(best at step {man['best_step']}) in {man['wall_s']:.1f} s "
-        f"(compile {man['compile_s']:.1f} s); wrote {out}/"
+        f"(best at step {man['best_step']}; stopped: {man['stop_reason']}) in "
+        f"{man['wall_s']:.1f} s (compile {man['compile_s']:.1f} s); wrote {out}/"
     )
+    held = man["heldout"]
+    for r in held["rows"]:
+        if r["quantity"] == "objective" or len(held["rows"]) <= 8:
+            print(
+                f"  held-out ({r['n_draws']} draws, seed {held['seed']}, {r['horizon_s']:g} s) "
+                f"{r['quantity']}: {r['start_mean']:.6g} -> {r['tuned_mean']:.6g} "
+                f"({100 * r['change']:+.1f} %; diff CI [{r['mean_diff_ci_low']:.3g}, "
+                f"{r['mean_diff_ci_high']:.3g}]), tuned wins {100 * r['win_rate']:.0f} %"
+            )
     if not args.no_report:
         _report(out)
     return 0
