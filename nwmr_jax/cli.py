@@ -5,6 +5,7 @@
     nwmr keys                                         every config key with default and range
     nwmr sweep SPEC [--out DIR] [--chunk N] [--resume] Monte-Carlo sweep of a spec (sweeps/)
     nwmr plot DIR                                     redraw a sweep's figures from its files
+    nwmr report DIR                                   one self-contained report.html of DIR
     nwmr tune SPEC [--out DIR] [--steps N]            tune gains by autodiff (tunes/)
     nwmr bench [--out DIR] [--sizes ...]              robot-steps/s of every scheme, vs NumPy
     nwmr reproduce NAME [--out DIR] [--horizon T]     the dissertation's figures and tables
@@ -56,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _show_warning(old_show, NwmrWarning)
     try:
         set_cpu_devices(getattr(args, "devices", None))
+        import matplotlib
+
+        matplotlib.use("Agg")  # figures are files; only the CLI chooses the backend
         if getattr(args, "x64", False):
             import jax
 
@@ -117,6 +121,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default: results/<config name>)")
     r.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     r.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
+    r.add_argument(
+        "--seed", type=int, help="seed of the sensor-noise streams (overrides sensors.seed)"
+    )
     r.set_defaults(func=cmd_run)
 
     ls = sub.add_parser("list", help="list schemes, references, models and fault kinds")
@@ -137,6 +144,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--resume", action="store_true", help="skip chunks already in DIR/chunks")
     sw.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     sw.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
+    sw.add_argument("--no-report", action="store_true", help="skip report.html")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
     sw.set_defaults(func=cmd_sweep)
@@ -146,12 +154,17 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--metrics", nargs="+", help="metrics to plot (default: the spec's)")
     pl.set_defaults(func=cmd_plot)
 
+    rpt = sub.add_parser("report", help="write DIR/report.html: a study's files on one page")
+    rpt.add_argument("dir", help="the --out folder of a sweep, tune or reproduce")
+    rpt.set_defaults(func=cmd_report)
+
     tu = sub.add_parser("tune", help="tune a scheme's gains by gradient descent (optax)")
     tu.add_argument("spec", help="tune spec TOML file (see tunes/)")
     tu.add_argument("--out", help="output folder (default: results/<spec name>)")
     tu.add_argument("--steps", type=int, help="optimizer steps (overrides the spec's)")
     tu.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     tu.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
+    tu.add_argument("--no-report", action="store_true", help="skip report.html")
     tu.add_argument("--no-progress", action="store_true", help="no progress bar")
     tu.add_argument(
         "--devices",
@@ -171,6 +184,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--schemes", nargs="+", help="schemes (default: all)")
     b.add_argument("--quick", action="store_true", help="float32 and all devices only")
     b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    b.add_argument(
+        "--tune",
+        action="store_true",
+        help="instead: gradient costs and the tuners' race on the shipped tune specs",
+    )
     b.set_defaults(func=cmd_bench)
 
     from .reproduce import TARGETS
@@ -183,6 +201,7 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", help="output folder (default: results/<name>)")
     rp.add_argument("--horizon", type=float, help="shorten every run to T seconds (quick look)")
     rp.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    rp.add_argument("--no-report", action="store_true", help="skip report.html")
     rp.set_defaults(func=cmd_reproduce)
     return p
 
@@ -245,6 +264,8 @@ def cmd_run(args) -> int:
     from .outdir import Lock
 
     cfg = cfgmod.load(args.config)
+    if args.seed is not None:
+        cfg = cfgmod.with_seed(cfg, args.seed)
     check(
         recorded_bytes(cfg),
         f"{args.config}: the recorded trajectory of {cfg.spec.n_steps} steps",
@@ -256,7 +277,15 @@ def cmd_run(args) -> int:
 
 
 RUN_FILES = ("trajectory.parquet", "metrics.json", "run.png")
-TUNE_FILES = ("tuned.toml", "history.csv", "manifest.json", "history.png", "compare.png")
+TUNE_FILES = (
+    "tuned.toml",
+    "history.csv",
+    "heldout.csv",
+    "manifest.json",
+    "history.png",
+    "compare.png",
+    "report.html",
+)
 
 
 def _run(args, cfg, out: Path) -> int:
@@ -292,10 +321,19 @@ def _run(args, cfg, out: Path) -> int:
     write_parquet(traj, out / "trajectory.parquet")
     write_json({"metrics": metrics, "run": info}, out / "metrics.json")
     if not args.no_plot:
-        from .plots import run_figure
+        from .plots import run_figure, run_info
+        from .results import save_figure
 
-        run_figure(traj, out / "run.png", f"{cfg.spec.scheme}: {args.config}")
+        title = f"{cfg.spec.scheme}: {args.config} ({cfg.spec.horizon:g} s)"
+        save_figure(run_figure(traj, run_info(cfg, title)), out / "run.png")
     print(_metrics_table(metrics, met))
+    if cfg.spec.detection is not None:
+        for n in cfg.spec.detection.estimates:
+            print(
+                f"detection {n}: first alarm {metrics[f'det_{n}_t_alarm']:.4g} s, false alarm "
+                f"{bool(metrics[f'det_{n}_false_alarm'])}, detected "
+                f"{bool(metrics[f'det_{n}_detected'])}, delay {metrics[f'det_{n}_delay']:.4g} s"
+            )
     print(
         f"\n{cfg.spec.scheme}: {cfg.spec.n_steps} steps of {cfg.spec.dt:g} s in "
         f"{info['run_s']:.2f} s (compile {info['compile_s']:.2f} s), {info['dtype']}; "
@@ -390,6 +428,8 @@ def cmd_sweep(args) -> int:
         f"finished chunks are kept in {out}/chunks; resume with: {again} --resume"
     )
     with Lock(out, f"nwmr sweep {args.spec}") if first else _nothing():
+        if spec.tune is not None:  # a tuned comparison (compare.py)
+            return _tuned_comparison(spec, out, args)
         man = sw.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
         if man is None:
             print(f"process {jax.process_index()}: chunks written to {out}/chunks")
@@ -399,7 +439,13 @@ def cmd_sweep(args) -> int:
         )
         if not args.no_plot:
             _sweep_figures(out, spec.plot_metrics, spec.bins)
+        if not args.no_report:
+            _report(out)
     print(_summary_table(out, spec.plot_metrics))
+    if man.get("detection"):
+        print(_detection_lines(out, man["detection"]))
+    if len(man["schemes"]) >= 2:
+        print("\n" + _paired_table(out, spec.plot_metrics))
     print(
         f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
         f"({man['robot_steps_per_s']:.3g} robot-steps/s, compile "
@@ -415,29 +461,118 @@ def _nothing():
 
 
 def _sweep_figures(out: Path, metrics, bins: int) -> list:
-    from .plots import sweep_figures
+    from .plots import study_from_manifest, sweep_figures
+    from .results import save_figure
     from .sweep import SweepResult
 
-    res = SweepResult.read(out)
-    return sweep_figures(res.draws, res.manifest["schemes"], list(metrics), res.sensitivity,
-                         out, bins)  # fmt: skip
+    res = SweepResult.read(out)  # every file checked against the manifest's checksums
+    study = study_from_manifest(res.manifest)
+    figs = sweep_figures(res.draws, res.paired, res.sensitivity, study, list(metrics), bins)
+    written = [save_figure(fig, out / name) for name, fig in figs]
+    if res.manifest.get("detection"):
+        written += _detection_figures(out, res.draws, res.manifest["detection"])
+    return written
+
+
+def _study(out: Path):
+    import json
+
+    from .plots import study_from_manifest
+
+    return study_from_manifest(json.loads((out / "manifest.json").read_text()))
+
+
+def _detection_figures(out: Path, draws, det: dict) -> list:
+    """`roc_<estimate>.png` and `delay_<estimate>.png` from detection.csv / _summary.csv."""
+    import pandas as pd
+
+    from .plots import delay_figure, roc_figure
+    from .results import save_figure
+
+    table = pd.read_csv(out / "detection.csv")
+    ops = pd.read_csv(out / "detection_summary.csv")
+    by = det["by"]
+    written = []
+    for est in dict.fromkeys(e for es in det["estimates"].values() for e in es):
+        written.append(save_figure(roc_figure(table, ops, est, by), out / f"roc_{est}.png"))
+        fig = delay_figure(draws, table, ops, est, by)
+        written.append(save_figure(fig, out / f"delay_{est}.png"))
+    return written
+
+
+def _detection_lines(out: Path, det: dict) -> str:
+    """Per scheme (and grid cell) and estimate: the operating point at the target p_fa."""
+    import pandas as pd
+
+    ops = pd.read_csv(out / "detection_summary.csv")
+    rows = [f"\ndetection at p_fa <= {det['target_pfa']:g} (detection_summary.csv):"]
+    for r in ops.to_dict("records"):
+        cell = ", ".join(f"{k}={r[k]:g}" for k in det["by"])
+        head = f"  {r['scheme']}{f' [{cell}]' if cell else ''} {r['estimate']}:"
+        if r["threshold"] != r["threshold"]:
+            rows.append(f"{head} no grid threshold reaches the target (AUC {r['auc']:.3f})")
+            continue
+        rows.append(
+            f"{head} threshold {r['threshold']:.4g}, p_fa {r['p_fa']:.3f}, p_d {r['p_d']:.3f} "
+            f"[{r['p_d_ci_low']:.3f}, {r['p_d_ci_high']:.3f}], delay median "
+            f"{r['delay_median']:.3g} s, p95 {r['delay_p95']:.3g} s, AUC {r['auc']:.3f}"
+        )
+    return "\n".join(rows)
 
 
 def _summary_table(out: Path, metrics) -> str:
+    """The summary of the plot metrics, one row per scheme and metric, with its unit."""
     import pandas as pd
 
+    study = _study(out)
     s = pd.read_csv(out / "summary.csv")
     s = s[s.metric.isin(list(metrics))]
+    units = [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()]
+    ws = max([6, *(len(x) for x in s.scheme)]) + 2
+    wm = max([6, *(len(x) for x in s.metric)]) + 2
+    wu = max([4, *(len(u) for u in units)]) + 2
     head = (
-        f"{'scheme':<16}{'metric':<14}{'mean':>11}{'p50':>11}{'p95':>11}{'cvar95':>11}{'fail':>8}"
+        f"{'scheme':<{ws}}{'metric':<{wm}}{'unit':<{wu}}{'mean':>11}{'p50':>11}{'p95':>11}"
+        f"{'cvar95':>11}{'fail':>8}"
     )
     rows = [head, "-" * len(head)]
-    for r in s.itertuples():
+    for r, u in zip(s.itertuples(), units, strict=True):
         rows.append(
-            f"{r.scheme:<16}{r.metric:<14}{r.mean:>11.4g}{r.p50:>11.4g}{r.p95:>11.4g}"
-            f"{r.cvar95:>11.4g}{r.failure_rate:>8.2%}"
+            f"{r.scheme:<{ws}}{r.metric:<{wm}}{u:<{wu}}{r.mean:>11.4g}{r.p50:>11.4g}"
+            f"{r.p95:>11.4g}{r.cvar95:>11.4g}{r.failure_rate:>8.2%}"
         )
     return "\n".join(rows)
+
+
+def _paired_table(out: Path, metrics) -> str:
+    """Per pair and plot metric: the win rate of A and the mean difference A - B with their
+    CIs (stats.paired's numbers); pairs in different units are marked, not differenced."""
+    import pandas as pd
+
+    study = _study(out)
+    p = pd.read_csv(out / "paired.csv")
+    p = p[p.metric.isin(list(metrics))]
+    pairs = [f"{r.scheme_a} - {r.scheme_b}" for r in p.itertuples()]
+    wp = max([4, *(len(x) for x in pairs)]) + 2
+    wm = max([6, *(len(x) for x in p.metric)]) + 2
+    head = f"{'A - B':<{wp}}{'metric':<{wm}}{'win rate A [CI]':<24}{'mean A - B [CI]':<36}unit"
+    rows = ["paired comparison (< 0 and win rate > 0.5: A better)", head, "-" * len(head)]
+    for r, pair in zip(p.itertuples(), pairs, strict=True):
+        if not study.comparable(r.metric, r.scheme_a, r.scheme_b):
+            ua, ub = study.unit(r.metric, r.scheme_a), study.unit(r.metric, r.scheme_b)
+            rows.append(f"{pair:<{wp}}{r.metric:<{wm}}not comparable: {ua} vs {ub}")
+            continue
+        win = f"{r.win_rate_a:.3f} [{r.win_rate_ci_low:.3f}, {r.win_rate_ci_high:.3f}]"
+        diff = f"{r.mean_diff:.4g} [{r.mean_diff_ci_low:.4g}, {r.mean_diff_ci_high:.4g}]"
+        unit = study.unit(r.metric, r.scheme_a) or ""
+        rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{win:<24}{diff:<36}{unit}")
+    return "\n".join(rows)
+
+
+def _report(out: Path) -> None:
+    from .report import write_report
+
+    print(f"report: {write_report(out)}")
 
 
 def cmd_plot(args) -> int:
@@ -446,7 +581,7 @@ def cmd_plot(args) -> int:
 
     out = Path(args.dir)
     res = SweepResult.read(out)
-    man, draws, sens = res.manifest, res.draws, res.sensitivity
+    man, draws = res.manifest, res.draws
     metrics = args.metrics or man["plots"]["metrics"]
     from .config import ConfigError
 
@@ -455,12 +590,55 @@ def cmd_plot(args) -> int:
         if m not in have:
             raise ConfigError(f"--metrics {m}: not a metric of {out}/draws.parquet; allowed: "
                               f"{', '.join(have)}")  # fmt: skip
-    from .plots import sweep_figures
-
     with Lock(out, "nwmr plot"):
-        written = sweep_figures(draws, man["schemes"], list(metrics), sens, out,
-                                man["plots"]["bins"])  # fmt: skip
+        written = _sweep_figures(out, metrics, man["plots"]["bins"])
     print(f"wrote {len(written)} figures to {out}/")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .config import ConfigError
+    from .report import write_report
+
+    out = Path(args.dir)
+    if not out.is_dir():
+        raise ConfigError(
+            f"{out}: not a folder; give the --out folder of a sweep, tune or reproduce"
+        )
+    print(f"wrote {write_report(out)}")
+    return 0
+
+
+def _tuned_comparison(spec, out, args) -> int:
+    import jax
+
+    from . import compare
+
+    if args.resume or jax.process_count() > 1:
+        from .config import ConfigError
+
+        raise ConfigError(
+            f"{spec.source}: tune: a tuned comparison runs in one process without --resume"
+        )
+
+    def figures(folder, s):
+        if not args.no_plot:
+            _sweep_figures(folder, s.plot_metrics, s.bins)
+
+    man = compare.run(spec, out, args.chunk, not args.no_progress, figures)
+    for name, t in man["tunes"].items():
+        print(
+            f"tuned {name}: objective {t['objective_start']:.6g} -> {t['objective_tuned']:.6g} "
+            f"({t['evaluations']} evaluations, {t['stop_reason']})"
+        )
+    for kind in ("default", "tuned"):
+        print(f"\n{kind} gains:")
+        print(_summary_table(out / kind, spec.plot_metrics))
+    print(f"\ntuned comparison in {man['wall_s']:.1f} s; wrote {out}/ (comparison.csv)")
+    if not args.no_report:
+        for kind in ("default", "tuned"):
+            _report(out / kind)
+        _report(out)
     return 0
 
 
@@ -483,7 +661,8 @@ def cmd_tune(args) -> int:
     print(
         f"{spec.source}: {len(spec.keys)} gains of {spec.config.spec.scheme}, "
         f"{spec.n_total} draw(s) x {spec.config.spec.n_steps} steps, {spec.optimizer} "
-        f"{spec.settings.steps} steps, {jax.local_device_count()} {jax.default_backend()} "
+        f"up to {spec.settings.steps} steps (tol {spec.settings.tol:g} over "
+        f"{spec.settings.window}), {jax.local_device_count()} {jax.default_backend()} "
         f"device(s)",
         flush=True,
     )
@@ -538,9 +717,20 @@ def _tune(args, tune, spec, out: Path) -> int:
         )
     print(
         f"\nobjective {man['initial_objective']:.6g} -> {man['final_objective']:.6g} "
-        f"(best at step {man['best_step']}) in {man['wall_s']:.1f} s "
-        f"(compile {man['compile_s']:.1f} s); wrote {out}/"
+        f"(best at step {man['best_step']}; stopped: {man['stop_reason']}) in "
+        f"{man['wall_s']:.1f} s (compile {man['compile_s']:.1f} s); wrote {out}/"
     )
+    held = man["heldout"]
+    for r in held["rows"]:
+        if r["quantity"] == "objective" or len(held["rows"]) <= 8:
+            print(
+                f"  held-out ({r['n_draws']} draws, seed {held['seed']}, {r['horizon_s']:g} s) "
+                f"{r['quantity']}: {r['start_mean']:.6g} -> {r['tuned_mean']:.6g} "
+                f"({100 * r['change']:+.1f} %; diff CI [{r['mean_diff_ci_low']:.3g}, "
+                f"{r['mean_diff_ci_high']:.3g}]), tuned wins {100 * r['win_rate']:.0f} %"
+            )
+    if not args.no_report:
+        _report(out)
     return 0
 
 
@@ -564,6 +754,8 @@ def cmd_reproduce(args) -> int:
     with Lock(out, f"nwmr reproduce {args.name}"):
         written = reproduce.run(args.name, out, args.horizon)
     print(f"reproduce {args.name}: wrote " + ", ".join(str(p) for p in written))
+    if not args.no_report:
+        _report(out)
     return 0
 
 

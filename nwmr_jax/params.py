@@ -66,7 +66,9 @@ def _interval(meta: dict) -> str:
 def in_range(value: float, meta: dict) -> bool:
     """Whether `value` lies in the field's interval (NaN never does; an infinite value only
     where the field allows it)."""
-    if math.isnan(value) or (math.isinf(value) and not meta.get("inf")):
+    if not isinstance(value, int) and (
+        math.isnan(value) or (math.isinf(value) and not meta.get("inf"))
+    ):  # an int is finite (and may be too large for a float)
         return False
     checks = (
         ("gt", lambda b: value > b),

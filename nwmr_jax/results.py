@@ -36,10 +36,14 @@ def _umask() -> int:
     return mask
 
 
-def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Write matplotlib Figure `fig` as a PNG at `path` atomically, then close it."""
+def save_figure(fig, path: str | Path, dpi: int | None = None) -> Path:
+    """Write matplotlib Figure `fig` as a PNG at `path` atomically (at `style.DPI` unless
+    given), then close it."""
     import matplotlib.pyplot as plt
 
+    from .style import DPI
+
+    dpi = DPI if dpi is None else dpi
     try:
         return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
     finally:

@@ -26,6 +26,7 @@ from jax import Array
 from . import disturbances as _dist
 from . import faults as _faults
 from . import metrics
+from . import sensors as _sensors
 from .barrier import materialize
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
@@ -74,6 +75,8 @@ class Scenario:
     gains: Any = None
     faults: tuple[FaultWindow, ...] = ()
     disturbances: tuple[DisturbanceWindow, ...] = ()
+    sensors: _sensors.SensorParams = group(_sensors.SensorParams, "measurement model")
+    detection: tuple[metrics.DetectorParams, ...] = ()  # one per SimSpec.detection estimate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +88,8 @@ class SimSpec:
     n_steps: int
     substeps: int = 1
     record_every: int = 1
+    sensors: _sensors.SensorSpec = _sensors.SensorSpec()
+    detection: metrics.DetectionSpec | None = None
 
     @property
     def horizon(self) -> float:
@@ -97,6 +102,7 @@ class Carry(NamedTuple):
     acc: dict
     diverged: Array
     sample: tuple  # (x_e, y_e, theta_e, u1, u2[, com_x_e, com_y_e]) of the previous step
+    sensor: Any = ()  # the measurement model's state (sensors.SensorState), () without one
 
 
 def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
@@ -178,6 +184,15 @@ def fault_onset(p: Scenario) -> Array:
     return onset
 
 
+def detection_onset(p: Scenario) -> Array:
+    """The earliest t_on of the fault windows that change anything (inf if none does): a draw
+    whose magnitudes are all drawn at rest is fault-free for the detection statistics."""
+    onset = jnp.asarray(jnp.inf, dtype=float_dtype())
+    for f in p.faults:
+        onset = jnp.minimum(onset, jnp.where(_faults.is_fault(f), f.t_on, jnp.inf))
+    return onset
+
+
 def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
     """The estimates of `scheme` that have a truth, found by tracing its step (no compute)."""
     out = jax.eval_shape(
@@ -190,6 +205,19 @@ def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
         ref0,
     )
     return [n for n in out if n in truth_names(PLANTS[scheme.plant])]
+
+
+def scheme_estimates(scheme_name: str, p: Scenario, dt: float) -> list[str]:
+    """Every estimate `scheme_name`'s step returns, with or without a truth (traced only)."""
+    scheme = SCHEMES[scheme_name]
+
+    def estimates(p):
+        s0 = initial_state(p)
+        ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
+        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, dt)
+        return scheme.step(p.gains, p.model, p.limits, c0, s0, ref0, 0.0 * s0.x, dt)[2]
+
+    return list(jax.eval_shape(estimates, p))
 
 
 def diverged_state(s: PlantState, bound: Array) -> Array:
@@ -234,13 +262,18 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
     scheme = SCHEMES[spec.scheme]
     plant = PLANTS[scheme.plant]
     dt, substeps = spec.dt, spec.substeps
+    sens, det = spec.sensors, spec.detection
     com = has_com(plant)
 
     def step(p: Scenario, truth, carry: Carry, k: Array):
         t = k.astype(float_dtype()) * dt
         ref = evaluate(p.reference, t)
         s = carry.plant
-        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, s, ref, t, dt)
+        sensor, meas = carry.sensor, s
+        if sens.on:  # static: without a measurement model the controller reads the state
+            sensor, meas = _sensors.measure(sens, p.sensors, truth, p.model, sensor, s, k, dt)
+            meas = materialize(meas, t)  # computed once, not inside each consumer's fusion
+        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, meas, ref, t, dt)
         u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
         # the controller's outputs feed every state variable, accumulator and observer update
         cstate, cmd, est, u1, u2 = materialize((cstate, cmd, est, u1, u2), t)
@@ -273,7 +306,12 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
                 carry.acc, est, tr, t, dt, p.metrics, fault_onset(p), live
             )
             acc = {**acc, **est_acc}
-        new = Carry(s1, cstate, acc, now, sample)
+        if det is not None:  # static: the alarm and ROC accumulators only with [detection]
+            det_acc = metrics.detection_update(
+                carry.acc, det, p.detection, est, t, dt, detection_onset(p), live
+            )
+            acc = {**acc, **det_acc}
+        new = Carry(s1, cstate, acc, now, sample, sensor)
         if not record:
             return new, None
         v_real, w_real = realised_velocity(truth, p.faults, p.disturbances, t, s0, on)
@@ -300,6 +338,9 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             "theta_e": th_e,
             "diverged": now,
         }
+        if sens.on:
+            for name, value in zip(_sensors.CHANNELS, meas, strict=True):
+                sig[f"{name}_meas"] = value
         for name, value in est.items():
             sig[f"{name}_hat"] = value
             if name in tr:
@@ -315,15 +356,49 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
     return step
 
 
-def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
+def checkpointed_scan(body: Callable, carry: Any, ks: Array, segments: int) -> Any:
+    """`lax.scan(body, carry, ks)`'s final carry, for reverse mode: each step under
+    `jax.checkpoint`, and the scan split into `segments` segments, each under `jax.checkpoint`.
+
+    Step: the transposed scan stores only the step's input carry and recomputes the step
+    (its residuals, about 175 arrays per step for kanayama_pi, each a dynamic-update-slice
+    into a stacked buffer and a dynamic-slice back, made the plain reverse pass cost 20-28
+    forward passes; recomputing costs one more forward pass). Segments (segments > 1): an
+    outer scan over segments, an inner scan over a segment's steps (the last segment takes
+    the remainder): one carry per segment and one segment's carries at a time are stored,
+    memory O(segments + steps per segment) carries. The values are those of the plain scan.
+    """
+    n = ks.shape[0]
+    step = jax.checkpoint(body)
+    if segments <= 1:
+        return jax.lax.scan(step, carry, ks)[0]
+    length = n // segments
+
+    @jax.checkpoint
+    def segment(c, kb):
+        return jax.lax.scan(step, c, kb)[0]
+
+    head = ks[: segments * length].reshape(segments, length)
+    carry, _ = jax.lax.scan(lambda c, kb: (segment(c, kb), None), carry, head)
+    if n > segments * length:
+        carry = segment(carry, ks[segments * length :])
+    return carry
+
+
+def make_rollout(spec: SimSpec, record: bool = False, segments: int | None = None) -> Callable:
     """`rollout(p) -> (metrics, signals)`: the whole run of `spec` for scenario `p`.
 
     With `record=False` the scan keeps only the running accumulators (signals is None); with
-    `record=True` it also returns every `spec.record_every`-th step's signals.
+    `record=True` it also returns every `spec.record_every`-th step's signals. `segments`
+    (static, metrics only): `checkpointed_scan` with that many segments (1: the steps under
+    jax.checkpoint, no segments), for cheap reverse-mode gradients whose memory does not
+    grow with the horizon; None (the default) compiles the plain scan.
     """
     scheme = SCHEMES[spec.scheme]
     step = make_step(spec, record)
     n, every = spec.n_steps, spec.record_every
+    if segments is not None and (record or segments < 1):
+        raise ValueError(f"segments={segments}: a positive count, for metrics-only rollouts")
     if record and n % every:
         raise ValueError(f"record_every={every} must divide the number of steps {n}")
 
@@ -331,25 +406,40 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         truth = true_model(p)
         s0 = initial_state(p)
         ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
-        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, spec.dt)
+        sensor0, meas0 = (), s0
+        if spec.sensors.on:
+            sensor0, meas0 = _sensors.init(spec.sensors, p.sensors, truth, p.model, s0, spec.dt)
+        c0 = scheme.init(p.gains, p.model, p.limits, meas0, ref0, spec.dt)
         zero = 0.0 * s0.x
-        names = estimated_names(scheme, p, c0, s0, ref0, spec.dt)
+        names = estimated_names(scheme, p, c0, meas0, ref0, spec.dt)
         com = has_com(PLANTS[scheme.plant])
         acc0 = {**metrics.init(zero, com), **metrics.estimation_init(names, zero)}
-        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * (7 if com else 5))
+        if spec.detection is not None:
+            acc0.update(metrics.detection_init(spec.detection, zero))
+        sample0 = (zero,) * (7 if com else 5)
+        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), sample0, sensor0)
 
         def done(c):
             diverged = c.diverged | diverged_state(c.plant, p.metrics.bound)
             acc = accumulate(c.acc, c.sample, jnp.int32(n - 1), spec.dt, p.metrics, ~c.diverged)
             out = metrics.finalize(acc, spec.horizon, diverged)
-            return {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
+            out = {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
+            if spec.detection is not None:
+                det_out = metrics.detection_finalize(
+                    c.acc, spec.detection, p.detection, detection_onset(p)
+                )
+                out.update(det_out)
+            return out
 
         def body(c, k):
             return step(p, truth, c, k)
 
         ks = jnp.arange(n, dtype=jnp.int32)
         if not record:
-            carry, _ = jax.lax.scan(body, carry, ks)
+            if segments is None:
+                carry, _ = jax.lax.scan(body, carry, ks)
+            else:
+                carry = checkpointed_scan(body, carry, ks, segments)
             return done(carry), None
 
         def block(c, kb):

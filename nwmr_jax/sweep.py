@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import budget, outdir
+from . import budget, metrics, outdir
 from .batch import batched_scenario, compile_batch, local_mesh, metric_order
 from .chunks import (
     chunk_path,
@@ -39,13 +39,23 @@ from .chunks import (
     wait_for_chunks,
 )
 from .draws import DrawTable
+from .schemes import SCHEMES
 from .sim import float_dtype
 from .specs import ConfigError, warn
-from .sweep_spec import SweepSpec, describe
+from .sweep_spec import NOISE_DRAW, SweepSpec, describe, noise_keys, resolve
 
 DATA_FILES = ("draws.parquet", "summary.csv", "paired.csv", "sensitivity.csv")
-RESULT_FILES = (*DATA_FILES, "manifest.json")
-FIGURE_PATTERNS = ("dist_*.png", "vs_*.png")
+DETECTION_FILES = ("detection.csv", "detection_summary.csv")  # with [detection] only
+RESULT_FILES = (*DATA_FILES, *DETECTION_FILES, "manifest.json")
+# what the CLI draws from a result (removed with an earlier run's results)
+FIGURE_PATTERNS = (
+    "dist_*.png",
+    "vs_*.png",
+    "paired*.png",
+    "roc_*.png",
+    "delay_*.png",
+    "report.html",
+)
 
 
 @dataclasses.dataclass
@@ -57,6 +67,8 @@ class SweepResult:
     paired: object
     sensitivity: object
     manifest: dict
+    detection: object = None  # per threshold: p_fa, p_d (with [detection] only)
+    detection_summary: object = None  # AUC and the operating point at detection.target_pfa
 
     @classmethod
     def read(cls, out: str | Path) -> SweepResult:
@@ -86,12 +98,15 @@ class SweepResult:
                 raise ConfigError(
                     f"{out}/{f}: cannot be read ({type(exc).__name__}); run the sweep again"
                 ) from None
+        det = {f: pd.read_csv(out / f) for f in DETECTION_FILES if (out / f).is_file()}
         return cls(
             frames["draws.parquet"],
             frames["summary.csv"],
             frames["paired.csv"],
             frames["sensitivity.csv"],
             manifest,
+            det.get("detection.csv"),
+            det.get("detection_summary.csv"),
         )
 
     def write(self, out: str | Path) -> Path:
@@ -112,9 +127,14 @@ class SweepResult:
                 write_csv(self.summary, stage / "summary.csv")
                 write_csv(self.paired, stage / "paired.csv")
                 write_csv(self.sensitivity, stage / "sensitivity.csv")
-                self.manifest["files"] = outdir.checksums(stage, DATA_FILES)
+                files = list(DATA_FILES)
+                if self.detection is not None:
+                    write_csv(self.detection, stage / "detection.csv")
+                    write_csv(self.detection_summary, stage / "detection_summary.csv")
+                    files += DETECTION_FILES
+                self.manifest["files"] = outdir.checksums(stage, tuple(files))
                 write_json(self.manifest, stage / "manifest.json")
-                for name in RESULT_FILES:
+                for name in (*files, "manifest.json"):
                     os.replace(stage / name, out / name)
             finally:
                 shutil.rmtree(stage, ignore_errors=True)
@@ -122,8 +142,10 @@ class SweepResult:
 
 
 def check_runnable(spec: SweepSpec) -> None:
-    """`ConfigError` for a sweep that has nothing to vary."""
-    if not spec.draws:
+    """`ConfigError` for a sweep that has nothing to vary: no [[draw]] and no sensor noise
+    (with noise, the draws are replicates that differ only in their noise)."""
+    noisy = any(noise_keys(cfg) for cfg in spec.configs.values())
+    if not spec.draws and not noisy:
         raise ConfigError(
             f"{spec.source}: has no [[draw]]: every draw would run the same scenario; add a "
             "[[draw]] (key, dist, ...) or run the scenario once with `nwmr run`"
@@ -183,6 +205,7 @@ class _Runner:
         self.table = DrawTable(spec)
         self.row = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("batch"))
         self.steps = spec.configs[spec.schemes[0]].spec.n_steps
+        self.noisy = any(noise_keys(cfg) for cfg in spec.configs.values())
         self.compiled: dict = {}
         self.compile_s: dict[str, float] = {}
         self.run_s = 0.0
@@ -198,12 +221,15 @@ class _Runner:
         idx[hi - lo :] = hi - 1  # pad the last chunk with copies of its last draw
         vals = self.table.values(idx)
         on_devices = {k: jax.device_put(v, self.row) for k, v in vals.items()}
+        if self.noisy:  # the noise stream of each draw is its global draw index
+            on_devices[NOISE_DRAW] = jax.device_put(idx.astype(np.int32), self.row)
         frames = []
         for name, cfg in spec.configs.items():
-            p = batched_scenario(cfg.scenario, on_devices)
+            keys = spec.keys + noise_keys(cfg)
+            p = batched_scenario(cfg.scenario, {k: on_devices[k] for k in keys})
             if name not in self.compiled:
                 t0 = time.perf_counter()
-                self.compiled[name] = compile_batch(cfg, spec.keys, self.mesh, p)
+                self.compiled[name] = compile_batch(cfg, keys, self.mesh, p)
                 self.compile_s[name] = time.perf_counter() - t0
             t0 = time.perf_counter()
             m = self.compiled[name](p)
@@ -487,16 +513,55 @@ def finish(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepRe
         "robot_steps_run": info["robot_steps"],
         "robot_steps_per_s": round(info["robot_steps"] / info["run_s"]) if info["run_s"] else 0,
         "plots": {"metrics": list(spec.plot_metrics), "bins": spec.bins},
+        # what each scheme's inputs are (effort's unit) and the settling time of *_max
+        "inputs": {
+            n: metrics.input_kind(SCHEMES[c.spec.scheme].plant, c.scenario.model)
+            for n, c in spec.configs.items()
+        },
+        "t_settle": float(cfg0.scenario.metrics.t_settle),
+        "drawn_units": {k: resolve(cfg0.scenario, k, k, spec.source)["unit"] for k in keys},
+        "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
+        "detection": None,
     }
+    det, det_summary, manifest["detection"] = detection_tables(spec, df)
     result = SweepResult(
         draws=df,
         summary=st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
         paired=st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
         sensitivity=st.sensitivity(df, schemes, keys),
         manifest=manifest,
+        detection=det,
+        detection_summary=det_summary,
     )
     manifest["wall_s"] = round(time.perf_counter() - t0, 3)
     return result
+
+
+def detection_grids(spec: SweepSpec) -> dict[str, dict[str, tuple]]:
+    """{scheme: {estimate: ROC thresholds}} of the schemes with a [detection] table."""
+    return {
+        n: dict(zip(c.spec.detection.estimates, c.spec.detection.grids, strict=True))
+        for n, c in spec.configs.items()
+        if c.spec.detection is not None
+    }
+
+
+def detection_tables(spec: SweepSpec, df):
+    """(detection, detection_summary, manifest entry) of the draws `df`: per scheme, grid
+    cell, estimate and threshold p_fa, p_d with Wilson intervals, delay median / p95; and the
+    AUC and the operating point at detection.target_pfa. (None, None, None) without
+    [detection]. The grid axes are the cells."""
+    from . import stats as st
+
+    grids = detection_grids(spec)
+    if not grids:
+        return None, None, None
+    by = [d.key for d in spec.grid_draws]
+    table = st.detection(df, grids, spec.settings.confidence, by)
+    target = next(c.spec.detection.target_pfa for n, c in spec.configs.items() if n in grids)
+    ops = st.operating_points(table, target, by)
+    entry = {"target_pfa": target, "by": by, "estimates": {n: list(g) for n, g in grids.items()}}
+    return table, ops, entry
 
 
 def versions(own: str) -> dict:

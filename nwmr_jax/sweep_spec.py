@@ -94,6 +94,7 @@ SPEC_KEYS = {
     "scheme_override": "per-scheme tables merged into the base, e.g. [scheme_override.kanayama]",
     "draw": "array of draws ([[draw]]): key, dist and its parameters",
     "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
+    "tune": "tune every scheme first, then compare at default and tuned gains (compare.py)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
 }
 PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
@@ -111,6 +112,7 @@ class SweepSpec:
     settings: SweepSettings
     plot_metrics: tuple[str, ...]
     bins: int
+    tune: Any = None  # compare.TunePlan of a [tune] table
     notes: tuple[str, ...] = ()  # warnings for the reader to show (`load_spec` shows them)
 
     @property
@@ -233,11 +235,18 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     for cfg in configs.values():  # one line per problem, not one per scheme
         for m in _cfg.advisories(cfg, skip={d.key for d in draws}):
             notes.setdefault(m.replace(cfg.source, f"{source}: base {base}"), None)
+    keys = [d.key for d in draws]
+    configs = {n: with_noise(c, keys, settings.seed) for n, c in configs.items()}
     com = all(has_com(PLANTS[SCHEMES[c.spec.scheme].plant]) for c in configs.values())
     plot_metrics, bins = _plots(table.get("plots", {}), source, configs, com)
-    return SweepSpec(
-        source, table, base, configs, draws, settings, plot_metrics, bins, tuple(notes)
+    spec = SweepSpec(
+        source, table, base, configs, draws, settings, plot_metrics, bins, notes=tuple(notes)
     )
+    if "tune" in table:  # validated here so that a bad [tune] fails before anything runs
+        from .compare import plan
+
+        spec = dataclasses.replace(spec, tune=plan(table, spec, source, root))
+    return spec
 
 
 def _override_errors(
@@ -269,6 +278,26 @@ def _has_path(table: Any, kp: str) -> bool:
         else:
             return False
     return True
+
+
+# the sensor-noise stream of a draw: set by the sweep to the global draw index, never drawn
+NOISE_DRAW = "sensors.draw"
+SET_BY_SWEEP = {NOISE_DRAW: "the global draw index", "sensors.seed": "the sweep's seed"}
+
+
+def with_noise(cfg: RunConfig, keys, seed: int) -> RunConfig:
+    """`cfg` with the measurement-model parts its drawn `sensors.*` keys need compiled in and
+    the noise seed set to the sweep's `seed` (the noise of draw d then depends only on
+    (seed, d, step, channel), as `nwmr run` with sensors.seed = seed, sensors.draw = d)."""
+    spec = dataclasses.replace(cfg.spec, sensors=cfg.spec.sensors.with_keys(keys))
+    sensors = dataclasses.replace(cfg.scenario.sensors, seed=seed)
+    scenario = dataclasses.replace(cfg.scenario, sensors=sensors)
+    return dataclasses.replace(cfg, spec=spec, scenario=scenario)
+
+
+def noise_keys(cfg: RunConfig) -> tuple[str, ...]:
+    """The leaves the sweep sets per draw besides the drawn ones: the noise stream index."""
+    return (NOISE_DRAW,) if cfg.spec.sensors.noise else ()
 
 
 def _settings(table: dict, source: str) -> SweepSettings:
@@ -332,6 +361,11 @@ def resolve(scenario: Scenario, key: Any, kp: str, source: str) -> dict:
 def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Draw:
     check_keys(d, DRAW_KEYS, path, source)
     key = d.get("key")
+    if isinstance(key, str) and key in SET_BY_SWEEP:
+        raise ConfigError(
+            f"{source}: {path}.key = {key!r}: set by the sweep ({SET_BY_SWEEP[key]}); "
+            f"it cannot be drawn"
+        )
     metas = [resolve(c.scenario, key, f"{path}.key", source) for c in configs.values()]
     dist = d.get("dist")
     if not isinstance(dist, str) or dist not in DIST_KEYS:

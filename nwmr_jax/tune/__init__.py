@@ -46,26 +46,35 @@ moved inwards by one normal-float step), so every value, also at z = +-1e4, is a
 value; a start on a bound (log or logit infinite) is rejected. A learning rate is thus a step
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
-The loop: `jit(value_and_grad(J))` of the batched objective in physical gains is compiled
-once (the batch axis sharded over the local devices, padded to a multiple of their number
-and masked; `nwmr tune` asks for one CPU device unless --devices says more, since a small
-batch's reverse pass is bound by the per-step cost, not by the batch width); the chain rule
-through T and the optax update are a second, tiny jitted function. A draw that diverges
-makes J non-finite; such a step (or one with a non-finite gradient) is rejected: the
-accepted gains and the optimizer state stay as they were, the trial point moves halfway back
-to the accepted gains, and it is reported. Tuning stops after `optimizer.max_retries`
+Optimizers (docs/tuning.md): the gradient methods adam / sgd / rmsprop, with gradients by
+forward mode or checkpointed reverse mode (`gradients.py`, `optimizer.gradient`), and CMA-ES
+(`cmaes.py`, a generation as one jitted batch; `optimizer.polish` adam steps after it).
+Every method stops on `optimizer.steps` or on convergence (`optimizer.tol` over
+`optimizer.window`), and every tune ends with the held-out check (`heldout.py`:
+`heldout_draws` fresh draws at the tune and the base horizon, start vs tuned, paired).
+
+The gradient loop: the jitted value and gradient of the batched objective in physical gains
+is compiled once (the batch axis sharded over the local devices, padded to a multiple of
+their number and masked; `nwmr tune` asks for one CPU device unless --devices says more,
+since a small batch's gradient is bound by the per-step cost, not by the batch width); the
+chain rule through T and the optax update are a second, tiny jitted function. A draw that
+diverges makes J non-finite; such a step (or one with a non-finite gradient) is rejected:
+the accepted gains and the optimizer state stay as they were, the trial point moves halfway
+back to the accepted gains, and it is reported. Tuning stops after `optimizer.max_retries`
 consecutive rejections. The tuned gains are those of the lowest objective evaluated (the
 last update's point is evaluated too).
 """
 
 from __future__ import annotations
 
+from .gradients import FORWARD_MAX_GAINS, SEGMENT_STEPS, gradient_mode, make_value_and_grad
 from .loop import TuneState, evaluate, init_state, make_optimizer, make_update, tune
-from .objective import Batch, make_batch, make_objective, make_value_and_grad
+from .objective import Batch, make_batch, make_objective, make_value
 from .output import dumps_toml, tuned_table, write_outputs, write_tuned
 from .param import Transform, make_transform, set_gains
 from .spec import (
     GAIN_KEYS,
+    GRADIENTS,
     INTEGRAL_SUFFIXES,
     MAX_BATCH,
     OPTIMIZER_KEYS,
@@ -84,6 +93,9 @@ from .spec import (
 
 __all__ = [
     "Batch",
+    "FORWARD_MAX_GAINS",
+    "GRADIENTS",
+    "SEGMENT_STEPS",
     "GAIN_KEYS",
     "Gain",
     "INTEGRAL_SUFFIXES",
@@ -99,6 +111,7 @@ __all__ = [
     "differentiable",
     "dumps_toml",
     "evaluate",
+    "gradient_mode",
     "init_state",
     "leaf_value",
     "load_spec",
@@ -107,6 +120,7 @@ __all__ = [
     "make_optimizer",
     "make_transform",
     "make_update",
+    "make_value",
     "make_value_and_grad",
     "metric_names",
     "set_gains",

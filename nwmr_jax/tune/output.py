@@ -64,11 +64,12 @@ def write_tuned(spec: TuneSpec, best: dict, history: list[dict], out: str | Path
 
 
 def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = True) -> dict:
-    """Write tuned.toml, history.csv, manifest.json (and figures); return the manifest."""
+    """Write tuned.toml, history.csv, heldout.csv (the held-out check, `heldout.py`, run
+    here unless `result` has it), manifest.json (and figures); return the manifest."""
     import pandas as pd
 
     from .. import __version__
-    from ..results import write_json
+    from ..results import write_csv, write_json
 
     out = Path(out)
     dtype = float_dtype()
@@ -76,11 +77,20 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
     gains = {k: _short(best[k], dtype) for k in spec.keys}
     cfg = write_tuned(spec, best, result["history"], out)
     hist = pd.DataFrame(result["history"])
+    held = result.get("heldout")
+    if held is None:
+        from .heldout import heldout
+
+        x0 = [init[k] for k in spec.keys]
+        held = heldout(spec, x0, [gains[k] for k in spec.keys])
+    if len(held):
+        write_csv(held, out / "heldout.csv")
     figures = []
     if plot:
+        from ..results import save_figure
         from .plots import tune_figures
 
-        figures = tune_figures(spec, cfg, hist, out)
+        figures = [save_figure(fig, out / name) for name, fig in tune_figures(spec, cfg, hist)]
     manifest = {
         "spec": spec.source,
         "spec_table": spec.table,
@@ -98,7 +108,12 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
             for g in spec.gains
         ],
         "objective": spec.objective,
-        "optimizer": {"name": spec.optimizer, **dataclasses.asdict(spec.settings)},
+        "optimizer": {
+            "name": spec.optimizer,
+            "gradient": spec.gradient,
+            **dataclasses.asdict(spec.settings),
+        },
+        "gradient_mode": result.get("gradient"),
         "draws": describe(spec.sweep),
         "n_draws": spec.n_total,
         "seed": spec.sweep.settings.seed,
@@ -116,6 +131,13 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "evaluations": len(result["history"]),
         "rejected_steps": result["rejected"],
         "stopped_early": result["stopped_early"],
+        "stop_reason": result["stop_reason"],
+        "objective_evaluations": result["evaluations"],
+        "heldout": {
+            "n_draws": spec.heldout_draws,
+            "seed": spec.heldout_seed,
+            "rows": held.to_dict(orient="records"),
+        },
         "compile_s": round(result["compile_s"], 3),
         "run_s": round(result["run_s"], 3),
         "tune_s": round(result["wall_s"], 3),
