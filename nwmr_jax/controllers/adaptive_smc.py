@@ -40,6 +40,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from . import InnerLoop
 
 
 @pytree_dataclass
@@ -127,3 +128,35 @@ def fixed_smc(
     a_v = smc_accel(g.lam, g.k_sw_v, g.phi, dtheta_c[0], 0.0, delta[0])
     a_w = smc_accel(g.lam, g.k_sw_w, g.phi, dtheta_c[1], 0.0, delta[1])
     return model.torques_for(a_v, a_w)
+
+
+def _adaptive_init(g: AdaptiveSMCGains, ctx) -> AdaptiveSMCState:
+    return adaptive_smc_init(g, 0.0 * ctx.meas.x)
+
+
+def _adaptive_step(g: AdaptiveSMCGains, s: AdaptiveSMCState, ctx, cmd, signals):
+    """delta = z2_hat - theta_c with the observer's `v`, `w` (the measured velocities without
+    one), D_hat = its `Dv`, `Dw` (zero without one); torques saturated with the nominal limit."""
+    meas, model = ctx.meas, ctx.model
+    vel = (signals["v"], signals["w"]) if "v" in signals else (meas.v, meas.w)
+    d_hat = (signals["Dv"], signals["Dw"]) if "Dv" in signals else (0.0, 0.0)
+    delta = (vel[0] - cmd.v_c, vel[1] - cmd.w_c)
+    s, tau = adaptive_smc_step(g, s, model, (cmd.dv_c, cmd.dw_c), d_hat, delta, ctx.dt)
+    return s, model.saturate(*tau), {}
+
+
+def _fixed_init(g: FixedSMCGains, ctx):
+    return ()
+
+
+def _fixed_step(g: FixedSMCGains, s, ctx, cmd, signals):
+    """B-SMC on the measured velocities, torques saturated with the nominal limit."""
+    meas, model = ctx.meas, ctx.model
+    delta = (meas.v - cmd.v_c, meas.w - cmd.w_c)
+    return s, model.saturate(*fixed_smc(g, model, (cmd.dv_c, cmd.dw_c), delta)), {}
+
+
+ADAPTIVE_SMC = InnerLoop(_adaptive_init, _adaptive_step, rates=True)
+"""The adaptive SMC of DOA-SMC (3.2) as an inner loop on the torque plant."""
+FIXED_SMC = InnerLoop(_fixed_init, _fixed_step, rates=True)
+"""The B-SMC baseline's law as an inner loop on the torque plant."""

@@ -31,6 +31,7 @@ from jax import Array
 
 from ..observers import ultralocal as _ul
 from ..params import leaf, pytree_dataclass
+from . import InnerLoop
 
 
 @pytree_dataclass
@@ -104,3 +105,32 @@ def ipid_step(
     est = _ul.step_algebraic(g.estimator(), s.est, _ul.ChannelMeas(v, w), (u1, u2), dt)
     new = IPIDState(s.i_v + e_v * dt, s.i_w + e_w * dt, e_v, e_w, 1.0 + 0.0 * s.primed, est)
     return new, (u1, u2)
+
+
+def estimates(g: IPIDGains, model, s: IPIDState, u1: Array, u2: Array, v: Array, w: Array) -> dict:
+    """`Fv`, `Fw`: the F_hat the law used (no truth); `Dv`, `Dw`: the lumped disturbance of
+    (2.30) relative to the nominal k-model that F_hat implies, D_hat = F_hat + (alpha - k1) u
+    - k2 v (k from the nominal model, only for reporting)."""
+    F_v, F_w = f_hat(s)
+    k1, k2, k3, k4 = model.coefficients()
+    return {
+        "Fv": F_v,
+        "Fw": F_w,
+        "Dv": F_v + (g.alpha_v - k1) * u1 - k2 * v,
+        "Dw": F_w + (g.alpha_w - k3) * u2 - k4 * w,
+    }
+
+
+def _loop_init(g: IPIDGains, ctx) -> IPIDState:
+    return ipid_init(g, ctx.meas.v, ctx.meas.w)
+
+
+def _loop_step(g: IPIDGains, s: IPIDState, ctx, cmd, signals):
+    """(3.10) on the measured velocities, saturated with the nominal model's limits."""
+    meas = ctx.meas
+    new, (u1, u2) = ipid_step(g, s, tuple(cmd), meas.v, meas.w, ctx.dt, ctx.model.saturate)
+    return new, (u1, u2), estimates(g, ctx.model, s, u1, u2, meas.v, meas.w)
+
+
+IPID = InnerLoop(_loop_init, _loop_step, rates=True)
+"""The iPID (3.10) of model-free control as an inner loop, with its F_hat and D_hat."""

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from . import InnerLoop
 
 
 @pytree_dataclass
@@ -57,3 +58,22 @@ def pi_smc_step(
     u1 = (g.k_v * e_v + dv_r - k2 * v - d_hat[0]) / k1 + g.k_sw1 * jnp.tanh(sig_v / g.phi)
     u2 = (g.k_w * e_w + dw_r - k4 * w - d_hat[1]) / k3 + g.k_sw2 * jnp.tanh(sig_w / g.phi)
     return PISMCState(s.i_v + e_v * dt, s.i_w + e_w * dt), (u1, u2)
+
+
+def _loop_init(g: PISMCGains, ctx) -> PISMCState:
+    return pi_smc_init(0.0 * ctx.meas.v)
+
+
+def _loop_step(g: PISMCGains, s: PISMCState, ctx, cmd, signals):
+    """(3.54) on the measured velocities with the disturbance estimate `Dv`, `Dw` of the
+    signals (zero without one), then the nominal model's saturation."""
+    k = ctx.model.coefficients()
+    d_hat = (signals["Dv"], signals["Dw"]) if "Dv" in signals else (0.0, 0.0)
+    meas = ctx.meas
+    s, (u1, u2) = pi_smc_step(g, s, k, tuple(cmd), meas.v, meas.w, d_hat, ctx.dt)
+    return s, ctx.model.saturate(u1, u2), {}
+
+
+PI_SMC = InnerLoop(_loop_init, _loop_step, rates=True)
+"""The PI-surface SMC (3.54) as an inner loop (section 3.3): D_hat from an observer's `Dv`,
+`Dw` (the ESO (2.50) in `kanayama_smc_eso`), inputs saturated with the nominal limits."""

@@ -7,6 +7,7 @@ from typing import NamedTuple
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from . import InnerLoop
 
 
 @pytree_dataclass
@@ -93,3 +94,27 @@ def pid_step(
     u2 = g.kp_w * e_w + g.ki_w * s.i_w + g.kd_w * de_w
     new = PIDState(s.i_v + e_v * dt, s.i_w + e_w * dt, e_v, e_w, 1.0 + 0.0 * s.primed)
     return new, (u1, u2)
+
+
+def _pi_loop_init(g: PIGains, ctx) -> PIState:
+    return pi_init(0.0 * ctx.meas.v)
+
+
+def _pi_loop_step(g: PIGains, s: PIState, ctx, cmd, signals):
+    s, u = pi_step(g, s, cmd.v_c, cmd.w_c, ctx.meas.v, ctx.meas.w, ctx.dt)
+    return s, u, {}
+
+
+def _pid_loop_init(g: PIDGains, ctx) -> PIDState:
+    return pid_init(0.0 * ctx.meas.v)
+
+
+def _pid_loop_step(g: PIDGains, s: PIDState, ctx, cmd, signals):
+    s, u = pid_step(g, s, cmd.v_c, cmd.w_c, ctx.meas.v, ctx.meas.w, ctx.dt)
+    return s, u, {}
+
+
+PI = InnerLoop(_pi_loop_init, _pi_loop_step)
+"""PI on the measured drive velocities (no saturation: the plant's actuators clip)."""
+PID = InnerLoop(_pid_loop_init, _pid_loop_step)
+"""Conventional PID on the measured drive velocities (chapter 3.1's baseline)."""

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from . import Observer
 
 
 @pytree_dataclass
@@ -90,3 +91,23 @@ def step(
         state.Dv_hat - dt * r2v * fv,
         state.Dw_hat - dt * r2w * fw,
     )
+
+
+def _obs_init(params: ESOParams, ctx) -> ESOState:
+    return init(params, VelocityMeas(ctx.meas.v, ctx.meas.w))
+
+
+def _obs_estimate(params: ESOParams, state: ESOState, ctx) -> dict[str, Array]:
+    return estimate(params, state)
+
+
+def _obs_update(params: ESOParams, state: ESOState, ctx, cmd) -> ESOState:
+    """The known part a = (k1 u1 + k2 v, k3 u2 + k4 omega) with the applied inputs (notes 4)."""
+    k, meas = ctx.model.coefficients(), ctx.meas
+    a = (k[0] * cmd.u1 + k[1] * meas.v, k[2] * cmd.u2 + k[3] * meas.w)
+    return step(params, state, VelocityMeas(meas.v, meas.w), a, ctx.dt)
+
+
+ESO = Observer(_obs_init, _obs_estimate, _obs_update)
+"""The fal-ESO (2.50) on the measured drive velocities and the applied inputs of the nominal
+velocity model (2.30): estimates `v`, `w`, `Dv`, `Dw`."""

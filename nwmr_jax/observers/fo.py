@@ -31,6 +31,7 @@ from jax import Array
 
 from ..params import leaf, pytree_dataclass
 from ..robot import error_dynamics
+from . import Observer
 
 
 @pytree_dataclass
@@ -89,3 +90,20 @@ def step(
         meas.x_e, meas.y_e, meas.theta_e, v, w, meas.v_d, meas.w_d, f_v, f_w
     )
     return FOState(state.zeta_v - dt * params.l1 * dx_e, state.zeta_w - dt * params.l2 * dth_e)
+
+
+def _obs_init(params: FOParams, ctx) -> FOState:
+    return init(params, ctx.err)
+
+
+def _obs_estimate(params: FOParams, state: FOState, ctx) -> dict[str, Array]:
+    f_v, f_w = estimate(params, state, ctx.err, ctx.dt)
+    return {"dv": f_v, "dw": f_w}
+
+
+def _obs_update(params: FOParams, state: FOState, ctx, cmd) -> FOState:
+    return step(params, state, ctx.err, (cmd.v_c, cmd.w_c), ctx.dt)
+
+
+FO = Observer(_obs_init, _obs_estimate, _obs_update)
+"""The FO (2.35) on the tracking error and the commanded velocities: estimates `dv`, `dw`."""

@@ -31,6 +31,7 @@ from jax import Array
 from ..params import leaf, pytree_dataclass
 from ..robot import wrap_angle
 from ..trig import cos_sin
+from . import Observer
 
 
 @pytree_dataclass
@@ -97,3 +98,25 @@ def step(
         state.Dv_hat + dt * k3 * e_long,
         state.Dw_hat + dt * k3 * e_th,
     )
+
+
+def _pose(meas) -> PoseMeas:
+    return PoseMeas(meas.x, meas.y, meas.theta)
+
+
+def _obs_init(params: HiGOParams, ctx) -> HiGOState:
+    return init(params, _pose(ctx.meas))
+
+
+def _obs_estimate(params: HiGOParams, state: HiGOState, ctx) -> dict[str, Array]:
+    return estimate(params, state)
+
+
+def _obs_update(params: HiGOParams, state: HiGOState, ctx, cmd) -> HiGOState:
+    """b = B_hat tau with the applied torques (u1, u2) = (tau_R, tau_L)."""
+    return step(params, state, _pose(ctx.meas), ctx.model.input_accel(cmd.u1, cmd.u2), ctx.dt)
+
+
+HIGO = Observer(_obs_init, _obs_estimate, _obs_update)
+"""The extended HiGO (3.16) on the measured pose and the applied torques of the nominal torque
+model: saturated estimates `v`, `w`, `Dv`, `Dw` (of the realised motion, see ch3_2)."""

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from . import Observer
 
 
 @pytree_dataclass
@@ -137,3 +138,30 @@ def step_difference(
 
 def estimate(params: UltraLocalParams, state: AlgebraicState | DifferenceState) -> dict:
     return {"Fv": state.F_v, "Fw": state.F_w}
+
+
+def _channels(ctx) -> ChannelMeas:
+    return ChannelMeas(ctx.meas.v, ctx.meas.w)
+
+
+def _estimate(params: UltraLocalParams, state, ctx) -> dict:
+    return estimate(params, state)
+
+
+ALGEBRAIC = Observer(
+    lambda params, ctx: init_algebraic(params, _channels(ctx)),
+    _estimate,
+    lambda params, state, ctx, cmd: step_algebraic(
+        params, state, _channels(ctx), (cmd.u1, cmd.u2), ctx.dt
+    ),
+)
+"""The resetting algebraic-window estimator of F on the drive velocities and the applied
+inputs: estimates `Fv`, `Fw`."""
+DIFFERENCE = Observer(
+    lambda params, ctx: init_difference(params, _channels(ctx)),
+    _estimate,
+    lambda params, state, ctx, cmd: step_difference(
+        params, state, _channels(ctx), (cmd.u1, cmd.u2), ctx.dt
+    ),
+)
+"""The filtered simple-difference estimator of F: estimates `Fv`, `Fw`."""

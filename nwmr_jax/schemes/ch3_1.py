@@ -35,19 +35,17 @@ D_hat = F_hat + (alpha - k1) u - k2 v (k from the nominal model, only for report
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 
-from ..barrier import materialize
-from ..controllers.ipid import IPIDGains, IPIDState, f_hat, ipid_init, ipid_step
+from ..controllers import OuterLaw, VelocityCommand
+from ..controllers.ipid import IPID, IPIDGains
 from ..controllers.offset_point import OffsetPointGains, offset_point_law, offset_reference
-from ..controllers.pid import PIDGains, PIDState, pid_init, pid_step
+from ..controllers.pid import PID, PIDGains
 from ..observers import ifo as _ifo
 from ..params import group, leaf, pytree_dataclass
 from ..trig import cos_sin
-from . import Command, Scheme, register
-from .common import error_meas
+from . import register
+from .cascade import cascade
 
 
 def _outer(g: OffsetPointGains, limits, meas, ref, c, f_v, f_w):
@@ -72,37 +70,33 @@ def _command(g: OffsetPointGains, limits, meas, ref):
     return limits.clip(*offset_point_law(g, meas.x, meas.y, meas.theta, o.x, o.y, o.dx, o.dy))
 
 
-def _ipid_estimates(gains: IPIDGains, model, s: IPIDState, u1, u2, meas) -> dict:
-    F_v, F_w = f_hat(s)
-    k1, k2, k3, k4 = model.coefficients()
-    return {
-        "Fv": F_v,
-        "Fw": F_w,
-        "Dv": F_v + (gains.alpha_v - k1) * u1 - k2 * meas.v,
-        "Dw": F_w + (gains.alpha_w - k3) * u2 - k4 * meas.w,
-    }
+def _offset_point_command(g: OffsetPointGains, ctx, signals, fault, rates) -> VelocityCommand:
+    """(3.5) (+ c Delta_hat (3.71)); with `rates`, v_c' and omega_c' along the pose rate the
+    controller believes (see the module docstring)."""
+    meas, limits, ref = ctx.meas, ctx.limits, ctx.ref
+    if not rates and fault is None:
+        return VelocityCommand(*_command(g, limits, meas, ref))
+    if fault is None:
+        zero = 0.0 * meas.v
+        fault = (0.0, zero, zero)
+    (v_c, w_c), (dv_c, dw_c) = _outer(g, limits, meas, ref, *fault)
+    return VelocityCommand(v_c, w_c, *((dv_c, dw_c) if rates else ()))
+
+
+OFFSET_POINT = OuterLaw(_offset_point_command)
+"""The offset-point law (3.1), (3.5) as an outer law, compensated (3.71) with a fault observer."""
 
 
 # --- offset_point: (3.5) on the kinematic plant -------------------------------------------
 
-
-def _offset_point_init(gains, model, limits, meas, ref, dt):
-    return ()
-
-
-def _offset_point_step(gains, model, limits, cstate, meas, ref, t, dt):
-    v_c, w_c = _command(gains, limits, meas, ref)
-    return cstate, Command(v_c, w_c, v_c, w_c), {}
-
-
 register(
-    Scheme(
-        "offset_point",
-        "kinematic",
-        OffsetPointGains,
-        _offset_point_init,
-        _offset_point_step,
-        "offset-point law (3.1), (3.5) on the kinematic plant (velocities applied directly)",
+    cascade(
+        OFFSET_POINT,
+        plant="kinematic",
+        name="offset_point",
+        gains=OffsetPointGains,
+        outer_key=None,
+        doc="offset-point law (3.1), (3.5) on the kinematic plant (velocities applied directly)",
     )
 )
 
@@ -116,25 +110,14 @@ class OffsetPIDGains:
     inner: PIDGains = group(PIDGains, "inner loop: conventional PID on the velocity errors")
 
 
-def _offset_pid_init(gains, model, limits, meas, ref, dt) -> PIDState:
-    return pid_init(0.0 * meas.v)
-
-
-def _offset_pid_step(gains, model, limits, cstate, meas, ref, t, dt):
-    v_c, w_c = materialize(_command(gains.kinematic, limits, meas, ref), t)
-    cstate, (u1, u2) = pid_step(gains.inner, cstate, v_c, w_c, meas.v, meas.w, dt)
-    return cstate, Command(u1, u2, v_c, w_c), {}
-
-
 register(
-    Scheme(
-        "offset_pid",
-        "velocity",
-        OffsetPIDGains,
-        _offset_pid_init,
-        _offset_pid_step,
-        "chapter 3.1 baseline: offset-point law (3.5), conventional PID inner loop on (2.30), "
-        "no fault observer",
+    cascade(
+        OFFSET_POINT,
+        PID,
+        name="offset_pid",
+        gains=OffsetPIDGains,
+        doc="chapter 3.1 baseline: offset-point law (3.5), conventional PID inner loop on "
+        "(2.30), no fault observer",
     )
 )
 
@@ -148,29 +131,13 @@ class OffsetIPIDGains:
     inner: IPIDGains = group(IPIDGains, "inner loop: iPID (3.10) on the ultra-local model (3.9)")
 
 
-def _offset_ipid_init(gains, model, limits, meas, ref, dt) -> IPIDState:
-    return ipid_init(gains.inner, meas.v, meas.w)
-
-
-def _offset_ipid_step(gains, model, limits, cstate, meas, ref, t, dt):
-    zero = 0.0 * meas.v
-    (v_c, w_c), (dv_c, dw_c) = _outer(gains.kinematic, limits, meas, ref, 0.0, zero, zero)
-    v_c, w_c, dv_c, dw_c = materialize((v_c, w_c, dv_c, dw_c), t)
-    new, (u1, u2) = ipid_step(
-        gains.inner, cstate, (v_c, w_c, dv_c, dw_c), meas.v, meas.w, dt, model.saturate
-    )
-    est = _ipid_estimates(gains.inner, model, cstate, u1, u2, meas)
-    return new, Command(u1, u2, v_c, w_c), est
-
-
 register(
-    Scheme(
-        "offset_ipid",
-        "velocity",
-        OffsetIPIDGains,
-        _offset_ipid_init,
-        _offset_ipid_step,
-        "chapter 3.1 baseline: offset-point law (3.5), iPID (3.10) inner loop on (2.30), "
+    cascade(
+        OFFSET_POINT,
+        IPID,
+        name="offset_ipid",
+        gains=OffsetIPIDGains,
+        doc="chapter 3.1 baseline: offset-point law (3.5), iPID (3.10) inner loop on (2.30), "
         "no fault observer",
     )
 )
@@ -189,40 +156,14 @@ class MFCIPIDGains:
     inner: IPIDGains = group(IPIDGains, "inner loop: iPID (3.10) on the ultra-local model (3.9)")
 
 
-class MFCIPIDState(NamedTuple):
-    ipid: IPIDState
-    obs: _ifo.IFOState
-
-
-def _mfc_ipid_init(gains, model, limits, meas, ref, dt) -> MFCIPIDState:
-    return MFCIPIDState(
-        ipid_init(gains.inner, meas.v, meas.w), _ifo.init(gains.observer, error_meas(meas, ref))
-    )
-
-
-def _mfc_ipid_step(gains, model, limits, cstate, meas, ref, t, dt):
-    em = error_meas(meas, ref)
-    f_v, f_w = _ifo.estimate(gains.observer, cstate.obs, em, dt)
-    (v_c, w_c), (dv_c, dw_c) = _outer(
-        gains.kinematic, limits, meas, ref, gains.compensate, f_v, f_w
-    )
-    v_c, w_c, dv_c, dw_c = materialize((v_c, w_c, dv_c, dw_c), t)
-    ipid, (u1, u2) = ipid_step(
-        gains.inner, cstate.ipid, (v_c, w_c, dv_c, dw_c), meas.v, meas.w, dt, model.saturate
-    )
-    obs = _ifo.step(gains.observer, cstate.obs, em, (v_c, w_c), dt)
-    est = {"dv": f_v, "dw": f_w, **_ipid_estimates(gains.inner, model, cstate.ipid, u1, u2, meas)}
-    return MFCIPIDState(ipid, obs), Command(u1, u2, v_c, w_c), est
-
-
 register(
-    Scheme(
-        "mfc_ipid",
-        "velocity",
-        MFCIPIDGains,
-        _mfc_ipid_init,
-        _mfc_ipid_step,
-        "chapter 3.1: offset-point law (3.5) compensated by the IFO estimate (3.71), "
+    cascade(
+        OFFSET_POINT,
+        IPID,
+        {"observer": _ifo.IFO},
+        name="mfc_ipid",
+        gains=MFCIPIDGains,
+        doc="chapter 3.1: offset-point law (3.5) compensated by the IFO estimate (3.71), "
         "MFC-iPID (3.10) inner loop on (2.30)",
     )
 )

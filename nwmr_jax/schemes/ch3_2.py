@@ -33,26 +33,19 @@ command and the realised motion, i.e. what the inner loop leaves of the fault.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
-
-import jax
-
-from ..barrier import materialize
 from ..controllers.adaptive_smc import (
+    ADAPTIVE_SMC,
+    FIXED_SMC,
     AdaptiveSMCGains,
-    AdaptiveSMCState,
     FixedSMCGains,
-    adaptive_smc_init,
-    adaptive_smc_step,
-    fixed_smc,
 )
 from ..controllers.kinematic import KanayamaGains
 from ..observers import fo as _fo
 from ..observers import higo as _higo
 from ..params import group, leaf, pytree_dataclass
-from ..robot import error_dynamics
-from . import Command, Scheme, register
-from .common import compensated_command, error_meas
+from . import register
+from .cascade import cascade
+from .common import KANAYAMA, kanayama_law
 
 
 @pytree_dataclass
@@ -79,98 +72,42 @@ class BSMCGains:
     smc: FixedSMCGains = group(FixedSMCGains, "SMC with a fixed switching gain")
 
 
-class DOASMCState(NamedTuple):
-    higo: _higo.HiGOState
-    fo: Any  # FOState, or () without the fault observer
-    smc: AdaptiveSMCState
-
-
-def _pose(meas) -> _higo.PoseMeas:
-    return _higo.PoseMeas(meas.x, meas.y, meas.theta)
-
-
-def _command_and_rate(g: KanayamaGains, limits, em, c, f_v, f_w, v, w, ref, t):
-    """(3.25) and its time derivative along (2.8) with velocities (v, w), by `jax.jvp`."""
-
-    def command(x_e, y_e, th_e, v_d, w_d):
-        e = _fo.ErrorMeas(x_e, y_e, th_e, v_d, w_d)
-        return compensated_command(g, limits, e, c, f_v, f_w)
-
-    rates = error_dynamics(em.x_e, em.y_e, em.theta_e, v, w, ref.v, ref.w)
-    (v_c, w_c), (dv_c, dw_c) = jax.jvp(command, tuple(em), (*rates, ref.dv, ref.dw))
-    return materialize((v_c, w_c, dv_c, dw_c), t)
-
-
-def _observer_smc_scheme(name: str, gains_cls: type, with_fo: bool, doc: str) -> Scheme:
-    def init(gains, model, limits, meas, ref, dt):
-        zero = 0.0 * meas.x
-        fo = _fo.init(gains.observer, error_meas(meas, ref)) if with_fo else ()
-        return DOASMCState(
-            _higo.init(gains.higo, _pose(meas)), fo, adaptive_smc_init(gains.smc, zero)
-        )
-
-    def step(gains, model, limits, cstate, meas, ref, t, dt):
-        em = error_meas(meas, ref)
-        est = _higo.estimate(gains.higo, cstate.higo)
-        if with_fo:
-            f_v, f_w = _fo.estimate(gains.observer, cstate.fo, em, dt)
-            c = gains.compensate
-        else:
-            f_v = f_w = c = 0.0
-        v_c, w_c, dv_c, dw_c = _command_and_rate(
-            gains.kinematic, limits, em, c, f_v, f_w, est["v"], est["w"], ref, t
-        )
-        delta = (est["v"] - v_c, est["w"] - w_c)
-        smc, (tau_r, tau_l) = adaptive_smc_step(
-            gains.smc, cstate.smc, model, (dv_c, dw_c), (est["Dv"], est["Dw"]), delta, dt
-        )
-        tau_r, tau_l = model.saturate(tau_r, tau_l)
-        higo = _higo.step(gains.higo, cstate.higo, _pose(meas), model.input_accel(tau_r, tau_l), dt)
-        if with_fo:
-            fo = _fo.step(gains.observer, cstate.fo, em, (v_c, w_c), dt)
-            est = {**est, "dv": f_v, "dw": f_w}
-        else:
-            fo = ()
-        return DOASMCState(higo, fo, smc), Command(tau_r, tau_l, v_c, w_c), est
-
-    return register(Scheme(name, "torque", gains_cls, init, step, doc))
-
-
-_observer_smc_scheme(
-    "doa_smc",
-    DOASMCGains,
-    True,
-    "DOA-SMC (3.2): HiGO (3.16) velocities and D, FO (2.35) compensating (3.25), adaptive SMC",
-)
-_observer_smc_scheme(
-    "higo_smc",
-    HiGOSMCGains,
-    False,
-    "HiGO-SMC (3.2): HiGO (3.16) velocities and D, adaptive SMC, no fault observer",
-)
-
-
-def _b_smc_init(gains, model, limits, meas, ref, dt):
-    return ()
-
-
-def _b_smc_step(gains, model, limits, cstate, meas, ref, t, dt):
-    em = error_meas(meas, ref)
-    v_c, w_c, dv_c, dw_c = _command_and_rate(
-        gains.kinematic, limits, em, 0.0, 0.0, 0.0, meas.v, meas.w, ref, t
-    )
-    delta = (meas.v - v_c, meas.w - w_c)
-    tau_r, tau_l = model.saturate(*fixed_smc(gains.smc, model, (dv_c, dw_c), delta))
-    return cstate, Command(tau_r, tau_l, v_c, w_c), {}
-
+_ESTIMATED = kanayama_law("estimated")  # rates along the HiGO's velocity estimate
 
 register(
-    Scheme(
-        "b_smc",
-        "torque",
-        BSMCGains,
-        _b_smc_init,
-        _b_smc_step,
-        "B-SMC (3.2): Kanayama (2.6), SMC on the measured velocities with a fixed switching gain",
+    cascade(
+        _ESTIMATED,
+        ADAPTIVE_SMC,
+        {"higo": _higo.HIGO, "observer": _fo.FO},
+        plant="torque",
+        name="doa_smc",
+        gains=DOASMCGains,
+        inner_key="smc",
+        doc="DOA-SMC (3.2): HiGO (3.16) velocities and D, FO (2.35) compensating (3.25), "
+        "adaptive SMC",
+    )
+)
+register(
+    cascade(
+        _ESTIMATED,
+        ADAPTIVE_SMC,
+        {"higo": _higo.HIGO},
+        plant="torque",
+        name="higo_smc",
+        gains=HiGOSMCGains,
+        inner_key="smc",
+        doc="HiGO-SMC (3.2): HiGO (3.16) velocities and D, adaptive SMC, no fault observer",
+    )
+)
+register(
+    cascade(
+        KANAYAMA,
+        FIXED_SMC,
+        plant="torque",
+        name="b_smc",
+        gains=BSMCGains,
+        inner_key="smc",
+        doc="B-SMC (3.2): Kanayama (2.6), SMC on the measured velocities with a fixed switching "
+        "gain",
     )
 )

@@ -15,16 +15,19 @@ from typing import NamedTuple
 import jax
 
 from ..barrier import materialize
+from ..controllers import VelocityCommand
 from ..controllers import fuzzy as _fuzzy
 from ..controllers.kinematic import KanayamaGains
-from ..controllers.pi_smc import PISMCGains, PISMCState, pi_smc_init, pi_smc_step
+from ..controllers.pi_smc import PI_SMC, PISMCGains, PISMCState
+from ..observers import Context
 from ..observers import eso as _eso
 from ..observers import fo as _fo
 from ..observers import ifo as _ifo
 from ..params import group, leaf, pytree_dataclass
 from ..robot import error_dynamics
 from . import Command, Scheme, register
-from .common import compensated_command, error_meas
+from .cascade import cascade
+from .common import KANAYAMA, compensated_command, error_meas
 
 # --- kanayama_smc_eso: IFO-compensated Kanayama outer loop, PI-surface SMC + ESO inner ----
 
@@ -40,64 +43,26 @@ class SMCESOGains:
     eso: _eso.ESOParams = group(_eso.ESOParams, "extended state observer (2.50)")
 
 
-class SMCESOState(NamedTuple):
-    smc: PISMCState
-    obs: _ifo.IFOState
-    eso: _eso.ESOState
-
-
-def _smc_eso_init(gains, model, limits, meas, ref, dt):
-    vm = _eso.VelocityMeas(meas.v, meas.w)
-    return SMCESOState(
-        pi_smc_init(0.0 * meas.v),
-        _ifo.init(gains.observer, error_meas(meas, ref)),
-        _eso.init(gains.eso, vm),
-    )
-
-
-def _smc_eso_step(gains, model, limits, cstate, meas, ref, t, dt):
-    em = error_meas(meas, ref)
-    f_v, f_w = _ifo.estimate(gains.observer, cstate.obs, em, dt)
-
-    def command(x_e, y_e, th_e, v_d, w_d):
-        e = _fo.ErrorMeas(x_e, y_e, th_e, v_d, w_d)
-        return compensated_command(gains.kinematic, limits, e, gains.compensate, f_v, f_w)
-
-    # v_c' along the error dynamics (2.8) with the measured drive velocities and F_hat
-    rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
-    (v_c, w_c), (dv_c, dw_c) = jax.jvp(command, tuple(em), (*rates, ref.dv, ref.dw))
-    v_c, w_c, dv_c, dw_c = materialize((v_c, w_c, dv_c, dw_c), t)
-    smc, eso, (u1, u2), est = smc_eso_inner(gains, model, cstate, meas, (v_c, w_c, dv_c, dw_c), dt)
-    new = SMCESOState(smc, _ifo.step(gains.observer, cstate.obs, em, (v_c, w_c), dt), eso)
-    return new, Command(u1, u2, v_c, w_c), {"dv": f_v, "dw": f_w, **est}
-
-
-def smc_eso_inner(gains, model, cstate, meas, command, dt):
-    """The inner loop of section 3.3: the PI-surface SMC (3.54) on the command (v_c, w_c) and
-    its rates, fed the ESO's D_hat, then the ESO update with the saturated inputs. `gains`
-    has `smc` and `eso`, `cstate` has `smc` and `eso`. Returns (smc, eso, (u1, u2), ESO
-    estimates)."""
-    est = _eso.estimate(gains.eso, cstate.eso)
-    k = model.coefficients()
-    smc, (u1, u2) = pi_smc_step(
-        gains.smc, cstate.smc, k, command, meas.v, meas.w, (est["Dv"], est["Dw"]), dt
-    )
-    u1, u2 = model.saturate(u1, u2)
-    vm = _eso.VelocityMeas(meas.v, meas.w)
-    a = (k[0] * u1 + k[1] * meas.v, k[2] * u2 + k[3] * meas.w)
-    return smc, _eso.step(gains.eso, cstate.eso, vm, a, dt), (u1, u2), est
-
-
+# v_c' along the error dynamics (2.8) with the measured drive velocities and F_hat; the
+# PI-surface SMC reads the ESO's D_hat
 register(
-    Scheme(
-        "kanayama_smc_eso",
-        "velocity",
-        SMCESOGains,
-        _smc_eso_init,
-        _smc_eso_step,
-        "IFO-compensated Kanayama (3.71), PI-surface SMC (3.54) with the fal-ESO (2.50) on (2.30)",
+    cascade(
+        KANAYAMA,
+        PI_SMC,
+        {"observer": _ifo.IFO, "eso": _eso.ESO},
+        name="kanayama_smc_eso",
+        gains=SMCESOGains,
+        inner_key="smc",
+        doc="IFO-compensated Kanayama (3.71), PI-surface SMC (3.54) with the fal-ESO (2.50) on "
+        "(2.30)",
     )
 )
+
+
+# --- fuzzy_ifo_smc_eso: kanayama_smc_eso with fuzzy-scheduled gains (hand-written) ---------
+# Not a cascade: its outer law has a state of its own (the gains' lag dynamics), and its
+# errors and rates feed three inferences, the jvp and the IFO update, so they pass through a
+# barrier that the observers must read after; the parts are the cascade's objects.
 
 
 @pytree_dataclass
@@ -120,21 +85,25 @@ class FuzzySMCESOState(NamedTuple):
 
 
 def _init(gains, model, limits, meas, ref, dt):
-    zero = 0.0 * meas.v
+    ctx = Context(model, limits, meas, ref, error_meas(meas, ref), None, dt)
     return FuzzySMCESOState(
-        pi_smc_init(zero),
-        _ifo.init(gains.observer, error_meas(meas, ref)),
-        _eso.init(gains.eso, _eso.VelocityMeas(meas.v, meas.w)),
-        _fuzzy.init(gains.kinematic, zero),
+        PI_SMC.init(gains.smc, ctx),
+        _ifo.IFO.init(gains.observer, ctx),
+        _eso.ESO.init(gains.eso, ctx),
+        _fuzzy.init(gains.kinematic, 0.0 * meas.v),
     )
 
 
 def _step(gains, model, limits, cstate, meas, ref, t, dt):
     em = error_meas(meas, ref)
-    f_v, f_w = _ifo.estimate(gains.observer, cstate.obs, em, dt)
+    fault = _ifo.IFO.estimate(
+        gains.observer, cstate.obs, Context(model, limits, meas, ref, em, t, dt)
+    )
+    f_v, f_w = fault["dv"], fault["dw"]
     rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
     # the errors and rates feed the three inferences, the jvp and the observers: compute once
     em, rates = materialize((em, rates), t)
+    ctx = Context(model, limits, meas, ref, em, t, dt)
     target = _fuzzy.targets(gains.fuzzy, gains.kinematic, (em.x_e, em.y_e, em.theta_e), rates)
     target = materialize(target, t)
     k_rates = _fuzzy.rates(gains.fuzzy, cstate.fuzzy, target)
@@ -147,15 +116,17 @@ def _step(gains, model, limits, cstate, meas, ref, t, dt):
     (v_c, w_c), (dv_c, dw_c) = jax.jvp(
         command, (*em, *cstate.fuzzy), (*rates, ref.dv, ref.dw, *k_rates)
     )
-    v_c, w_c, dv_c, dw_c = materialize((v_c, w_c, dv_c, dw_c), t)
-    smc, eso, (u1, u2), est = smc_eso_inner(gains, model, cstate, meas, (v_c, w_c, dv_c, dw_c), dt)
+    cmd = VelocityCommand(*materialize((v_c, w_c, dv_c, dw_c), t))
+    est = _eso.ESO.estimate(gains.eso, cstate.eso, ctx)
+    smc, (u1, u2), _ = PI_SMC.step(gains.smc, cstate.smc, ctx, cmd, est)
+    out = Command(u1, u2, cmd.v_c, cmd.w_c)
     new = FuzzySMCESOState(
         smc,
-        _ifo.step(gains.observer, cstate.obs, em, (v_c, w_c), dt),
-        eso,
+        _ifo.IFO.update(gains.observer, cstate.obs, ctx, out),
+        _eso.ESO.update(gains.eso, cstate.eso, ctx, out),
         _fuzzy.lag(gains.fuzzy, cstate.fuzzy, target, dt),
     )
-    return new, Command(u1, u2, v_c, w_c), {"dv": f_v, "dw": f_w, **est}
+    return new, out, {**fault, **est}
 
 
 register(

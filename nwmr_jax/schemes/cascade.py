@@ -1,0 +1,116 @@
+"""`cascade`: a scheme from an outer law, observers and an inner loop.
+
+One control step of a cascade, with `ctx` the step's `observers.Context`:
+
+    signals = {**obs.estimate(gains.<key>, state, ctx) for each observer}     in order
+    fault   = (gains.compensate, signals["dv"], signals["dw"])  if an observer estimates dv
+    cmd     = outer.command(gains.<outer_key>, ctx, signals, fault, inner.rates)
+    cmd     = barrier.materialize(cmd, t)        if an inner loop or an observer reads it
+    state, (u1, u2), est = inner.step(gains.<inner_key>, state, ctx, cmd, signals)
+    observers updated with Command(u1, u2, v_c, w_c)
+    estimates = {**signals, **est}
+
+The performance barrier. XLA's CPU backend fuses every consumer with its producers and
+recomputes a value inside each consumer's fusion (`barrier.materialize`): the outer law (the
+tracking error, its trigonometry, the jvp of the law) would be evaluated once per inner-loop
+output, per observer state variable and per accumulator that reads the command. So the
+cascade passes the velocity command (and its rates) through `materialize` exactly where it
+has more than one consumer: when there is an inner loop or an observer update. A scheme that
+applies the command directly and has no observer (`kanayama`, `offset_point`) gets none: the
+simulator already materializes the controller's outputs once per step. The barrier changes no
+value and no gradient, so scheme authors never need to call it.
+
+The state is `CascadeState(inner, observers)`: the inner loop's state (or `()`) and a tuple of
+the observers' states in the order of `observers`. Everything here is Python at trace time:
+which parts there are and which signals they produce is fixed when the step is traced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+from ..barrier import materialize
+from ..controllers import InnerLoop, OuterLaw, VelocityCommand
+from ..observers import Context, Observer
+from . import Command, Scheme
+from .common import error_meas
+
+
+class CascadeState(NamedTuple):
+    inner: Any
+    observers: tuple
+
+
+def _part(gains, key: str | None):
+    return gains if key is None else getattr(gains, key)
+
+
+def _fault(gains, signals: dict):
+    if "dv" not in signals:
+        return None
+    if not hasattr(gains, "compensate"):
+        raise TypeError(
+            f"{type(gains).__name__} has no leaf `compensate`: a scheme with a fault observer "
+            "(an estimate `dv`) needs the compensation weight c of (3.25)/(3.71) in its gains"
+        )
+    return gains.compensate, signals["dv"], signals["dw"]
+
+
+def cascade(
+    outer: OuterLaw,
+    inner: InnerLoop | None = None,
+    observers: Mapping[str, Observer] | None = None,
+    *,
+    plant: str = "velocity",
+    name: str,
+    gains: type,
+    doc: str,
+    outer_key: str | None = "kinematic",
+    inner_key: str = "inner",
+) -> Scheme:
+    """The `Scheme` of outer law `outer`, observers and inner loop `inner` (see the module).
+
+    `observers` maps the field of `gains` that holds an observer's parameters to the observer
+    (`{"observer": ifo.IFO, "eso": eso.ESO}`); `outer_key` and `inner_key` name the fields of
+    the outer law's and the inner loop's gains (`outer_key=None`: the gains are the outer
+    law's own). Without an inner loop the velocity command is the input (kinematic plant).
+    The result is not registered: pass it to `schemes.register`.
+    """
+    obs = dict(observers or {})
+    for key, o in obs.items():
+        if not isinstance(o, Observer):
+            raise TypeError(f"observers[{key!r}] is a {type(o).__name__}, not an Observer")
+    if inner is not None and not isinstance(inner, InnerLoop):
+        raise TypeError(f"inner is a {type(inner).__name__}, not an InnerLoop")
+    rates = inner is not None and inner.rates
+    barrier = inner is not None or bool(obs)
+
+    def init(g, model, limits, meas, ref, dt) -> CascadeState:
+        ctx = Context(model, limits, meas, ref, error_meas(meas, ref), None, dt)
+        s_in = inner.init(_part(g, inner_key), ctx) if inner is not None else ()
+        return CascadeState(s_in, tuple(o.init(getattr(g, k), ctx) for k, o in obs.items()))
+
+    def step(g, model, limits, cstate: CascadeState, meas, ref, t, dt):
+        ctx = Context(model, limits, meas, ref, error_meas(meas, ref), t, dt)
+        signals: dict = {}
+        for (key, o), s in zip(obs.items(), cstate.observers, strict=True):
+            est = o.estimate(getattr(g, key), s, ctx)
+            if clash := signals.keys() & est.keys():
+                raise ValueError(f"scheme {name!r}: two observers estimate {sorted(clash)}")
+            signals.update(est)
+        cmd = outer.command(_part(g, outer_key), ctx, signals, _fault(g, signals), rates)
+        if barrier:
+            cmd = VelocityCommand(*materialize(tuple(c for c in cmd if c is not None), t))
+        if inner is not None:
+            s_in, (u1, u2), est = inner.step(_part(g, inner_key), cstate.inner, ctx, cmd, signals)
+        else:
+            s_in, (u1, u2), est = (), (cmd.v_c, cmd.w_c), {}
+        out = Command(u1, u2, cmd.v_c, cmd.w_c)
+        new = tuple(
+            o.update(getattr(g, k), s, ctx, out)
+            for (k, o), s in zip(obs.items(), cstate.observers, strict=True)
+        )
+        return CascadeState(s_in, new), out, {**signals, **est}
+
+    return Scheme(name, plant, gains, init, step, doc)
