@@ -53,14 +53,18 @@ class VelocityCommand(NamedTuple):
 
 class InnerLoop(NamedTuple):
     """An inner loop as two pure functions (see the module docstring); `rates`: whether its
-    law uses the command's time derivative (the outer law then computes it by `jax.jvp`)."""
+    law uses the command's time derivative (the outer law then computes it by `jax.jvp`);
+    `gains`: its gains dataclass."""
 
     init: Callable[[Any, Any], Any]
     step: Callable[..., tuple[Any, tuple[Array, Array], dict[str, Array]]]
     rates: bool = False
+    gains: type | None = None
 
 
 class OuterLaw(NamedTuple):
-    """An outer (kinematic) law: `command(gains, ctx, signals, fault, rates)` (see above)."""
+    """An outer (kinematic) law: `command(gains, ctx, signals, fault, rates)` (see above);
+    `gains` its gains dataclass."""
 
     command: Callable[..., VelocityCommand]
+    gains: type | None = None

@@ -156,7 +156,7 @@ def _fixed_step(g: FixedSMCGains, s, ctx, cmd, signals):
     return s, model.saturate(*fixed_smc(g, model, (cmd.dv_c, cmd.dw_c), delta)), {}
 
 
-ADAPTIVE_SMC = InnerLoop(_adaptive_init, _adaptive_step, rates=True)
+ADAPTIVE_SMC = InnerLoop(_adaptive_init, _adaptive_step, rates=True, gains=AdaptiveSMCGains)
 """The adaptive SMC of DOA-SMC (3.2) as an inner loop on the torque plant."""
-FIXED_SMC = InnerLoop(_fixed_init, _fixed_step, rates=True)
+FIXED_SMC = InnerLoop(_fixed_init, _fixed_step, rates=True, gains=FixedSMCGains)
 """The B-SMC baseline's law as an inner loop on the torque plant."""

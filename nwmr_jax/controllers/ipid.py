@@ -132,5 +132,5 @@ def _loop_step(g: IPIDGains, s: IPIDState, ctx, cmd, signals):
     return new, (u1, u2), estimates(g, ctx.model, s, u1, u2, meas.v, meas.w)
 
 
-IPID = InnerLoop(_loop_init, _loop_step, rates=True)
+IPID = InnerLoop(_loop_init, _loop_step, rates=True, gains=IPIDGains)
 """The iPID (3.10) of model-free control as an inner loop, with its F_hat and D_hat."""

@@ -74,6 +74,6 @@ def _loop_step(g: PISMCGains, s: PISMCState, ctx, cmd, signals):
     return s, ctx.model.saturate(u1, u2), {}
 
 
-PI_SMC = InnerLoop(_loop_init, _loop_step, rates=True)
+PI_SMC = InnerLoop(_loop_init, _loop_step, rates=True, gains=PISMCGains)
 """The PI-surface SMC (3.54) as an inner loop (section 3.3): D_hat from an observer's `Dv`,
 `Dw` (the ESO (2.50) in `kanayama_smc_eso`), inputs saturated with the nominal limits."""

@@ -114,7 +114,7 @@ def _pid_loop_step(g: PIDGains, s: PIDState, ctx, cmd, signals):
     return s, u, {}
 
 
-PI = InnerLoop(_pi_loop_init, _pi_loop_step)
+PI = InnerLoop(_pi_loop_init, _pi_loop_step, gains=PIGains)
 """PI on the measured drive velocities (no saturation: the plant's actuators clip)."""
-PID = InnerLoop(_pid_loop_init, _pid_loop_step)
+PID = InnerLoop(_pid_loop_init, _pid_loop_step, gains=PIDGains)
 """Conventional PID on the measured drive velocities (chapter 3.1's baseline)."""

@@ -52,8 +52,14 @@ class Context(NamedTuple):
 
 
 class Observer(NamedTuple):
-    """An observer as three pure functions with fixed signatures (see the module docstring)."""
+    """An observer as three pure functions with fixed signatures (see the module docstring).
+
+    `params` is its parameter dataclass (what `schemes.cascade` puts in a scheme's gains when
+    it builds them), `signals` the names its `estimate` returns.
+    """
 
     init: Callable[[Any, Context], Any]
     estimate: Callable[[Any, Any, Context], dict[str, Array]]
     update: Callable[[Any, Any, Context, Any], Any]
+    params: type | None = None
+    signals: tuple[str, ...] = ()

@@ -108,6 +108,6 @@ def _obs_update(params: ESOParams, state: ESOState, ctx, cmd) -> ESOState:
     return step(params, state, VelocityMeas(meas.v, meas.w), a, ctx.dt)
 
 
-ESO = Observer(_obs_init, _obs_estimate, _obs_update)
+ESO = Observer(_obs_init, _obs_estimate, _obs_update, ESOParams, ("v", "w", "Dv", "Dw"))
 """The fal-ESO (2.50) on the measured drive velocities and the applied inputs of the nominal
 velocity model (2.30): estimates `v`, `w`, `Dv`, `Dw`."""

@@ -105,5 +105,5 @@ def _obs_update(params: FOParams, state: FOState, ctx, cmd) -> FOState:
     return step(params, state, ctx.err, (cmd.v_c, cmd.w_c), ctx.dt)
 
 
-FO = Observer(_obs_init, _obs_estimate, _obs_update)
+FO = Observer(_obs_init, _obs_estimate, _obs_update, FOParams, ("dv", "dw"))
 """The FO (2.35) on the tracking error and the commanded velocities: estimates `dv`, `dw`."""

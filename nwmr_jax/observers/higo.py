@@ -117,6 +117,6 @@ def _obs_update(params: HiGOParams, state: HiGOState, ctx, cmd) -> HiGOState:
     return step(params, state, _pose(ctx.meas), ctx.model.input_accel(cmd.u1, cmd.u2), ctx.dt)
 
 
-HIGO = Observer(_obs_init, _obs_estimate, _obs_update)
+HIGO = Observer(_obs_init, _obs_estimate, _obs_update, HiGOParams, ("v", "w", "Dv", "Dw"))
 """The extended HiGO (3.16) on the measured pose and the applied torques of the nominal torque
 model: saturated estimates `v`, `w`, `Dv`, `Dw` (of the realised motion, see ch3_2)."""

@@ -31,12 +31,14 @@ discretised exactly for a held input.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from ..trig import cos_sin
+from . import Observer
 
 
 @pytree_dataclass
@@ -130,3 +132,73 @@ def step(
     armed = state.age >= params.alarm_after - 0.5 * dt
     alarm = jnp.where(armed & over & (t_over >= params.alarm_hold - 0.5 * dt), 1.0, 0.0)
     return IDOState(*x[:6], beta, fa, fb, t_over, alarm, state.age + dt)
+
+
+# --- the closed loop's output map (chapter 4, notes 12) and the Observer object -------------
+
+
+class CoMOutput(NamedTuple):
+    """The centre of mass z1 = (x + d cos theta, y + d sin theta), its measured velocity
+    z1' = J theta_v, J = [[c, -d s], [s, d c]], and (c, s) = (cos theta, sin theta)."""
+
+    z1: tuple
+    dz1: tuple
+    c: Any
+    s: Any
+
+
+def com_output(model, meas) -> CoMOutput:
+    """z1, J theta_v of the measured pose and drive velocities, d from the nominal model."""
+    c, s = cos_sin(meas.theta)
+    d = model.d
+    z1 = (meas.x + d * c, meas.y + d * s)
+    dz1 = (c * meas.v - d * s * meas.w, s * meas.v + d * c * meas.w)
+    return CoMOutput(z1, dz1, c, s)
+
+
+def com_j(model, o: CoMOutput, a_v, a_w):
+    """J (a_v, a_w)."""
+    return o.c * a_v - model.d * o.s * a_w, o.s * a_v + model.d * o.c * a_w
+
+
+def com_q(model, meas, o: CoMOutput):
+    """Q = J' theta_v + J C_hat(theta_v) of the nominal model (4.10)."""
+    v, w, d = meas.v, meas.w, model.d
+    cv, cw = model.coriolis_accel(v, w)
+    jc = com_j(model, o, cv, cw)
+    return (w * (-o.s * v - d * o.c * w) + jc[0], w * (o.c * v - d * o.s * w) + jc[1])
+
+
+def com_input(model, meas, o: CoMOutput, tau_r, tau_l):
+    """u = N tau + Q, N = J B_hat: what the IDO's z2_hat' is driven by, for applied torques."""
+    q = com_q(model, meas, o)
+    b_v, b_w = model.input_accel(tau_r, tau_l)
+    n_tau = com_j(model, o, b_v, b_w)
+    return n_tau[0] + q[0], n_tau[1] + q[1]
+
+
+def _obs_init(params: IDOParams, ctx) -> IDOState:
+    o = com_output(ctx.model, ctx.meas)
+    return init(params, OutputMeas(*o.z1), *o.dz1)
+
+
+def _obs_estimate(params: IDOParams, state: IDOState, ctx) -> dict[str, Array]:
+    return estimate(params, state)
+
+
+def _obs_update(params: IDOParams, state: IDOState, ctx, cmd) -> IDOState:
+    """With z1 the centre of mass and u = N tau + Q of the applied torques (u1, u2)."""
+    o = com_output(ctx.model, ctx.meas)
+    u = com_input(ctx.model, ctx.meas, o, cmd.u1, cmd.u2)
+    return step(params, state, OutputMeas(*o.z1), u, ctx.dt)
+
+
+IDO = Observer(
+    _obs_init,
+    _obs_estimate,
+    _obs_update,
+    IDOParams,
+    ("z2a", "z2b", "z3a", "z3b", "beta", "alarm"),
+)
+"""The IDO (4.14) on the centre of mass of the torque plant (4.10) (chapter 4, notes 12),
+started at z2_hat = J theta_v: estimates `z2a`, `z2b`, `z3a`, `z3b`, `beta`, `alarm`."""

@@ -136,6 +136,6 @@ def _obs_update(params: IFOParams, state: IFOState, ctx, cmd) -> IFOState:
     return step(params, state, ctx.err, (cmd.v_c, cmd.w_c), ctx.dt)
 
 
-IFO = Observer(_obs_init, _obs_estimate, _obs_update)
+IFO = Observer(_obs_init, _obs_estimate, _obs_update, IFOParams, ("dv", "dw"))
 """The IFO (2.37)-(2.39) on the tracking error and the commanded velocities: estimates `dv`,
 `dw` (the gated, smoothed F_hat_c the outer loop compensates with)."""

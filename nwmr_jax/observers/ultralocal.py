@@ -154,6 +154,8 @@ ALGEBRAIC = Observer(
     lambda params, state, ctx, cmd: step_algebraic(
         params, state, _channels(ctx), (cmd.u1, cmd.u2), ctx.dt
     ),
+    UltraLocalParams,
+    ("Fv", "Fw"),
 )
 """The resetting algebraic-window estimator of F on the drive velocities and the applied
 inputs: estimates `Fv`, `Fw`."""
@@ -163,5 +165,7 @@ DIFFERENCE = Observer(
     lambda params, state, ctx, cmd: step_difference(
         params, state, _channels(ctx), (cmd.u1, cmd.u2), ctx.dt
     ),
+    UltraLocalParams,
+    ("Fv", "Fw"),
 )
 """The filtered simple-difference estimator of F: estimates `Fv`, `Fw`."""

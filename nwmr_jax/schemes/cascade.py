@@ -27,12 +27,16 @@ which parts there are and which signals they produce is fixed when the step is t
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any, NamedTuple
+
+import jax
 
 from ..barrier import materialize
 from ..controllers import InnerLoop, OuterLaw, VelocityCommand
 from ..observers import Context, Observer
+from ..params import group, leaf
 from . import Command, Scheme
 from .common import error_meas
 
@@ -57,6 +61,48 @@ def _fault(gains, signals: dict):
     return gains.compensate, signals["dv"], signals["dw"]
 
 
+def _first_line(cls: type) -> str:
+    doc = (cls.__doc__ or cls.__name__).strip()
+    return doc.splitlines()[0].rstrip(".") if doc else cls.__name__
+
+
+def cascade_gains(
+    name: str,
+    outer: OuterLaw,
+    inner: InnerLoop | None,
+    observers: Mapping[str, Observer],
+    outer_key: str = "kinematic",
+    inner_key: str = "inner",
+) -> type:
+    """A gains dataclass for the parts: the outer law's gains under `outer_key`, each
+    observer's parameters under its key, `compensate` (c of (3.25)/(3.71), default 1) where an
+    observer estimates the faults `dv`, `dw`, the inner loop's gains under `inner_key`. Every
+    field is a group with the part's defaults; the docs are the first lines of their classes'
+    docstrings."""
+
+    def need(cls, what):
+        if cls is None:
+            raise TypeError(f"cascade {name!r}: gains=None needs {what} to name its gains class")
+        return cls
+
+    fields = [(outer_key, need(outer.gains, "the outer law"), None)]
+    for key, o in observers.items():
+        fields.append((key, need(o.params, f"observer {key!r}"), None))
+    if any({"dv", "dw"} <= set(o.signals) for o in observers.values()):
+        c = leaf(
+            1.0, "weight c of the fault compensation v_c + c Delta_hat (3.25)/(3.71)", ge=0, le=1
+        )
+        fields.append(("compensate", float, c))
+    if inner is not None:
+        fields.append((inner_key, need(inner.gains, "the inner loop"), None))
+    spec = [(k, cls, f if f is not None else group(cls, _first_line(cls))) for k, cls, f in fields]
+    title = "".join(part.capitalize() for part in name.split("_")) + "Gains"
+    cls = dataclasses.make_dataclass(title, spec, frozen=True)
+    cls.__doc__ = f"Gains of the cascade {name!r}, built from its parts."
+    cls.__module__ = __name__
+    return jax.tree_util.register_dataclass(cls)
+
+
 def cascade(
     outer: OuterLaw,
     inner: InnerLoop | None = None,
@@ -64,8 +110,8 @@ def cascade(
     *,
     plant: str = "velocity",
     name: str,
-    gains: type,
-    doc: str,
+    gains: type | None = None,
+    doc: str = "",
     outer_key: str | None = "kinematic",
     inner_key: str = "inner",
 ) -> Scheme:
@@ -75,7 +121,9 @@ def cascade(
     (`{"observer": ifo.IFO, "eso": eso.ESO}`); `outer_key` and `inner_key` name the fields of
     the outer law's and the inner loop's gains (`outer_key=None`: the gains are the outer
     law's own). Without an inner loop the velocity command is the input (kinematic plant).
-    The result is not registered: pass it to `schemes.register`.
+    `gains=None` builds the gains class from the parts (`cascade_gains`), so that swapping or
+    adding an observer is one argument. The result is not registered: pass it to
+    `schemes.register`.
     """
     obs = dict(observers or {})
     for key, o in obs.items():
@@ -83,6 +131,10 @@ def cascade(
             raise TypeError(f"observers[{key!r}] is a {type(o).__name__}, not an Observer")
     if inner is not None and not isinstance(inner, InnerLoop):
         raise TypeError(f"inner is a {type(inner).__name__}, not an InnerLoop")
+    if gains is None:
+        if outer_key is None:
+            raise TypeError(f"cascade {name!r}: gains=None needs an outer_key")
+        gains = cascade_gains(name, outer, inner, obs, outer_key, inner_key)
     rates = inner is not None and inner.rates
     barrier = inner is not None or bool(obs)
 

@@ -83,7 +83,7 @@ def _offset_point_command(g: OffsetPointGains, ctx, signals, fault, rates) -> Ve
     return VelocityCommand(v_c, w_c, *((dv_c, dw_c) if rates else ()))
 
 
-OFFSET_POINT = OuterLaw(_offset_point_command)
+OFFSET_POINT = OuterLaw(_offset_point_command, OffsetPointGains)
 """The offset-point law (3.1), (3.5) as an outer law, compensated (3.71) with a fault observer."""
 
 

@@ -37,6 +37,7 @@ from typing import Any, NamedTuple
 from ..barrier import materialize
 from ..controllers import adaptive_smc as _asmc
 from ..controllers import ppc as _ppc
+from ..observers import Context
 from ..observers import ido as _ido
 from ..params import group, leaf, pytree_dataclass
 from ..trig import cos_sin
@@ -81,21 +82,6 @@ class Chapter4State(NamedTuple):
     adapt: Any  # AdaptiveSMCState, or () without the adaptive switching gain
 
 
-class _Output(NamedTuple):
-    z1: tuple  # the centre of mass (x_c, y_c)
-    dz1: tuple  # its measured velocity J theta_v
-    c: Any
-    s: Any
-
-
-def _output(model, meas) -> _Output:
-    c, s = cos_sin(meas.theta)
-    d = model.d
-    z1 = (meas.x + d * c, meas.y + d * s)
-    dz1 = (c * meas.v - d * s * meas.w, s * meas.v + d * c * meas.w)
-    return _Output(z1, dz1, c, s)
-
-
 def _reference(model, ref):
     """z1_d, z1_d', z1_d'' of the reference's point d ahead."""
     c, s = cos_sin(ref.theta)
@@ -106,31 +92,16 @@ def _reference(model, ref):
     return z, dz, ddz
 
 
-def _j_inv(model, o: _Output, a, b):
+def _j_inv(model, o: _ido.CoMOutput, a, b):
     """J^-1 (a, b) = (c a + s b, (-s a + c b) / d)."""
     return o.c * a + o.s * b, (-o.s * a + o.c * b) / model.d
 
 
-def _j(model, o: _Output, a_v, a_w):
-    return o.c * a_v - model.d * o.s * a_w, o.s * a_v + model.d * o.c * a_w
-
-
-def _q(model, meas, o: _Output):
-    """Q = J' theta_v + J C_hat(theta_v) of the nominal model."""
-    v, w, d = meas.v, meas.w, model.d
-    cv, cw = model.coriolis_accel(v, w)
-    jc = _j(model, o, cv, cw)
-    return (w * (-o.s * v - d * o.c * w) + jc[0], w * (o.c * v - d * o.s * w) + jc[1])
-
-
-def _torques(model, meas, o: _Output, accel, z3_hat, t):
-    """tau = B_hat^-1 J^-1 (z1'' - Q - z3_hat), saturated; and N tau + Q for the IDO."""
-    q = _q(model, meas, o)
+def _torques(model, meas, o: _ido.CoMOutput, accel, z3_hat, t):
+    """tau = B_hat^-1 J^-1 (z1'' - Q - z3_hat), saturated."""
+    q = _ido.com_q(model, meas, o)
     a_v, a_w = _j_inv(model, o, accel[0] - q[0] - z3_hat[0], accel[1] - q[1] - z3_hat[1])
-    tau = materialize(model.saturate(*model.torques_for(a_v, a_w)), t)
-    b_v, b_w = model.input_accel(*tau)
-    n_tau = _j(model, o, b_v, b_w)
-    return tau, (n_tau[0] + q[0], n_tau[1] + q[1])
+    return materialize(model.saturate(*model.torques_for(a_v, a_w)), t)
 
 
 def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: str) -> Scheme:
@@ -151,23 +122,25 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
 
     def init(gains, model, limits, meas, ref, dt):
         g, pp = law_params(gains)
-        o = _output(model, meas)
+        o = _ido.com_output(model, meas)
         z1d, dz1d, _ = _reference(model, ref)
         e = (o.z1[0] - z1d[0], o.z1[1] - z1d[1])
         de = (o.dz1[0] - dz1d[0], o.dz1[1] - dz1d[1])
         t0 = 0.0 * meas.x
         law = _ppc.gismc_init(g, pp, t0, e, de, prescribed=prescribed, glob=prescribed)
-        ido = _ido.init(gains.ido, _ido.OutputMeas(*o.z1), *o.dz1) if with_ido else ()
+        ctx = Context(model, limits, meas, ref, None, None, dt)
+        ido = _ido.IDO.init(gains.ido, ctx) if with_ido else ()
         adapt = () if with_ido else _asmc.adaptive_smc_init(gains.smc, t0)
         return Chapter4State(law, ido, adapt)
 
     def step(gains, model, limits, cstate, meas, ref, t, dt):
         g, pp = law_params(gains)
-        o = _output(model, meas)
+        ctx = Context(model, limits, meas, ref, None, t, dt)
+        o = _ido.com_output(model, meas)
         z1d, dz1d, ddz1d = _reference(model, ref)
         e = (o.z1[0] - z1d[0], o.z1[1] - z1d[1])
         if with_ido:
-            est = _ido.estimate(gains.ido, cstate.ido)
+            est = _ido.IDO.estimate(gains.ido, cstate.ido, ctx)
             vel, z3_hat = (est["z2a"], est["z2b"]), (est["z3a"], est["z3b"])
             switch = None
         else:
@@ -178,11 +151,12 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
             g, pp, cstate.law, t, e, de, dt, prescribed=prescribed, switch_gains=switch
         )
         accel = (ddz1d[0] + acc[0], ddz1d[1] + acc[1])
-        (tau_r, tau_l), u_ido = _torques(model, meas, o, accel, z3_hat, t)
+        tau_r, tau_l = _torques(model, meas, o, accel, z3_hat, t)
         v_c, w_c = _j_inv(model, o, *dz1d)
+        cmd = Command(tau_r, tau_l, v_c, w_c)
         out = {}
         if with_ido:
-            ido = _ido.step(gains.ido, cstate.ido, _ido.OutputMeas(*o.z1), u_ido, dt)
+            ido = _ido.IDO.update(gains.ido, cstate.ido, ctx, cmd)
             out = {
                 "z3a": z3_hat[0],
                 "z3b": z3_hat[1],
@@ -197,7 +171,7 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
                 _asmc.project(a, s.lam_v + dt * _asmc.gain_rate(a, s.lam_v, delta[0])),
                 _asmc.project(a, s.lam_w + dt * _asmc.gain_rate(a, s.lam_w, delta[1])),
             )
-        return Chapter4State(law, ido, adapt), Command(tau_r, tau_l, v_c, w_c), out
+        return Chapter4State(law, ido, adapt), cmd, out
 
     CHECKS[name] = [_needs_offset]
     return register(Scheme(name, "torque", gains_cls, init, step, doc))

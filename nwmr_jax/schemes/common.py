@@ -59,6 +59,11 @@ def kanayama_law(velocities: str = "measured") -> OuterLaw:
             return compensated_command(g, limits, e, c, f_v, f_w)
 
         if velocities == "estimated":
+            if "v" not in signals:
+                raise ValueError(
+                    "kanayama_law('estimated') needs an observer that estimates `v`, `w` "
+                    f"(the scheme's observers estimate {sorted(signals)})"
+                )
             vel, extra = (signals["v"], signals["w"]), ()
         else:
             vel, extra = (ctx.meas.v, ctx.meas.w), (() if fault is None else (f_v, f_w))
@@ -66,7 +71,7 @@ def kanayama_law(velocities: str = "measured") -> OuterLaw:
         (v_c, w_c), (dv_c, dw_c) = jax.jvp(law, tuple(em), (*rate, ref.dv, ref.dw))
         return VelocityCommand(v_c, w_c, dv_c, dw_c)
 
-    return OuterLaw(command)
+    return OuterLaw(command, KanayamaGains)
 
 
 KANAYAMA = kanayama_law("measured")
