@@ -92,18 +92,22 @@ def step(
     return FOState(state.zeta_v - dt * params.l1 * dx_e, state.zeta_w - dt * params.l2 * dth_e)
 
 
-def _obs_init(params: FOParams, ctx) -> FOState:
-    return init(params, ctx.err)
+def fault_observer(init_fn, estimate_fn, step_fn, params: type) -> Observer:
+    """The `Observer` of a velocity-fault observer on the tracking error `ctx.err` and the
+    commanded velocities, from its `init(p, meas)`, `estimate(p, s, meas, dt)` and
+    `step(p, s, meas, (v_c, w_c), dt)` (the FO's and the IFO's calls): estimates `dv`, `dw`."""
+
+    def obs_estimate(p, s, ctx) -> dict[str, Array]:
+        f_v, f_w = estimate_fn(p, s, ctx.err, ctx.dt)
+        return {"dv": f_v, "dw": f_w}
+
+    def obs_update(p, s, ctx, cmd):
+        return step_fn(p, s, ctx.err, (cmd.v_c, cmd.w_c), ctx.dt)
+
+    return Observer(
+        lambda p, ctx: init_fn(p, ctx.err), obs_estimate, obs_update, params, ("dv", "dw")
+    )
 
 
-def _obs_estimate(params: FOParams, state: FOState, ctx) -> dict[str, Array]:
-    f_v, f_w = estimate(params, state, ctx.err, ctx.dt)
-    return {"dv": f_v, "dw": f_w}
-
-
-def _obs_update(params: FOParams, state: FOState, ctx, cmd) -> FOState:
-    return step(params, state, ctx.err, (cmd.v_c, cmd.w_c), ctx.dt)
-
-
-FO = Observer(_obs_init, _obs_estimate, _obs_update, FOParams, ("dv", "dw"))
+FO = fault_observer(init, estimate, step, FOParams)
 """The FO (2.35) on the tracking error and the commanded velocities: estimates `dv`, `dw`."""

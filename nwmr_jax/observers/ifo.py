@@ -31,8 +31,7 @@ from jax import Array
 
 from ..params import leaf, pytree_dataclass
 from ..robot import error_dynamics
-from . import Observer
-from .fo import ErrorMeas
+from .fo import ErrorMeas, fault_observer
 
 __all__ = [
     "IFO",
@@ -123,19 +122,6 @@ def step(
     )
 
 
-def _obs_init(params: IFOParams, ctx) -> IFOState:
-    return init(params, ctx.err)
-
-
-def _obs_estimate(params: IFOParams, state: IFOState, ctx) -> dict[str, Array]:
-    f_v, f_w = estimate(params, state, ctx.err, ctx.dt)
-    return {"dv": f_v, "dw": f_w}
-
-
-def _obs_update(params: IFOParams, state: IFOState, ctx, cmd) -> IFOState:
-    return step(params, state, ctx.err, (cmd.v_c, cmd.w_c), ctx.dt)
-
-
-IFO = Observer(_obs_init, _obs_estimate, _obs_update, IFOParams, ("dv", "dw"))
+IFO = fault_observer(init, estimate, step, IFOParams)
 """The IFO (2.37)-(2.39) on the tracking error and the commanded velocities: estimates `dv`,
 `dw` (the gated, smoothed F_hat_c the outer loop compensates with)."""

@@ -140,32 +140,23 @@ def estimate(params: UltraLocalParams, state: AlgebraicState | DifferenceState) 
     return {"Fv": state.F_v, "Fw": state.F_w}
 
 
-def _channels(ctx) -> ChannelMeas:
-    return ChannelMeas(ctx.meas.v, ctx.meas.w)
+def _channel_observer(init_fn, step_fn) -> Observer:
+    """The `Observer` of an F estimator on the drive velocities and the applied inputs."""
+
+    def channels(ctx) -> ChannelMeas:
+        return ChannelMeas(ctx.meas.v, ctx.meas.w)
+
+    return Observer(
+        lambda p, ctx: init_fn(p, channels(ctx)),
+        lambda p, s, ctx: estimate(p, s),
+        lambda p, s, ctx, cmd: step_fn(p, s, channels(ctx), (cmd.u1, cmd.u2), ctx.dt),
+        UltraLocalParams,
+        ("Fv", "Fw"),
+    )
 
 
-def _estimate(params: UltraLocalParams, state, ctx) -> dict:
-    return estimate(params, state)
-
-
-ALGEBRAIC = Observer(
-    lambda params, ctx: init_algebraic(params, _channels(ctx)),
-    _estimate,
-    lambda params, state, ctx, cmd: step_algebraic(
-        params, state, _channels(ctx), (cmd.u1, cmd.u2), ctx.dt
-    ),
-    UltraLocalParams,
-    ("Fv", "Fw"),
-)
+ALGEBRAIC = _channel_observer(init_algebraic, step_algebraic)
 """The resetting algebraic-window estimator of F on the drive velocities and the applied
 inputs: estimates `Fv`, `Fw`."""
-DIFFERENCE = Observer(
-    lambda params, ctx: init_difference(params, _channels(ctx)),
-    _estimate,
-    lambda params, state, ctx, cmd: step_difference(
-        params, state, _channels(ctx), (cmd.u1, cmd.u2), ctx.dt
-    ),
-    UltraLocalParams,
-    ("Fv", "Fw"),
-)
+DIFFERENCE = _channel_observer(init_difference, step_difference)
 """The filtered simple-difference estimator of F: estimates `Fv`, `Fw`."""
