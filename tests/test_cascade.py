@@ -28,7 +28,7 @@ from nwmr_jax.robot import error_dynamics
 from nwmr_jax.schemes import SCHEMES, Command, Scheme
 from nwmr_jax.schemes.cascade import cascade
 from nwmr_jax.schemes.ch3_3 import SMCESOGains
-from nwmr_jax.schemes.common import KANAYAMA, compensated_command, error_meas
+from nwmr_jax.schemes.common import KANAYAMA, compensated_command, error_meas, kanayama_law
 from nwmr_jax.sim import make_rollout
 
 DT, N = 1e-3, 200
@@ -342,3 +342,37 @@ def test_one_argument_swaps_the_fault_observer(smc_eso):
     assert np.all(np.diff(err) < 0) and err[-1] < 0.1 * size
     # the IFO and the FO estimate differently (the swap changed the loop)
     assert not np.array_equal(np.asarray(sig["dv_hat"]), np.asarray(smc_eso[1]["dv_hat"]))
+
+
+def test_cascade_rejects_what_does_not_fit():
+    """Wrong part types fail when the scheme is built; two observers of the same signal, a
+    fault observer without `compensate`, and rates along estimated velocities without a
+    velocity observer fail when the step is traced, each naming the problem."""
+    with pytest.raises(TypeError, match=r"observers\['eso'\] is a module, not an Observer"):
+        cascade(KANAYAMA, PI_SMC, {"eso": eso}, name="_bad", gains=SMCESOGains)
+    with pytest.raises(TypeError, match="inner is a Observer, not an InnerLoop"):
+        cascade(KANAYAMA, eso.ESO, name="_bad", gains=SMCESOGains)
+    p = VELOCITY
+    m = Meas(*(jnp.asarray(x) for x in (0.1, -0.1, 0.2, 0.4, 0.1)))
+    ref = evaluate(p.reference, jnp.asarray(0.0))
+
+    def trace(s, g):
+        c = s.init(g, p.model, p.limits, m, ref, DT)
+        return s.step(g, p.model, p.limits, c, m, ref, jnp.asarray(0.0), DT)
+
+    two = cascade(KANAYAMA, PI_SMC, {"eso": eso.ESO, "eso2": eso.ESO}, inner_key="smc", name="_2")
+    with pytest.raises(ValueError, match=r"two observers estimate \['Dv', 'Dw', 'v', 'w'\]"):
+        trace(two, two.gains())
+    no_c = cascade(KANAYAMA, pid.PI, {"observer": fo.FO}, name="_no_c", gains=FOPIGains)
+    with pytest.raises(TypeError, match="FOPIGains has no leaf `compensate`"):
+        trace(no_c, FOPIGains())
+    est = cascade(kanayama_law("estimated"), PI_SMC, inner_key="smc", name="_est")
+    with pytest.raises(ValueError, match="needs an observer that estimates `v`, `w`"):
+        trace(est, est.gains())
+
+
+@dataclasses.dataclass(frozen=True)
+class FOPIGains:
+    kinematic: Any = dataclasses.field(default_factory=lambda: SMCESOGains().kinematic)
+    observer: Any = dataclasses.field(default_factory=fo.FOParams)
+    inner: Any = dataclasses.field(default_factory=pid.PIGains)
