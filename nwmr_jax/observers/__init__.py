@@ -39,7 +39,8 @@ class Context(NamedTuple):
     """What every part of a closed loop may read at one control step (never the truth).
 
     `err` is the tracking error (2.4) with the reference velocities (`fo.ErrorMeas`),
-    computed once per step by the scheme and shared by the outer law and the observers.
+    computed once per step by the scheme and shared by the outer law and the observers. At
+    init `t` is None, and a cascade without observers passes `err` = None (no part reads it).
     """
 
     model: Any

@@ -139,7 +139,9 @@ def cascade(
     barrier = inner is not None or bool(obs)
 
     def init(g, model, limits, meas, ref, dt) -> CascadeState:
-        ctx = Context(model, limits, meas, ref, error_meas(meas, ref), None, dt)
+        # only an observer's init may read the tracking error (the inner loops' do not)
+        err = error_meas(meas, ref) if obs else None
+        ctx = Context(model, limits, meas, ref, err, None, dt)
         s_in = inner.init(_part(g, inner_key), ctx) if inner is not None else ()
         return CascadeState(s_in, tuple(o.init(getattr(g, k), ctx) for k, o in obs.items()))
 

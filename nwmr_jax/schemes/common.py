@@ -49,8 +49,9 @@ def kanayama_law(velocities: str = "measured") -> OuterLaw:
     def command(g: KanayamaGains, ctx, signals, fault, rates: bool) -> VelocityCommand:
         limits, em, ref = ctx.limits, ctx.err, ctx.ref
         if not rates:
-            if fault is None:
-                return VelocityCommand(*kinematic_command(g, limits, ctx.meas, ref))
+            if fault is None:  # (2.6), on the step's tracking error (computed once)
+                v, w = kanayama(g, em.x_e, em.y_e, em.theta_e, em.v_d, em.w_d)
+                return VelocityCommand(*limits.clip(v, w))
             return VelocityCommand(*compensated_command(g, limits, em, *fault))
         c, f_v, f_w = (0.0, 0.0, 0.0) if fault is None else fault
 
