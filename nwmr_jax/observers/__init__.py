@@ -38,6 +38,7 @@ from jax import Array
 class Context(NamedTuple):
     """What every part of a closed loop may read at one control step (never the truth).
 
+    `model` is a `NominalModel` (the nominal model, `coefficients()` computed once per step);
     `err` is the tracking error (2.4) with the reference velocities (`fo.ErrorMeas`),
     computed once per step by the scheme and shared by the outer law and the observers. At
     init `t` is None, and a cascade without observers passes `err` = None (no part reads it).
@@ -50,6 +51,25 @@ class Context(NamedTuple):
     err: Any
     t: Array
     dt: float
+
+
+class NominalModel:
+    """The nominal model as the parts of one step see it: every attribute of `model`, with
+    `coefficients()` (k1 ... k4 of (2.30), which an inner loop and an observer may both read)
+    computed once, where it is first asked for, so a step traces it once, as a hand-written
+    step that shares it would (XLA does not always merge the copies)."""
+
+    def __init__(self, model: Any):
+        self._model = model
+        self._k = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._model, name)
+
+    def coefficients(self):
+        if self._k is None:
+            self._k = self._model.coefficients()
+        return self._k
 
 
 class Observer(NamedTuple):

@@ -7,7 +7,7 @@ One control step of a cascade, with `ctx` the step's `observers.Context`:
     cmd     = outer.command(gains.<outer_key>, ctx, signals, fault, inner.rates)
     cmd     = barrier.materialize(cmd, t)        if an inner loop or an observer reads it
     state, (u1, u2), est = inner.step(gains.<inner_key>, state, ctx, cmd, signals)
-    observers updated with Command(u1, u2, v_c, w_c)
+    observers updated with Command(u1, u2, v_c, w_c), in the reverse order of `observers`
     estimates = {**signals, **est}
 
 The performance barrier. XLA's CPU backend fuses every consumer with its producers and
@@ -19,6 +19,11 @@ has more than one consumer: when there is an inner loop or an observer update. A
 applies the command directly and has no observer (`kanayama`, `offset_point`) gets none: the
 simulator already materializes the controller's outputs once per step. The barrier changes no
 value and no gradient, so scheme authors never need to call it.
+
+Observers are listed from the outer loop inwards (`{"observer": IFO, "eso": ESO}`) and
+updated innermost first, the order in which the hand-written schemes updated them (the
+inner loop's ESO before the outer loop's IFO). `ctx.model` is a `NominalModel`, so the
+nominal coefficients that an inner loop and an observer both read are traced once.
 
 The state is `CascadeState(inner, observers)`: the inner loop's state (or `()`) and a tuple of
 the observers' states in the order of `observers`. Everything here is Python at trace time:
@@ -35,7 +40,7 @@ import jax
 
 from ..barrier import materialize
 from ..controllers import InnerLoop, OuterLaw, VelocityCommand
-from ..observers import Context, Observer
+from ..observers import Context, NominalModel, Observer
 from ..params import group, leaf
 from . import Command, Scheme
 from .common import error_meas
@@ -141,12 +146,12 @@ def cascade(
     def init(g, model, limits, meas, ref, dt) -> CascadeState:
         # only an observer's init may read the tracking error (the inner loops' do not)
         err = error_meas(meas, ref) if obs else None
-        ctx = Context(model, limits, meas, ref, err, None, dt)
+        ctx = Context(NominalModel(model), limits, meas, ref, err, None, dt)
         s_in = inner.init(_part(g, inner_key), ctx) if inner is not None else ()
         return CascadeState(s_in, tuple(o.init(getattr(g, k), ctx) for k, o in obs.items()))
 
     def step(g, model, limits, cstate: CascadeState, meas, ref, t, dt):
-        ctx = Context(model, limits, meas, ref, error_meas(meas, ref), t, dt)
+        ctx = Context(NominalModel(model), limits, meas, ref, error_meas(meas, ref), t, dt)
         signals: dict = {}
         for (key, o), s in zip(obs.items(), cstate.observers, strict=True):
             est = o.estimate(getattr(g, key), s, ctx)
@@ -161,9 +166,10 @@ def cascade(
         else:
             s_in, (u1, u2), est = (), (cmd.v_c, cmd.w_c), {}
         out = Command(u1, u2, cmd.v_c, cmd.w_c)
+        # updated in the reverse order: the last listed (nearest the actuators) first
+        pairs = list(zip(obs.items(), cstate.observers, strict=True))
         new = tuple(
-            o.update(getattr(g, k), s, ctx, out)
-            for (k, o), s in zip(obs.items(), cstate.observers, strict=True)
+            reversed([o.update(getattr(g, k), s, ctx, out) for (k, o), s in reversed(pairs)])
         )
         return CascadeState(s_in, new), out, {**signals, **est}
 

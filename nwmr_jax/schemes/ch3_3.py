@@ -18,8 +18,8 @@ from ..barrier import materialize
 from ..controllers import VelocityCommand
 from ..controllers import fuzzy as _fuzzy
 from ..controllers.kinematic import KanayamaGains
-from ..controllers.pi_smc import PI_SMC, PISMCGains, PISMCState
-from ..observers import Context
+from ..controllers.pi_smc import PI_SMC, PISMCGains, PISMCState, pi_smc_init
+from ..observers import Context, NominalModel
 from ..observers import eso as _eso
 from ..observers import fo as _fo
 from ..observers import ifo as _ifo
@@ -85,12 +85,12 @@ class FuzzySMCESOState(NamedTuple):
 
 
 def _init(gains, model, limits, meas, ref, dt):
-    ctx = Context(model, limits, meas, ref, error_meas(meas, ref), None, dt)
+    zero = 0.0 * meas.v
     return FuzzySMCESOState(
-        PI_SMC.init(gains.smc, ctx),
-        _ifo.IFO.init(gains.observer, ctx),
-        _eso.ESO.init(gains.eso, ctx),
-        _fuzzy.init(gains.kinematic, 0.0 * meas.v),
+        pi_smc_init(zero),
+        _ifo.init(gains.observer, error_meas(meas, ref)),
+        _eso.init(gains.eso, _eso.VelocityMeas(meas.v, meas.w)),
+        _fuzzy.init(gains.kinematic, zero),
     )
 
 
@@ -103,7 +103,7 @@ def _step(gains, model, limits, cstate, meas, ref, t, dt):
     rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
     # the errors and rates feed the three inferences, the jvp and the observers: compute once
     em, rates = materialize((em, rates), t)
-    ctx = Context(model, limits, meas, ref, em, t, dt)
+    ctx = Context(NominalModel(model), limits, meas, ref, em, t, dt)
     target = _fuzzy.targets(gains.fuzzy, gains.kinematic, (em.x_e, em.y_e, em.theta_e), rates)
     target = materialize(target, t)
     k_rates = _fuzzy.rates(gains.fuzzy, cstate.fuzzy, target)
@@ -120,12 +120,9 @@ def _step(gains, model, limits, cstate, meas, ref, t, dt):
     est = _eso.ESO.estimate(gains.eso, cstate.eso, ctx)
     smc, (u1, u2), _ = PI_SMC.step(gains.smc, cstate.smc, ctx, cmd, est)
     out = Command(u1, u2, cmd.v_c, cmd.w_c)
-    new = FuzzySMCESOState(
-        smc,
-        _ifo.IFO.update(gains.observer, cstate.obs, ctx, out),
-        _eso.ESO.update(gains.eso, cstate.eso, ctx, out),
-        _fuzzy.lag(gains.fuzzy, cstate.fuzzy, target, dt),
-    )
+    eso = _eso.ESO.update(gains.eso, cstate.eso, ctx, out)  # the ESO first, as the cascade does
+    obs = _ifo.IFO.update(gains.observer, cstate.obs, ctx, out)
+    new = FuzzySMCESOState(smc, obs, eso, _fuzzy.lag(gains.fuzzy, cstate.fuzzy, target, dt))
     return new, out, {**fault, **est}
 
 

@@ -15,7 +15,8 @@ dynamics (stable for forward motion with d > 0).
 
 - `gismc`: prescribed performance (4.28)-(4.31) on each channel of e = z1 - z1_d, the global
   integral sliding surface (4.33) and law (4.36) as corrected in `controllers/ppc.py`, the IDO
-  (4.14) (`observers/ido.py`, notes 10) for z1' (in e') and z3;
+  (4.14) (`observers/ido.py`, notes 10) for z1' (in e') and z3 (its plain functions, not
+  the `ido.IDO` object: the torque law and the IDO's input N tau + Q share one Q here);
 - `smc_ido`: the same sliding law on the raw error (no funnel, no global term: an integral
   sliding mode, delta(0) != 0) with the IDO;
 - `asmc`: the integral sliding mode on the raw error with the measured velocities, no
@@ -37,7 +38,6 @@ from typing import Any, NamedTuple
 from ..barrier import materialize
 from ..controllers import adaptive_smc as _asmc
 from ..controllers import ppc as _ppc
-from ..observers import Context
 from ..observers import ido as _ido
 from ..params import group, leaf, pytree_dataclass
 from ..trig import cos_sin
@@ -98,10 +98,13 @@ def _j_inv(model, o: _ido.CoMOutput, a, b):
 
 
 def _torques(model, meas, o: _ido.CoMOutput, accel, z3_hat, t):
-    """tau = B_hat^-1 J^-1 (z1'' - Q - z3_hat), saturated."""
+    """tau = B_hat^-1 J^-1 (z1'' - Q - z3_hat), saturated; and N tau + Q for the IDO."""
     q = _ido.com_q(model, meas, o)
     a_v, a_w = _j_inv(model, o, accel[0] - q[0] - z3_hat[0], accel[1] - q[1] - z3_hat[1])
-    return materialize(model.saturate(*model.torques_for(a_v, a_w)), t)
+    tau = materialize(model.saturate(*model.torques_for(a_v, a_w)), t)
+    b_v, b_w = model.input_accel(*tau)
+    n_tau = _ido.com_j(model, o, b_v, b_w)
+    return tau, (n_tau[0] + q[0], n_tau[1] + q[1])
 
 
 def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: str) -> Scheme:
@@ -128,19 +131,17 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
         de = (o.dz1[0] - dz1d[0], o.dz1[1] - dz1d[1])
         t0 = 0.0 * meas.x
         law = _ppc.gismc_init(g, pp, t0, e, de, prescribed=prescribed, glob=prescribed)
-        ctx = Context(model, limits, meas, ref, None, None, dt)
-        ido = _ido.IDO.init(gains.ido, ctx) if with_ido else ()
+        ido = _ido.init(gains.ido, _ido.OutputMeas(*o.z1), *o.dz1) if with_ido else ()
         adapt = () if with_ido else _asmc.adaptive_smc_init(gains.smc, t0)
         return Chapter4State(law, ido, adapt)
 
     def step(gains, model, limits, cstate, meas, ref, t, dt):
         g, pp = law_params(gains)
-        ctx = Context(model, limits, meas, ref, None, t, dt)
         o = _ido.com_output(model, meas)
         z1d, dz1d, ddz1d = _reference(model, ref)
         e = (o.z1[0] - z1d[0], o.z1[1] - z1d[1])
         if with_ido:
-            est = _ido.IDO.estimate(gains.ido, cstate.ido, ctx)
+            est = _ido.estimate(gains.ido, cstate.ido)
             vel, z3_hat = (est["z2a"], est["z2b"]), (est["z3a"], est["z3b"])
             switch = None
         else:
@@ -151,12 +152,11 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
             g, pp, cstate.law, t, e, de, dt, prescribed=prescribed, switch_gains=switch
         )
         accel = (ddz1d[0] + acc[0], ddz1d[1] + acc[1])
-        tau_r, tau_l = _torques(model, meas, o, accel, z3_hat, t)
+        (tau_r, tau_l), u_ido = _torques(model, meas, o, accel, z3_hat, t)
         v_c, w_c = _j_inv(model, o, *dz1d)
-        cmd = Command(tau_r, tau_l, v_c, w_c)
         out = {}
         if with_ido:
-            ido = _ido.IDO.update(gains.ido, cstate.ido, ctx, cmd)
+            ido = _ido.step(gains.ido, cstate.ido, _ido.OutputMeas(*o.z1), u_ido, dt)
             out = {
                 "z3a": z3_hat[0],
                 "z3b": z3_hat[1],
@@ -171,7 +171,7 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
                 _asmc.project(a, s.lam_v + dt * _asmc.gain_rate(a, s.lam_v, delta[0])),
                 _asmc.project(a, s.lam_w + dt * _asmc.gain_rate(a, s.lam_w, delta[1])),
             )
-        return Chapter4State(law, ido, adapt), cmd, out
+        return Chapter4State(law, ido, adapt), Command(tau_r, tau_l, v_c, w_c), out
 
     CHECKS[name] = [_needs_offset]
     return register(Scheme(name, "torque", gains_cls, init, step, doc))
