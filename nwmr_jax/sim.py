@@ -26,22 +26,37 @@ from jax import Array
 from . import disturbances as _dist
 from . import faults as _faults
 from . import metrics
+from . import sensors as _sensors
 from .barrier import materialize
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
 from .params import group, leaf, pytree_dataclass
 from .references import Figure8, evaluate
-from .robot import PLANTS, DCServo, PlantState, tracking_error
+from .robot import PLANTS, DCServo, PlantState, realised_velocity, tracking_error
 from .schemes import SCHEMES
 
 
 @pytree_dataclass
 class InitialCondition:
-    """Initial state: an offset from the reference pose at t = 0, and the drive velocities."""
+    """Initial state: an offset from the reference pose at t = 0, and the drive velocities.
+
+    The position offset is (dx, dy) plus `offset` in the direction `offset_angle` measured
+    from the reference's heading at t = 0 (0: ahead of it, pi/2: to its left), so a sweep can
+    draw the direction and the size of the offset (section 3.3: the fuzzy tables are not
+    symmetric in the sign of the error).
+    """
 
     dx: float = leaf(0.0, "initial x minus the reference's x at t = 0", unit="m")
     dy: float = leaf(0.0, "initial y minus the reference's y at t = 0", unit="m")
+    offset: float = leaf(
+        0.0, "size of a further initial offset along offset_angle, added to dx, dy", unit="m"
+    )
+    offset_angle: float = leaf(
+        0.0,
+        "direction of `offset` from the reference's heading at t = 0 (0 ahead, pi/2 left)",
+        unit="rad",
+    )
     dtheta: float = leaf(0.0, "initial heading minus the reference's heading", unit="rad")
     v: float = leaf(0.0, "initial linear velocity of the drive", unit="m/s")
     w: float = leaf(0.0, "initial angular velocity of the drive", unit="rad/s")
@@ -60,6 +75,8 @@ class Scenario:
     gains: Any = None
     faults: tuple[FaultWindow, ...] = ()
     disturbances: tuple[DisturbanceWindow, ...] = ()
+    sensors: _sensors.SensorParams = group(_sensors.SensorParams, "measurement model")
+    detection: tuple[metrics.DetectorParams, ...] = ()  # one per SimSpec.detection estimate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +88,8 @@ class SimSpec:
     n_steps: int
     substeps: int = 1
     record_every: int = 1
+    sensors: _sensors.SensorSpec = _sensors.SensorSpec()
+    detection: metrics.DetectionSpec | None = None
 
     @property
     def horizon(self) -> float:
@@ -82,7 +101,8 @@ class Carry(NamedTuple):
     ctrl: Any
     acc: dict
     diverged: Array
-    sample: tuple  # (x_e, y_e, theta_e, u1, u2) of the previous step, accumulated this step
+    sample: tuple  # (x_e, y_e, theta_e, u1, u2[, com_x_e, com_y_e]) of the previous step
+    sensor: Any = ()  # the measurement model's state (sensors.SensorState), () without one
 
 
 def rk4(f: Callable, t: Array, s: Any, dt: float, substeps: int = 1) -> Any:
@@ -115,9 +135,9 @@ def true_model(p: Scenario):
 def initial_state(p: Scenario) -> PlantState:
     r0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
     i = p.initial
-    return PlantState(
-        r0.x + i.dx, r0.y + i.dy, r0.theta + i.dtheta, 0.0 * r0.x + i.v, 0.0 * r0.x + i.w
-    )
+    x0 = r0.x + i.dx + i.offset * jnp.cos(r0.theta + i.offset_angle)
+    y0 = r0.y + i.dy + i.offset * jnp.sin(r0.theta + i.offset_angle)
+    return PlantState(x0, y0, r0.theta + i.dtheta, 0.0 * r0.x + i.v, 0.0 * r0.x + i.w)
 
 
 def float_dtype():
@@ -128,7 +148,11 @@ def float_dtype():
 def truths(p: Scenario, plant, truth, t, s: PlantState, u1, u2) -> dict[str, Array]:
     """True values of the quantities observers estimate, for `<name>_true` columns.
 
-    dv, dw: the velocity faults (2.7)/(4.1); v, w: the drive velocities; Dv, Dw: the lumped
+    dv, dw: the velocity faults (2.7)/(4.1), the fault alone. A fault observer fed the
+    commanded velocities (notes 3) estimates the command minus the realised velocity, which
+    is the fault plus the inner loop's error v_c - v (plus slip): the recording holds that as
+    `dv_lumped_true`, `dw_lumped_true` beside `dv_true`, `dw_true` (the metrics `dv_est_*`
+    compare with the fault alone). v, w: the drive velocities; Dv, Dw: the lumped
     disturbance relative to the *nominal* model, v' minus the part of it the plant kind says
     that model knows (`known_accel`: k1 u1 + k2 v for the velocity plant (2.30), B tau for the
     torque plant (3.15)), which holds input faults, model error and external disturbances
@@ -160,6 +184,15 @@ def fault_onset(p: Scenario) -> Array:
     return onset
 
 
+def detection_onset(p: Scenario) -> Array:
+    """The earliest t_on of the fault windows that change anything (inf if none does): a draw
+    whose magnitudes are all drawn at rest is fault-free for the detection statistics."""
+    onset = jnp.asarray(jnp.inf, dtype=float_dtype())
+    for f in p.faults:
+        onset = jnp.minimum(onset, jnp.where(_faults.is_fault(f), f.t_on, jnp.inf))
+    return onset
+
+
 def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
     """The estimates of `scheme` that have a truth, found by tracing its step (no compute)."""
     out = jax.eval_shape(
@@ -172,6 +205,19 @@ def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
         ref0,
     )
     return [n for n in out if n in truth_names(PLANTS[scheme.plant])]
+
+
+def scheme_estimates(scheme_name: str, p: Scenario, dt: float) -> list[str]:
+    """Every estimate `scheme_name`'s step returns, with or without a truth (traced only)."""
+    scheme = SCHEMES[scheme_name]
+
+    def estimates(p):
+        s0 = initial_state(p)
+        ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
+        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, dt)
+        return scheme.step(p.gains, p.model, p.limits, c0, s0, ref0, 0.0 * s0.x, dt)[2]
+
+    return list(jax.eval_shape(estimates, p))
 
 
 def diverged_state(s: PlantState, bound: Array) -> Array:
@@ -189,9 +235,26 @@ def accumulate(acc: dict, sample: tuple, k: Array, dt: float, mp, live: Array) -
     values instead of recomputing the tracking error inside each of their XLA fusions.
     Step -1 is a zero sample, which adds nothing.
     """
-    x_e, y_e, th_e, u1, u2 = sample
+    x_e, y_e, th_e, u1, u2, *com = sample
     t = k.astype(float_dtype()) * dt
-    return metrics.update(acc, metrics.errors(x_e, y_e, th_e), u1, u2, t, dt, mp, live)
+    e = metrics.errors(x_e, y_e, th_e, tuple(com) or None)
+    return metrics.update(acc, e, u1, u2, t, dt, mp, live)
+
+
+def has_com(plant) -> bool:
+    """Whether runs on `plant` get the centre-of-mass metrics `com_*` (static, by plant kind:
+    the torque plant, whose pose is the axle centre and whose CoM sits d ahead of it)."""
+    return plant.name == "torque"
+
+
+def com_error(x, y, theta, ref, d) -> tuple[Array, Array]:
+    """The centre of mass (x + d cos theta, y + d sin theta) minus the reference's point d
+    ahead (x_d + d cos theta_d, y_d + d sin theta_d), the point chapter 4's schemes track
+    (notes 12), in world axes; d is the true plant's offset."""
+    return (
+        x + d * jnp.cos(theta) - ref.x - d * jnp.cos(ref.theta),
+        y + d * jnp.sin(theta) - ref.y - d * jnp.sin(ref.theta),
+    )
 
 
 def make_step(spec: SimSpec, record: bool = False) -> Callable:
@@ -199,12 +262,18 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
     scheme = SCHEMES[spec.scheme]
     plant = PLANTS[scheme.plant]
     dt, substeps = spec.dt, spec.substeps
+    sens, det = spec.sensors, spec.detection
+    com = has_com(plant)
 
     def step(p: Scenario, truth, carry: Carry, k: Array):
         t = k.astype(float_dtype()) * dt
         ref = evaluate(p.reference, t)
         s = carry.plant
-        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, s, ref, t, dt)
+        sensor, meas = carry.sensor, s
+        if sens.on:  # static: without a measurement model the controller reads the state
+            sensor, meas = _sensors.measure(sens, p.sensors, truth, p.model, sensor, s, k, dt)
+            meas = materialize(meas, t)  # computed once, not inside each consumer's fusion
+        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, meas, ref, t, dt)
         u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
         # the controller's outputs feed every state variable, accumulator and observer update
         cstate, cmd, est, u1, u2 = materialize((cstate, cmd, est, u1, u2), t)
@@ -228,6 +297,8 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         s1 = jax.tree.map(lambda new, old: jnp.where(now, old, new), s1, s)
         x_e, y_e, th_e = tracking_error(s.x, s.y, s.theta, ref.x, ref.y, ref.theta)
         sample = (x_e, y_e, th_e, jnp.where(u_ok, u1, 0.0), jnp.where(u_ok, u2, 0.0))
+        if com:
+            sample = (*sample, *com_error(s.x, s.y, s.theta, ref, truth.d))
         acc = accumulate(carry.acc, carry.sample, k - 1, dt, p.metrics, ~carry.diverged)
         tr = truths(p, plant, truth, t, s, u1, u2) if est else {}
         if est:  # estimation errors and detection delays (issue 3), only where there are estimates
@@ -235,9 +306,15 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
                 carry.acc, est, tr, t, dt, p.metrics, fault_onset(p), live
             )
             acc = {**acc, **est_acc}
-        new = Carry(s1, cstate, acc, now, sample)
+        if det is not None:  # static: the alarm and ROC accumulators only with [detection]
+            det_acc = metrics.detection_update(
+                carry.acc, det, p.detection, est, t, dt, detection_onset(p), live
+            )
+            acc = {**acc, **det_acc}
+        new = Carry(s1, cstate, acc, now, sample, sensor)
         if not record:
             return new, None
+        v_real, w_real = realised_velocity(truth, p.faults, p.disturbances, t, s0, on)
         sig = {
             "t": t,
             "x": s.x,
@@ -250,6 +327,8 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             "omega_ref": ref.w,
             "v": s.v,
             "omega": s.w,
+            "v_real": v_real,
+            "omega_real": w_real,
             "v_c": cmd.v_c,
             "omega_c": cmd.w_c,
             "u1": u1,
@@ -259,10 +338,18 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
             "theta_e": th_e,
             "diverged": now,
         }
+        if sens.on:
+            for name, value in zip(_sensors.CHANNELS, meas, strict=True):
+                sig[f"{name}_meas"] = value
         for name, value in est.items():
             sig[f"{name}_hat"] = value
             if name in tr:
                 sig[f"{name}_true"] = tr[name]
+        if "dv" in est:  # what a fault observer fed the commands estimates (see `truths`)
+            sig["dv_lumped_true"] = cmd.v_c - v_real
+            sig["dw_lumped_true"] = cmd.w_c - w_real
+        if com:
+            sig["com_x_e"], sig["com_y_e"] = com_error(s.x, s.y, s.theta, ref, truth.d)
         sig = {k_: jnp.broadcast_to(v_, jnp.shape(s.x)) for k_, v_ in sig.items()}
         return new, sig
 
@@ -285,17 +372,30 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
         truth = true_model(p)
         s0 = initial_state(p)
         ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
-        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, spec.dt)
+        sensor0, meas0 = (), s0
+        if spec.sensors.on:
+            sensor0, meas0 = _sensors.init(spec.sensors, p.sensors, truth, p.model, s0, spec.dt)
+        c0 = scheme.init(p.gains, p.model, p.limits, meas0, ref0, spec.dt)
         zero = 0.0 * s0.x
-        names = estimated_names(scheme, p, c0, s0, ref0, spec.dt)
-        acc0 = {**metrics.init(zero), **metrics.estimation_init(names, zero)}
-        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), (zero,) * 5)
+        names = estimated_names(scheme, p, c0, meas0, ref0, spec.dt)
+        com = has_com(PLANTS[scheme.plant])
+        acc0 = {**metrics.init(zero, com), **metrics.estimation_init(names, zero)}
+        if spec.detection is not None:
+            acc0.update(metrics.detection_init(spec.detection, zero))
+        sample0 = (zero,) * (7 if com else 5)
+        carry = Carry(s0, c0, acc0, jnp.zeros(jnp.shape(zero), bool), sample0, sensor0)
 
         def done(c):
             diverged = c.diverged | diverged_state(c.plant, p.metrics.bound)
             acc = accumulate(c.acc, c.sample, jnp.int32(n - 1), spec.dt, p.metrics, ~c.diverged)
             out = metrics.finalize(acc, spec.horizon, diverged)
-            return {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
+            out = {**out, **metrics.estimation_finalize(c.acc, names, fault_onset(p))}
+            if spec.detection is not None:
+                det_out = metrics.detection_finalize(
+                    c.acc, spec.detection, p.detection, detection_onset(p)
+                )
+                out.update(det_out)
+            return out
 
         def body(c, k):
             return step(p, truth, c, k)
