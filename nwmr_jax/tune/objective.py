@@ -1,4 +1,4 @@
-"""The objective: the weighted metric means of a batch of draws, and its value and gradient."""
+"""The objective: the weighted metric means of a batch of draws (its gradient: gradients.py)."""
 
 from __future__ import annotations
 
@@ -25,6 +25,18 @@ class Batch(NamedTuple):
     n: int
 
 
+def draw_indices(spec: TuneSpec):
+    """(sweep spec, draw indices) of the objective's draws: replicates first_replicate ...
+    first_replicate + n_draws - 1 of every grid cell (0 ... n_draws - 1 for a plain tune; a
+    tuned comparison moves them past the compared sweep's replicates, `compare.py`)."""
+    f, n = spec.first_replicate, spec.sweep.settings.n_draws
+    if not f:
+        return spec.sweep, np.arange(spec.sweep.n_total)
+    table = spec.sweep.with_overrides(n_draws=f + n)
+    d = np.arange(spec.sweep.n_total)
+    return table, (d // n) * (f + n) + f + d % n
+
+
 def make_batch(spec: TuneSpec, mesh: jax.sharding.Mesh | None = None) -> Batch:
     """The spec's draws (the sweep's common random numbers), padded to the device count."""
     if not spec.sweep.draws:
@@ -33,22 +45,25 @@ def make_batch(spec: TuneSpec, mesh: jax.sharding.Mesh | None = None) -> Batch:
     n_dev = mesh.devices.size
     n = spec.sweep.n_total
     size = n_dev * math.ceil(n / n_dev)
-    idx = np.minimum(np.arange(size), n - 1)  # pad with copies of the last draw, masked out
-    vals = DrawTable(spec.sweep).values(idx)
+    table, idx = draw_indices(spec)
+    idx = idx[np.minimum(np.arange(size), n - 1)]  # pad with copies of the last draw, masked
+    vals = DrawTable(table).values(idx)
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     on = {k: jax.device_put(v, row) for k, v in vals.items()}
     return Batch(on, jax.device_put(np.arange(size) < n, row), n)
 
 
-def make_objective(spec: TuneSpec) -> Callable:
+def make_objective(spec: TuneSpec, segments: int | None = None, cfg=None) -> Callable:
     """`J(x, values, mask) -> (objective, (terms, n_diverged))`: pure, not jitted.
 
     x: the tuned gains (physical units), in spec.keys order. terms: each objective metric's
     mean over the real draws. The objective is NaN when a real draw diverged (its frozen
-    accumulators would otherwise reward divergence).
+    accumulators would otherwise reward divergence). segments: the rollout's checkpointed
+    segments (`sim.make_rollout`), for reverse mode. cfg: another scenario than the spec's
+    (the held-out check at the base scenario's horizon), with the same gains and draws.
     """
-    cfg = spec.config
-    rollout = make_rollout(cfg.spec, record=False)
+    cfg = cfg or spec.config
+    rollout = make_rollout(cfg.spec, record=False, segments=segments)
     keys, weights = spec.keys, spec.objective
     drawn = spec.sweep.keys
 
@@ -73,13 +88,14 @@ def make_objective(spec: TuneSpec) -> Callable:
     return objective
 
 
-def make_value_and_grad(spec: TuneSpec, batch: Batch, mesh=None) -> Callable:
-    """jit(value_and_grad(J)) of the batched objective, drawn values sharded over devices."""
+def make_value(spec: TuneSpec, batch: Batch, mesh=None, cfg=None) -> Callable:
+    """jit of the batched objective alone (the held-out check), drawn values sharded over the
+    devices like `gradients.make_value_and_grad`'s."""
     mesh = mesh or local_mesh()
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    vg = jax.value_and_grad(make_objective(spec), has_aux=True)
+    J = make_objective(spec, cfg=cfg)
     if not spec.sweep.draws:
-        return jax.jit(vg)
+        return jax.jit(J)
     shard = {k: row for k in batch.values}
-    return jax.jit(vg, in_shardings=(rep, shard, row), out_shardings=rep)
+    return jax.jit(J, in_shardings=(rep, shard, row), out_shardings=rep)
