@@ -39,6 +39,7 @@ from jax import Array
 
 from ..params import leaf, pytree_dataclass
 from ..robot import error_dynamics
+from . import Observer
 
 
 @pytree_dataclass
@@ -97,3 +98,24 @@ def step(
         meas.x_e, meas.y_e, meas.theta_e, v, w, meas.v_d, meas.w_d, f_v, f_w
     )
     return FOState(state.zeta_v - dt * params.l1 * dx_e, state.zeta_w - dt * params.l2 * dth_e)
+
+
+def fault_observer(init_fn, estimate_fn, step_fn, params: type) -> Observer:
+    """The `Observer` of a velocity-fault observer on the tracking error `ctx.err` and the
+    commanded velocities, from its `init(p, meas)`, `estimate(p, s, meas, dt)` and
+    `step(p, s, meas, (v_c, w_c), dt)` (the FO's and the IFO's calls): estimates `dv`, `dw`."""
+
+    def obs_estimate(p, s, ctx) -> dict[str, Array]:
+        f_v, f_w = estimate_fn(p, s, ctx.err, ctx.dt)
+        return {"dv": f_v, "dw": f_w}
+
+    def obs_update(p, s, ctx, cmd):
+        return step_fn(p, s, ctx.err, (cmd.v_c, cmd.w_c), ctx.dt)
+
+    return Observer(
+        lambda p, ctx: init_fn(p, ctx.err), obs_estimate, obs_update, params, ("dv", "dw")
+    )
+
+
+FO = fault_observer(init, estimate, step, FOParams)
+"""The FO (2.35) on the tracking error and the commanded velocities: estimates `dv`, `dw`."""

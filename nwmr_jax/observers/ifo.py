@@ -33,9 +33,18 @@ from jax import Array
 
 from ..params import leaf, pytree_dataclass
 from ..robot import error_dynamics
-from .fo import ErrorMeas
+from .fo import ErrorMeas, fault_observer
 
-__all__ = ["ErrorMeas", "IFOParams", "IFOState", "estimate", "init", "raw_estimate", "step"]
+__all__ = [
+    "IFO",
+    "ErrorMeas",
+    "IFOParams",
+    "IFOState",
+    "estimate",
+    "init",
+    "raw_estimate",
+    "step",
+]
 
 
 @pytree_dataclass
@@ -113,3 +122,8 @@ def step(
         s_v,
         s_w,
     )
+
+
+IFO = fault_observer(init, estimate, step, IFOParams)
+"""The IFO (2.37)-(2.39) on the tracking error and the commanded velocities: estimates `dv`,
+`dw` (the gated, smoothed F_hat_c the outer loop compensates with)."""

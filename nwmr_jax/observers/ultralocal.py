@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import leaf, pytree_dataclass
+from . import Observer
 
 
 @pytree_dataclass
@@ -137,3 +138,25 @@ def step_difference(
 
 def estimate(params: UltraLocalParams, state: AlgebraicState | DifferenceState) -> dict:
     return {"Fv": state.F_v, "Fw": state.F_w}
+
+
+def _channel_observer(init_fn, step_fn) -> Observer:
+    """The `Observer` of an F estimator on the drive velocities and the applied inputs."""
+
+    def channels(ctx) -> ChannelMeas:
+        return ChannelMeas(ctx.meas.v, ctx.meas.w)
+
+    return Observer(
+        lambda p, ctx: init_fn(p, channels(ctx)),
+        lambda p, s, ctx: estimate(p, s),
+        lambda p, s, ctx, cmd: step_fn(p, s, channels(ctx), (cmd.u1, cmd.u2), ctx.dt),
+        UltraLocalParams,
+        ("Fv", "Fw"),
+    )
+
+
+ALGEBRAIC = _channel_observer(init_algebraic, step_algebraic)
+"""The resetting algebraic-window estimator of F on the drive velocities and the applied
+inputs: estimates `Fv`, `Fw`."""
+DIFFERENCE = _channel_observer(init_difference, step_difference)
+"""The filtered simple-difference estimator of F: estimates `Fv`, `Fw`."""

@@ -15,7 +15,8 @@ dynamics (stable for forward motion with d > 0).
 
 - `gismc`: prescribed performance (4.28)-(4.31) on each channel of e = z1 - z1_d, the global
   integral sliding surface (4.33) and law (4.36) as corrected in `controllers/ppc.py`, the IDO
-  (4.14) (`observers/ido.py`, notes 10) for z1' (in e') and z3;
+  (4.14) (`observers/ido.py`, notes 10) for z1' (in e') and z3 (its plain functions, not
+  the `ido.IDO` object: the torque law and the IDO's input N tau + Q share one Q here);
 - `smc_ido`: the same sliding law on the raw error (no funnel, no global term: an integral
   sliding mode, delta(0) != 0) with the IDO;
 - `asmc`: the integral sliding mode on the raw error with the measured velocities, no
@@ -81,21 +82,6 @@ class Chapter4State(NamedTuple):
     adapt: Any  # AdaptiveSMCState, or () without the adaptive switching gain
 
 
-class _Output(NamedTuple):
-    z1: tuple  # the centre of mass (x_c, y_c)
-    dz1: tuple  # its measured velocity J theta_v
-    c: Any
-    s: Any
-
-
-def _output(model, meas) -> _Output:
-    c, s = cos_sin(meas.theta)
-    d = model.d
-    z1 = (meas.x + d * c, meas.y + d * s)
-    dz1 = (c * meas.v - d * s * meas.w, s * meas.v + d * c * meas.w)
-    return _Output(z1, dz1, c, s)
-
-
 def _reference(model, ref):
     """z1_d, z1_d', z1_d'' of the reference's point d ahead."""
     c, s = cos_sin(ref.theta)
@@ -106,30 +92,18 @@ def _reference(model, ref):
     return z, dz, ddz
 
 
-def _j_inv(model, o: _Output, a, b):
+def _j_inv(model, o: _ido.CoMOutput, a, b):
     """J^-1 (a, b) = (c a + s b, (-s a + c b) / d)."""
     return o.c * a + o.s * b, (-o.s * a + o.c * b) / model.d
 
 
-def _j(model, o: _Output, a_v, a_w):
-    return o.c * a_v - model.d * o.s * a_w, o.s * a_v + model.d * o.c * a_w
-
-
-def _q(model, meas, o: _Output):
-    """Q = J' theta_v + J C_hat(theta_v) of the nominal model."""
-    v, w, d = meas.v, meas.w, model.d
-    cv, cw = model.coriolis_accel(v, w)
-    jc = _j(model, o, cv, cw)
-    return (w * (-o.s * v - d * o.c * w) + jc[0], w * (o.c * v - d * o.s * w) + jc[1])
-
-
-def _torques(model, meas, o: _Output, accel, z3_hat, t):
+def _torques(model, meas, o: _ido.CoMOutput, accel, z3_hat, t):
     """tau = B_hat^-1 J^-1 (z1'' - Q - z3_hat), saturated; and N tau + Q for the IDO."""
-    q = _q(model, meas, o)
+    q = _ido.com_q(model, meas, o)
     a_v, a_w = _j_inv(model, o, accel[0] - q[0] - z3_hat[0], accel[1] - q[1] - z3_hat[1])
     tau = materialize(model.saturate(*model.torques_for(a_v, a_w)), t)
     b_v, b_w = model.input_accel(*tau)
-    n_tau = _j(model, o, b_v, b_w)
+    n_tau = _ido.com_j(model, o, b_v, b_w)
     return tau, (n_tau[0] + q[0], n_tau[1] + q[1])
 
 
@@ -151,7 +125,7 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
 
     def init(gains, model, limits, meas, ref, dt):
         g, pp = law_params(gains)
-        o = _output(model, meas)
+        o = _ido.com_output(model, meas)
         z1d, dz1d, _ = _reference(model, ref)
         e = (o.z1[0] - z1d[0], o.z1[1] - z1d[1])
         de = (o.dz1[0] - dz1d[0], o.dz1[1] - dz1d[1])
@@ -163,7 +137,7 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
 
     def step(gains, model, limits, cstate, meas, ref, t, dt):
         g, pp = law_params(gains)
-        o = _output(model, meas)
+        o = _ido.com_output(model, meas)
         z1d, dz1d, ddz1d = _reference(model, ref)
         e = (o.z1[0] - z1d[0], o.z1[1] - z1d[1])
         if with_ido:
