@@ -1,3 +1,134 @@
-"""nwmr_jax: Monte-Carlo studies of fault-tolerant trajectory tracking for wheeled mobile robots."""
+"""nwmr_jax: Monte-Carlo studies of fault-tolerant trajectory tracking for wheeled mobile robots.
+
+The public API, one name per line below; every other module is an implementation detail.
+
+    >>> import nwmr_jax as nw
+    >>> p = nw.scenario("kanayama_pi", {"gains.kinematic.k_x": 3.0, "initial.dy": 0.2})
+    >>> res = nw.simulate(p, horizon=6.0)
+    >>> res.metrics["diverged"]
+    0.0
+
+The names are imported on first use (PEP 562), so `import nwmr_jax` loads neither JAX nor
+matplotlib: the command line sets XLA's device count before JAX starts, and a notebook keeps
+its own matplotlib backend.
+
+Two public functions share their name with a module of the package: `nwmr_jax.batch` is the
+module `batch.py`, and calling it calls `api.batch`; `nwmr_jax.tune` is the tuning
+subpackage, and calling it calls `tune.tune`. So `from nwmr_jax import tune as T` still gives
+the subpackage (`T.load_spec`), and `nwmr_jax.tune(spec)` runs a tune.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+# public name -> the module that defines it
+_EXPORTS = {
+    # scenarios, runs and batches (api.py)
+    "Result": "api",
+    "get_leaf": "api",
+    "load_config": "api",
+    "load_sweep_spec": "api",
+    "load_tune_spec": "api",
+    "scenario": "api",
+    "sim_spec": "api",
+    "simulate": "api",
+    "with_leaf": "api",
+    # the closed loop
+    "Scenario": "sim",
+    "SimSpec": "sim",
+    "make_rollout": "sim",
+    # schemes and plugins
+    "Command": "schemes",
+    "Scheme": "schemes",
+    "get_scheme": "schemes",
+    "register": "schemes",
+    "unregister": "schemes",
+    "load_plugin": "plugins",
+    "load_plugins": "plugins",
+    "check_scheme": "testing",
+    # errors
+    "ConfigError": "specs",
+    # figures
+    "run_figure": "plots",
+    "sweep_figures": "plots",
+}
+
+# public functions named like a module of the package: the module, callable as the function
+_CALLABLE_MODULES = {"batch": ("api", "batch"), "tune": ("tune", "tune")}
+
+__all__ = sorted([*_EXPORTS, *_CALLABLE_MODULES])
+
+if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __getattr__ below
+    from . import batch as batch  # callable: api.batch
+    from . import tune as tune  # callable: tune.tune
+    from .api import Result as Result
+    from .api import get_leaf as get_leaf
+    from .api import load_config as load_config
+    from .api import load_sweep_spec as load_sweep_spec
+    from .api import load_tune_spec as load_tune_spec
+    from .api import scenario as scenario
+    from .api import sim_spec as sim_spec
+    from .api import simulate as simulate
+    from .api import with_leaf as with_leaf
+    from .plots import run_figure as run_figure
+    from .plots import sweep_figures as sweep_figures
+    from .plugins import load_plugin as load_plugin
+    from .plugins import load_plugins as load_plugins
+    from .schemes import Command as Command
+    from .schemes import Scheme as Scheme
+    from .schemes import get_scheme as get_scheme
+    from .schemes import register as register
+    from .schemes import unregister as unregister
+    from .sim import Scenario as Scenario
+    from .sim import SimSpec as SimSpec
+    from .sim import make_rollout as make_rollout
+    from .specs import ConfigError as ConfigError
+    from .testing import check_scheme as check_scheme
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'nwmr_jax' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})
+
+
+class _CallableModule(types.ModuleType):
+    """A module of the package that is also its public function (`_CALLABLE_MODULES`)."""
+
+    def __call__(self, *args, **kwargs):
+        module, name = _CALLABLE_MODULES[self.__name__.rsplit(".", 1)[1]]
+        return getattr(importlib.import_module(f".{module}", __name__), name)(*args, **kwargs)
+
+
+def _callable_module(name: str) -> property:
+    def get(package):
+        module = importlib.import_module(f".{name}", __name__)
+        if not isinstance(module, _CallableModule):
+            module.__class__ = _CallableModule
+        return module
+
+    def bind(package, value):  # the import system binds the submodule here: nothing to keep
+        pass
+
+    return property(get, bind, doc=f"the module {name}, callable as nwmr_jax.{name}(...)")
+
+
+class _Package(types.ModuleType):
+    batch = _callable_module("batch")
+    tune = _callable_module("tune")
+
+
+sys.modules[__name__].__class__ = _Package

@@ -17,6 +17,7 @@ import numpy as np
 
 from . import metrics as _metrics
 from .config import RunConfig
+from .schemes import get_scheme
 from .sim import Scenario, make_rollout
 
 
@@ -63,13 +64,16 @@ _COMPILED: dict = {}
 def compile_batch(cfg: RunConfig, keys, mesh: jax.sharding.Mesh, p: Scenario) -> Callable:
     """`make_batch(...)` lowered and compiled for the shapes of `p`, cached per process.
 
-    The cache key is everything the executable depends on: the static spec, the scenario's
-    tree structure, the drawn keys, the leaf shapes/dtypes and the devices, so a scheme is
-    compiled once per sweep (and once per test session) whatever the number of chunks.
+    The cache key is everything the executable depends on: the static spec, the scheme
+    object, the scenario's tree structure, the drawn keys, the leaf shapes/dtypes and the
+    devices, so a scheme is compiled once per sweep (and once per test session) whatever the
+    number of chunks.
     """
     leaves, treedef = jax.tree.flatten(p)
     sig = tuple((np.shape(x), str(getattr(x, "dtype", type(x).__name__))) for x in leaves)
-    key = (cfg.spec, treedef, tuple(keys), sig, tuple(d.id for d in mesh.devices.flat))
+    # the scheme object too: a name re-registered with overwrite=True is a different program
+    scheme = get_scheme(cfg.spec.scheme)
+    key = (cfg.spec, scheme, treedef, tuple(keys), sig, tuple(d.id for d in mesh.devices.flat))
     if key not in _COMPILED:
         _COMPILED[key] = make_batch(cfg, keys, mesh).lower(p).compile()
     return _COMPILED[key]

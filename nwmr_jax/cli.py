@@ -10,6 +10,10 @@
     nwmr reproduce NAME [--out DIR] [--horizon T]     the dissertation's figures and tables
                                                       (ch2, ch3_1, ch3_2, ch3_3, ch4)
 
+run, sweep, tune, bench, list and keys take `--plugin FILE_OR_MODULE` (repeatable): a Python
+file or module registering schemes of your own, imported before the config is read; entry
+points of the group `nwmr_jax.schemes` are loaded for every command (`nwmr_jax.plugins`).
+
 On the CPU, XLA runs one device per core only if told how many: before jax is imported,
 `nwmr` adds --xla_force_host_platform_device_count=<usable cores> to XLA_FLAGS, unless
 XLA_FLAGS already sets it; NWMR_CPU_DEVICES=N or `--devices N` choose N instead.
@@ -40,9 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
-    from .config import ConfigError
+    from .specs import ConfigError
 
     try:
+        from .plugins import load_plugins
+
+        load_plugins(*(getattr(args, "plugin", None) or ()))
         return args.func(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -61,9 +68,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default: results/<config name>)")
     r.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     r.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
+    _plugin_arg(r)
     r.set_defaults(func=cmd_run)
 
     ls = sub.add_parser("list", help="list schemes, references, models and fault kinds")
+    _plugin_arg(ls)
     ls.set_defaults(func=cmd_list)
 
     k = sub.add_parser("keys", help="print the reference of every config key (Markdown)")
@@ -72,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="rewrite the block between <!-- keys:begin --> and <!-- keys:end -->",
     )
+    _plugin_arg(k)
     k.set_defaults(func=cmd_keys)
 
     sw = sub.add_parser("sweep", help="Monte-Carlo sweep of a spec over all devices")
@@ -83,6 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    _plugin_arg(sw)
     sw.set_defaults(func=cmd_sweep)
 
     pl = sub.add_parser("plot", help="redraw a sweep's figures from DIR's files")
@@ -104,6 +115,7 @@ def _parser() -> argparse.ArgumentParser:
         help="CPU devices to shard the draws over (default 1: a small batch's reverse pass "
         "is bound by the per-step cost, not the batch width)",
     )
+    _plugin_arg(tu)
     tu.set_defaults(func=cmd_tune)
 
     b = sub.add_parser("bench", help="robot-steps/s per scheme, batch size, devices, dtype")
@@ -115,6 +127,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--schemes", nargs="+", help="schemes (default: all)")
     b.add_argument("--quick", action="store_true", help="float32 and all devices only")
     b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    _plugin_arg(b)
     b.set_defaults(func=cmd_bench)
 
     from .reproduce import TARGETS
@@ -129,6 +142,16 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     rp.set_defaults(func=cmd_reproduce)
     return p
+
+
+def _plugin_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--plugin",
+        action="append",
+        metavar="FILE_OR_MODULE",
+        help="a Python file or module that registers schemes, imported before the config is "
+        "read (repeatable; entry points of the group nwmr_jax.schemes load by themselves)",
+    )
 
 
 def set_cpu_devices(n: int | None = None) -> None:

@@ -32,7 +32,7 @@ from .metrics import MetricParams
 from .params import allowed_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
-from .schemes import CHECKS, SCHEMES
+from .schemes import CHECKS, SCHEMES, Scheme
 from .sim import InitialCondition, Scenario, SimSpec
 from .specs import ConfigError, check_keys, check_value, read_toml, suggest
 
@@ -82,18 +82,24 @@ def load(path: str | Path) -> RunConfig:
     return from_table(read_toml(path), str(path))
 
 
-def from_table(table: dict, source: str = "<config>") -> RunConfig:
-    """Validate a parsed TOML table; raise `ConfigError` on the first problem."""
+def from_table(table: dict, source: str = "<config>", scheme: Scheme | None = None) -> RunConfig:
+    """Validate a parsed TOML table; raise `ConfigError` on the first problem.
+
+    `scheme`: a `Scheme` to use instead of the table's `scheme` key (one that need not be
+    registered: the run's `SimSpec` then holds the object, a registered one its name).
+    """
     check_keys(table, TOP_KEYS, "", source)
-    scheme_name = table.get("scheme", DEFAULT_SCHEME)
-    if not isinstance(scheme_name, str) or scheme_name not in SCHEMES:
-        raise ConfigError(
-            f"{source}: scheme = {scheme_name!r}: unknown scheme{suggest(scheme_name, SCHEMES)}; "
-            f"allowed: {', '.join(sorted(SCHEMES))}"
-        )
-    scheme = SCHEMES[scheme_name]
+    if scheme is None:
+        name = table.get("scheme", DEFAULT_SCHEME)
+        if not isinstance(name, str) or name not in SCHEMES:
+            raise ConfigError(
+                f"{source}: scheme = {name!r}: unknown scheme{suggest(name, SCHEMES)}; "
+                f"allowed: {', '.join(sorted(SCHEMES))}"
+            )
+        scheme = SCHEMES[name]
     sim = build(SimSettings, table.get("sim", {}), "sim", source)
-    spec = _spec(sim, scheme_name, source)
+    registered = SCHEMES.get(scheme.name) is scheme
+    spec = make_spec(sim, scheme.name if registered else scheme, source)
 
     reference = _build_kind(table.get("reference", {}), "reference", REFERENCES, "figure8", source)
     # the default model is the first the scheme's plant accepts (dc_servo; torque for torque)
@@ -119,7 +125,7 @@ def from_table(table: dict, source: str = "<config>") -> RunConfig:
         disturbances=dists,
         **sections,
     )
-    _cross_checks(scenario, spec, scheme, source)
+    check_scenario(scenario, spec, scheme, source)
     return RunConfig(source, spec, scenario, table)
 
 
@@ -180,7 +186,9 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
     return w
 
 
-def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
+def make_spec(sim: SimSettings, scheme: str | Scheme, source: str) -> SimSpec:
+    """The `SimSpec` of a [sim] table; `ConfigError` unless the horizon is a whole number of
+    steps and `record_every` divides it."""
     n = round(sim.horizon / sim.dt)
     if n < 1 or not math.isclose(n * sim.dt, sim.horizon, rel_tol=1e-9, abs_tol=1e-12):
         raise ConfigError(
@@ -195,7 +203,9 @@ def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
     return SimSpec(scheme, sim.dt, n, sim.substeps, sim.record_every)
 
 
-def _cross_checks(p: Scenario, spec: SimSpec, scheme, source: str) -> None:
+def check_scenario(p: Scenario, spec: SimSpec, scheme: Scheme, source: str) -> None:
+    """The rules across keys (model kind vs plant, faults and disturbances the plant has,
+    the scheme's CHECKS, eta, t_settle < horizon); `ConfigError` on the first broken one."""
     plant = PLANTS[scheme.plant]
     kind = next((k for k, cls in MODELS.items() if isinstance(p.model, cls)), None)
     if kind not in plant.models:

@@ -33,7 +33,7 @@ from .faults import FaultWindow
 from .params import group, leaf, pytree_dataclass
 from .references import Figure8, evaluate
 from .robot import PLANTS, DCServo, PlantState, tracking_error
-from .schemes import SCHEMES
+from .schemes import Scheme, get_scheme, scheme_name
 
 
 @pytree_dataclass
@@ -61,12 +61,28 @@ class Scenario:
     faults: tuple[FaultWindow, ...] = ()
     disturbances: tuple[DisturbanceWindow, ...] = ()
 
+    @classmethod
+    def for_scheme(cls, scheme: str | Scheme = "kanayama_pi", overrides=None, /, **tables):
+        """The scenario of `scheme` with its default gains and model: `nwmr_jax.scenario`.
+
+        >>> from nwmr_jax import Scenario
+        >>> Scenario.for_scheme("kanayama_pi", {"gains.kinematic.k_x": 3.0}).gains.kinematic.k_x
+        3.0
+        """
+        from .api import scenario
+
+        return scenario(scheme, overrides, **tables)
+
 
 @dataclasses.dataclass(frozen=True)
 class SimSpec:
-    """The static structure of a run: fixed at trace time, not drawable."""
+    """The static structure of a run: fixed at trace time, not drawable.
 
-    scheme: str
+    `scheme` is a registered scheme's name or a `Scheme` itself (`nwmr_jax.sim_spec` builds
+    one with the config file's checks).
+    """
+
+    scheme: str | Scheme
     dt: float
     n_steps: int
     substeps: int = 1
@@ -75,6 +91,10 @@ class SimSpec:
     @property
     def horizon(self) -> float:
         return self.n_steps * self.dt
+
+    @property
+    def scheme_name(self) -> str:
+        return scheme_name(self.scheme)
 
 
 class Carry(NamedTuple):
@@ -196,7 +216,7 @@ def accumulate(acc: dict, sample: tuple, k: Array, dt: float, mp, live: Array) -
 
 def make_step(spec: SimSpec, record: bool = False) -> Callable:
     """The closed-loop step `step(p, truth, carry, k) -> (carry, signals)` of `spec.scheme`."""
-    scheme = SCHEMES[spec.scheme]
+    scheme = get_scheme(spec.scheme)
     plant = PLANTS[scheme.plant]
     dt, substeps = spec.dt, spec.substeps
 
@@ -275,7 +295,7 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
     With `record=False` the scan keeps only the running accumulators (signals is None); with
     `record=True` it also returns every `spec.record_every`-th step's signals.
     """
-    scheme = SCHEMES[spec.scheme]
+    scheme = get_scheme(spec.scheme)
     step = make_step(spec, record)
     n, every = spec.n_steps, spec.record_every
     if record and n % every:
