@@ -3,10 +3,10 @@
 The public API, one name per line below; every other module is an implementation detail.
 
     >>> import nwmr_jax as nw
-    >>> p = nw.scenario("kanayama_pi", {"gains.kinematic.k_x": 3.0, "initial.dy": 0.2})
+    >>> p = nw.scenario("kanayama", {"gains.k_x": 3.0, "initial.dy": 0.2})
     >>> res = nw.simulate(p, horizon=6.0)
-    >>> res.metrics["diverged"]
-    0.0
+    >>> res.metrics["diverged"], res.metrics["pos_max"] < 0.01
+    (False, True)
 
 The names are imported on first use (PEP 562), so `import nwmr_jax` loads neither JAX nor
 matplotlib: the command line sets XLA's device count before JAX starts, and a notebook keeps

@@ -265,8 +265,9 @@ def simulate(
 
     >>> import nwmr_jax as nw
     >>> res = nw.simulate(nw.scenario("kanayama", {"initial.dy": 0.2}), horizon=6.0)
-    >>> len(res.signals), round(float(res.signals.y_e.iloc[0]), 6)
-    (6000, -0.2)
+    >>> first = res.signals.iloc[0]
+    >>> len(res.signals), round(float(first.y - first.y_ref), 6)
+    (6000, 0.2)
     >>> sorted(k for k in res.metrics if k.startswith("pos_"))[:3]
     ['pos_iae', 'pos_ise', 'pos_mae']
     """

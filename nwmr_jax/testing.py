@@ -9,12 +9,8 @@ offsets with respect to one gain, and checks, from that single compiled function
 - d(pos_iae)/d(gain) is finite (the closed loop is differentiable in its gains);
 - the key reference (`nwmr keys`) lists every gain of the scheme, with its doc.
 
-The built-in schemes run it in `tests/test_scheme_contract.py`; a user runs it on theirs:
-
-    >>> import nwmr_jax as nw
-    >>> report = nw.check_scheme("kanayama")
-    >>> report["gain"], report["compiles"]
-    ('gains.k_x', 1)
+The built-in schemes run it in `tests/test_scheme_contract.py`; a user runs it on theirs,
+`nwmr_jax.check_scheme(my_scheme)` (the example below).
 """
 
 from __future__ import annotations
@@ -63,8 +59,9 @@ def check_scheme(
     Raises `SchemeContractError` naming the broken rule.
 
     >>> import nwmr_jax as nw
-    >>> nw.check_scheme("kanayama", gain="gains.k_theta")["grad"] != 0.0
-    True
+    >>> report = nw.check_scheme("kanayama", gain="gains.k_theta")
+    >>> report["compiles"], report["grad"] != 0.0
+    (1, True)
     """
     from .api import batch, scenario, sim_spec, with_leaf
     from .config import key_reference
