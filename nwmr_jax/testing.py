@@ -5,8 +5,11 @@ compiles one `jit` of the forward-mode derivative of a `vmap`ped rollout over tw
 offsets with respect to one gain, and checks, from that single compiled function:
 
 - it compiles once: a second batch of different numbers reuses the executable;
-- every metric is finite and no draw diverges over a short horizon;
-- d(pos_iae)/d(gain) is finite (the closed loop is differentiable in its gains);
+- every metric is finite (a detection delay `*_delay` may be +inf: no fault is detected in
+  the default scenario, which has none) and no draw diverges over a short horizon;
+- d(pos_iae)/d(gain) is finite (the closed loop is differentiable in its gains); the report
+  also holds d(pos_ise)/d(gain) against a central difference of the same compiled program
+  (`fd_rel_err`, meaningful in float64);
 - the key reference (`nwmr keys`) lists every gain of the scheme, with its doc.
 
 The built-in schemes run it in `tests/test_scheme_contract.py`; a user runs it on theirs,
@@ -110,15 +113,25 @@ def check_scheme(
         raise SchemeContractError(f"{where}: compiled {compiles} times for two equal batches")
     for name, values in (*m.items(), *m2.items()):
         a = np.asarray(values, np.float64)
-        if not np.all(np.isfinite(a)):
+        # a detection delay is +inf by definition where nothing is detected (no fault here)
+        ok = ~np.isnan(a) & ((a == np.inf) if name.endswith("_delay") else np.isfinite(a))
+        if not np.all(ok | np.isfinite(a)):
             raise SchemeContractError(f"{where}: metric {name} is not finite: {a}")
     if np.any(np.asarray(m["diverged"])) or np.any(np.asarray(m2["diverged"])):
         raise SchemeContractError(f"{where}: a draw diverged on its default scenario")
     grad = np.asarray(dm["pos_iae"], np.float64)
     if not np.all(np.isfinite(grad)):
         raise SchemeContractError(f"{where}: d pos_iae / d {gain} is not finite: {grad}")
+    # the tangent against a central difference of the same compiled program (no new compile)
+    h = 1e-4 * max(abs(k0), 1.0)
+    up, _ = value_and_tangent(k + h, pb)
+    down, _ = value_and_tangent(k - h, pb)
+    fd = (np.asarray(up["pos_ise"], np.float64) - np.asarray(down["pos_ise"], np.float64)) / (2 * h)
+    tangent = np.asarray(dm["pos_ise"], np.float64)
+    fd_err = float(np.max(np.abs(tangent - fd) / np.maximum(np.abs(fd), 1e-12)))
     return {
         "scheme": s.name,
+        "fd_rel_err": fd_err,
         "gain": gain,
         "compiles": compiles,
         "metrics": {n: np.asarray(v, np.float64).tolist() for n, v in m.items()},
