@@ -81,18 +81,18 @@ if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __geta
     from .api import sim_spec as sim_spec
     from .api import simulate as simulate
     from .api import with_leaf as with_leaf
-    from .plots import run_figure as run_figure
-    from .plots import sweep_figures as sweep_figures
     from .params import group as group
     from .params import leaf as leaf
     from .params import pytree_dataclass as pytree_dataclass
+    from .plots import run_figure as run_figure
+    from .plots import sweep_figures as sweep_figures
     from .plugins import load_plugin as load_plugin
     from .plugins import load_plugins as load_plugins
+    from .robot import tracking_error as tracking_error
     from .schemes import Command as Command
     from .schemes import Scheme as Scheme
     from .schemes import get_scheme as get_scheme
     from .schemes import register as register
-    from .robot import tracking_error as tracking_error
     from .schemes import unregister as unregister
     from .sim import Scenario as Scenario
     from .sim import SimSpec as SimSpec
