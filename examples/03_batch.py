@@ -21,10 +21,10 @@ OUT = Path(os.environ.get("NWMR_EXAMPLES_OUT", "results/examples"))
 # %%
 p = nw.scenario("kanayama_pi_fo", faults=[{"t_on": 2.0, "w_a": 0.3}])
 w_a = np.linspace(0.0, 0.6, 7)  # fraction of omega lost
-k_x = np.geomspace(0.5, 8.0, 9)  # outer-loop gain
-W, K = np.meshgrid(w_a, k_x, indexing="ij")
-pb, axes = nw.batch(p, {"faults.0.w_a": W.ravel(), "gains.kinematic.k_x": K.ravel()})
-print(axes.faults[0].w_a, axes.gains.kinematic.k_x, axes.initial.dy)  # 0 0 None
+k_y = np.geomspace(2.5, 40.0, 9)  # lateral gain of the outer loop
+W, K = np.meshgrid(w_a, k_y, indexing="ij")
+pb, axes = nw.batch(p, {"faults.0.w_a": W.ravel(), "gains.kinematic.k_y": K.ravel()})
+print(axes.faults[0].w_a, axes.gains.kinematic.k_y, axes.initial.dy)  # 0 0 None
 
 # %%
 rollout = nw.make_rollout(nw.sim_spec("kanayama_pi_fo", horizon=8.0))
@@ -34,8 +34,8 @@ print("draws:", W.size, " worst pos_rmse:", rmse.max().round(4))
 
 # %%
 fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
-im = ax.pcolormesh(k_x, w_a, rmse, shading="nearest")
-ax.set(xscale="log", xlabel="gains.kinematic.k_x [1/s]", ylabel="faults.0.w_a")
+im = ax.pcolormesh(np.log2(k_y), w_a, rmse, shading="nearest")
+ax.set(xlabel="log2 gains.kinematic.k_y [1/m^2]", ylabel="faults.0.w_a", title="pos_rmse")
 fig.colorbar(im, label="pos_rmse [m]")
 OUT.mkdir(parents=True, exist_ok=True)
 fig.savefig(OUT / "03_batch.png", dpi=100)

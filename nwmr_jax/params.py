@@ -25,7 +25,15 @@ def leaf(
     le: float | None = None,
     unit: str = "",
 ) -> Any:
-    """A numeric parameter field: a default, a one-line doc and an allowed interval."""
+    """A numeric parameter field: a default, a one-line doc and an allowed interval.
+
+    >>> import nwmr_jax as nw
+    >>> @nw.pytree_dataclass
+    ... class MyGains:
+    ...     k: float = nw.leaf(2.0, "proportional gain", gt=0, unit="1/s")
+    >>> MyGains().k, allowed_range(dataclasses.fields(MyGains)[0].metadata)
+    (2.0, '> 0')
+    """
     return dataclasses.field(
         default=default,
         metadata={"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "unit": unit},
@@ -33,7 +41,17 @@ def leaf(
 
 
 def pytree_dataclass(cls: type) -> type:
-    """Freeze `cls` as a dataclass and register every field as a pytree leaf."""
+    """Freeze `cls` as a dataclass and register every field as a pytree leaf.
+
+    >>> import jax
+    >>> import nwmr_jax as nw
+    >>> @nw.pytree_dataclass
+    ... class Gains:
+    ...     k_p: float = nw.leaf(1.0, "proportional gain", ge=0)
+    ...     k_i: float = nw.leaf(0.5, "integral gain", ge=0)
+    >>> jax.tree.leaves(Gains())
+    [1.0, 0.5]
+    """
     cls = dataclasses.dataclass(frozen=True)(cls)
     return jax.tree_util.register_dataclass(cls)
 
@@ -73,5 +91,16 @@ def _num(x: float) -> str:
 
 
 def group(cls: type, doc: str) -> Any:
-    """A field holding a nested parameter dataclass (a TOML sub-table), default-constructed."""
+    """A field holding a nested parameter dataclass (a TOML sub-table), default-constructed.
+
+    >>> import nwmr_jax as nw
+    >>> @nw.pytree_dataclass
+    ... class Inner:
+    ...     k: float = nw.leaf(1.0, "inner-loop gain", gt=0)
+    >>> @nw.pytree_dataclass
+    ... class Outer:
+    ...     inner: Inner = nw.group(Inner, "the inner loop")
+    >>> Outer().inner.k
+    1.0
+    """
     return dataclasses.field(default_factory=cls, metadata={"doc": doc})

@@ -294,6 +294,13 @@ def make_rollout(spec: SimSpec, record: bool = False) -> Callable:
 
     With `record=False` the scan keeps only the running accumulators (signals is None); with
     `record=True` it also returns every `spec.record_every`-th step's signals.
+
+    >>> import jax
+    >>> import nwmr_jax as nw
+    >>> rollout = jax.jit(nw.make_rollout(nw.sim_spec("kanayama", horizon=6.0)))
+    >>> metrics, signals = rollout(nw.scenario("kanayama", {"initial.dy": 0.2}))
+    >>> signals is None, bool(metrics["pos_max"] < 0.01)
+    (True, True)
     """
     scheme = get_scheme(spec.scheme)
     step = make_step(spec, record)

@@ -28,7 +28,12 @@ def unicycle(theta: Array, v: Array, w: Array) -> tuple[Array, Array, Array]:
 def tracking_error(
     x: Array, y: Array, theta: Array, x_d: Array, y_d: Array, theta_d: Array
 ) -> tuple[Array, Array, Array]:
-    """Body-frame tracking error (2.4), heading error wrapped to (-pi, pi]."""
+    """Body-frame tracking error (2.4), heading error wrapped to (-pi, pi].
+
+    >>> from nwmr_jax import tracking_error
+    >>> [round(float(e), 6) for e in tracking_error(0.0, 0.0, 1.5707963, 0.0, 1.0, 1.5707963)]
+    [1.0, 0.0, 0.0]
+    """
     dx, dy = x_d - x, y_d - y
     c, s = cos_sin(theta)
     return c * dx + s * dy, -s * dx + c * dy, wrap_angle(theta_d - theta)

@@ -118,7 +118,13 @@ def register(
 
 
 def unregister(name: str) -> Scheme:
-    """Remove the scheme `name` (and its checks) from the registry; return it."""
+    """Remove the scheme `name` (and its checks) from the registry; return it.
+
+    >>> from nwmr_jax import get_scheme, register, unregister
+    >>> _ = register(get_scheme("kanayama")._replace(name="scratch"))
+    >>> unregister("scratch").name, "scratch" in SCHEMES
+    ('scratch', False)
+    """
     if name not in SCHEMES:
         raise KeyError(f"scheme {name!r} is not registered")
     CHECKS.pop(name, None)
