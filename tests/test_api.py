@@ -380,3 +380,26 @@ def test_entry_points(tmp_path, monkeypatch, clean_registry):
     monkeypatch.setattr(plugins, "_ENTRY_POINTS_LOADED", False)
     with pytest.raises(nw.ConfigError, match=r"^entry point bad = 'ep_schemes:nothing' \(group"):
         nw.load_plugins()
+
+
+def test_cli_sweep_with_a_plugin_scheme(tmp_path, capsys, clean_registry):
+    """`nwmr sweep --plugin` compares a plugin's scheme with a built-in one over the same
+    draws: the plugin's copy of kanayama gives the built-in's metrics draw by draw."""
+    import pandas as pd
+
+    plugin = tmp_path / "my_schemes.py"
+    plugin.write_text(PLUGIN.format(name="plugin_kanayama"))
+    _config_file(tmp_path, "kanayama")
+    (tmp_path / "s.toml").write_text(
+        'base = "c.toml"\nschemes = ["kanayama", "plugin_kanayama"]\nn_draws = 4\n'
+        '[[draw]]\nkey = "initial.dy"\ndist = "uniform"\nlow = -0.3\nhigh = 0.3\n'
+    )
+    out = tmp_path / "out"
+    argv = ["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--no-plot", "--no-progress"]
+    assert cli.main([*argv, "--devices", "1", "--plugin", str(plugin)]) == 0
+    d = pd.read_parquet(out / "draws.parquet")
+    a = d[d.scheme == "kanayama"].sort_values("draw")
+    b = d[d.scheme == "plugin_kanayama"].sort_values("draw")
+    assert len(a) == len(b) == 4
+    np.testing.assert_array_equal(a.pos_iae.to_numpy(), b.pos_iae.to_numpy())
+    assert a.pos_iae.nunique() == 4
