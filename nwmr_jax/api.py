@@ -137,10 +137,7 @@ def load_sweep_spec(path_or_table: str | Path | dict, root: str | Path = "."):
     ...
     nwmr_jax.specs.ConfigError: <sweep>: base = 'no_such.toml': no_such.toml: no such file
     """
-    load_entry_points()
-    if isinstance(path_or_table, dict):
-        return _sweep_spec.spec_from_table(path_or_table, "<sweep>", root)
-    return _sweep_spec.load_spec(path_or_table)
+    return _load_spec(path_or_table, root, "<sweep>", _sweep_spec)
 
 
 def load_tune_spec(path_or_table: str | Path | dict, root: str | Path = "."):
@@ -154,10 +151,15 @@ def load_tune_spec(path_or_table: str | Path | dict, root: str | Path = "."):
     """
     from .tune import spec as _tune_spec
 
+    return _load_spec(path_or_table, root, "<tune>", _tune_spec)
+
+
+def _load_spec(path_or_table: Any, root: Any, source: str, reader: Any) -> Any:
+    """`reader.spec_from_table` of a dict, `reader.load_spec` of a path (a spec module)."""
     load_entry_points()
     if isinstance(path_or_table, dict):
-        return _tune_spec.spec_from_table(path_or_table, "<tune>", root)
-    return _tune_spec.load_spec(path_or_table)
+        return reader.spec_from_table(path_or_table, source, root)
+    return reader.load_spec(path_or_table)
 
 
 # --- leaves by key --------------------------------------------------------------------------

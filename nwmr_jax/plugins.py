@@ -25,6 +25,7 @@ import importlib
 import importlib.metadata
 import importlib.util
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,22 +59,10 @@ def load_plugin(target: str | Path) -> tuple[str, ...]:
     if key in _LOADED:
         return _LOADED[key]
     where = f"--plugin {text}"
-    before = dict(SCHEMES)
-    try:
-        if is_file:
-            _import_file(Path(text), where)
-        else:
-            importlib.import_module(text)
-    except ConfigError:
-        raise
-    except Exception as exc:  # any failure of user code becomes one line naming the plugin
-        raise ConfigError(f"{where}: cannot be imported ({_one_line(exc)})") from exc
-    names = _registered_since(before)
-    if not names:
-        raise ConfigError(
-            f"{where}: registers no scheme (a plugin calls nwmr_jax.register(Scheme(...)) "
-            "when imported)"
-        )
+    if is_file:
+        names = _registering(where, lambda: _import_file(Path(text), where), "cannot be imported")
+    else:
+        names = _registering(where, lambda: importlib.import_module(text), "cannot be imported")
     _LOADED[key] = names
     return names
 
@@ -91,18 +80,7 @@ def load_entry_points(group: str = GROUP) -> tuple[str, ...]:
     names: list[str] = []
     for ep in importlib.metadata.entry_points(group=group):
         where = f"entry point {ep.name} = {ep.value!r} (group {group})"
-        before = dict(SCHEMES)
-        try:
-            obj = ep.load()
-            _register_object(obj)
-        except Exception as exc:  # one line naming the entry point, whatever the user code raised
-            raise ConfigError(f"{where}: cannot be loaded ({_one_line(exc)})") from exc
-        new = _registered_since(before)
-        if not new:
-            raise ConfigError(
-                f"{where}: registers no scheme (name a module that calls nwmr_jax.register, "
-                "a Scheme, or a function returning Schemes)"
-            )
+        new = _registering(where, lambda ep=ep: _register_object(ep.load()), "cannot be loaded")
         names.extend(new)
     if group == GROUP:
         _ENTRY_POINTS_LOADED = True
@@ -137,6 +115,25 @@ def _import_file(path: Path, where: str) -> None:
     except BaseException:
         del sys.modules[name]
         raise
+
+
+def _registering(where: str, load: Callable[[], Any], failed: str) -> tuple[str, ...]:
+    """Run `load`; the schemes it registered, or one line of `ConfigError` naming `where`."""
+    before = dict(SCHEMES)
+    try:
+        load()
+    except ConfigError:
+        raise
+    except Exception as exc:  # any failure of user code becomes one line naming the plugin
+        raise ConfigError(f"{where}: {failed} ({_one_line(exc)})") from exc
+    names = _registered_since(before)
+    if not names:
+        raise ConfigError(
+            f"{where}: registers no scheme (a plugin calls nwmr_jax.register(Scheme(...)) "
+            "when imported; an entry point may also name a Scheme or a function returning "
+            "Schemes)"
+        )
+    return names
 
 
 def _register_object(obj: Any) -> None:
