@@ -6,6 +6,7 @@ same program runs, else the tolerance is stated."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import json
 import subprocess
@@ -403,3 +404,14 @@ def test_cli_sweep_with_a_plugin_scheme(tmp_path, capsys, clean_registry):
     assert len(a) == len(b) == 4
     np.testing.assert_array_equal(a.pos_iae.to_numpy(), b.pos_iae.to_numpy())
     assert a.pos_iae.nunique() == 4
+
+
+def test_a_scheme_object_traces_to_the_same_program_as_its_name():
+    """The simulator resolves a name at trace time only: SimSpec(name) and SimSpec(Scheme)
+    give the same jaxpr (so the jitted step of a named scheme is unchanged)."""
+    cfg = config.from_table({"scheme": "kanayama_pi_fo", "sim": {"horizon": 1.0}})
+    by_object = dataclasses.replace(cfg.spec, scheme=nw.get_scheme("kanayama_pi_fo"))
+    for record in (False, True):
+        a = jax.make_jaxpr(make_rollout(cfg.spec, record=record))(cfg.scenario)
+        b = jax.make_jaxpr(make_rollout(by_object, record=record))(cfg.scenario)
+        assert str(a) == str(b)
