@@ -409,7 +409,7 @@ def test_cli_sweep_with_a_plugin_scheme(tmp_path, capsys, clean_registry):
 def test_a_scheme_object_traces_to_the_same_program_as_its_name():
     """The simulator resolves a name at trace time only: SimSpec(name) and SimSpec(Scheme)
     give the same jaxpr (so the jitted step of a named scheme is unchanged)."""
-    cfg = config.from_table({"scheme": "kanayama_pi_fo", "sim": {"horizon": 1.0}})
+    cfg = config.from_table({"scheme": "kanayama_pi_fo", "sim": {"horizon": HORIZON}})
     by_object = dataclasses.replace(cfg.spec, scheme=nw.get_scheme("kanayama_pi_fo"))
     for record in (False, True):
         a = jax.make_jaxpr(make_rollout(cfg.spec, record=record))(cfg.scenario)
