@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
 
-# public name -> the module that defines it
+# public name -> the module that defines it ("module:attribute" where the names differ)
 _EXPORTS = {
     # scenarios, runs and batches (api.py)
     "Result": "api",
@@ -102,10 +102,11 @@ if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __geta
 
 
 def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
+    where = _EXPORTS.get(name)
+    if where is None:
         raise AttributeError(f"module 'nwmr_jax' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    module, _, attribute = where.partition(":")
+    value = getattr(importlib.import_module(f".{module}", __name__), attribute or name)
     globals()[name] = value  # later lookups skip __getattr__
     return value
 

@@ -190,8 +190,9 @@ def test_simulate_is_the_jitted_rollout_of_the_config():
 
 def test_simulate_checks_and_caches():
     p = nw.scenario("kanayama")
+    settle = nw.with_leaf(p, "metrics.t_settle", 5.0)
     with pytest.raises(nw.ConfigError, match=r"metrics.t_settle = 5.0: must be below sim.horizon"):
-        nw.simulate(p, horizon=2.0)
+        nw.simulate(settle, horizon=2.0)
     with pytest.raises(nw.ConfigError, match="scheme 'kanayama_pi' takes KanayamaPIGains"):
         nw.simulate(p, "kanayama_pi", horizon=HORIZON)
     a = nw.simulate(p, horizon=HORIZON)
