@@ -89,17 +89,15 @@ def from_table(table: dict, source: str = "<config>", scheme: Scheme | None = No
     registered: the run's `SimSpec` then holds the object, a registered one its name).
     """
     check_keys(table, TOP_KEYS, "", source)
-    if scheme is None:
-        name = table.get("scheme", DEFAULT_SCHEME)
-        if not isinstance(name, str) or name not in SCHEMES:
-            raise ConfigError(
-                f"{source}: scheme = {name!r}: unknown scheme{suggest(name, SCHEMES)}; "
-                f"allowed: {', '.join(sorted(SCHEMES))}"
-            )
-        scheme = SCHEMES[name]
+    scheme_name = table.get("scheme", DEFAULT_SCHEME) if scheme is None else scheme.name
+    if scheme is None and (not isinstance(scheme_name, str) or scheme_name not in SCHEMES):
+        raise ConfigError(
+            f"{source}: scheme = {scheme_name!r}: unknown scheme{suggest(scheme_name, SCHEMES)}; "
+            f"allowed: {', '.join(sorted(SCHEMES))}"
+        )
+    scheme = SCHEMES[scheme_name] if scheme is None else scheme
     sim = build(SimSettings, table.get("sim", {}), "sim", source)
-    registered = SCHEMES.get(scheme.name) is scheme
-    spec = make_spec(sim, scheme.name if registered else scheme, source)
+    spec = _spec(sim, scheme_name if SCHEMES.get(scheme_name) is scheme else scheme, source)
 
     reference = _build_kind(table.get("reference", {}), "reference", REFERENCES, "figure8", source)
     # the default model is the first the scheme's plant accepts (dc_servo; torque for torque)
@@ -125,7 +123,7 @@ def from_table(table: dict, source: str = "<config>", scheme: Scheme | None = No
         disturbances=dists,
         **sections,
     )
-    check_scenario(scenario, spec, scheme, source)
+    _cross_checks(scenario, spec, scheme, source)
     return RunConfig(source, spec, scenario, table)
 
 
@@ -186,7 +184,7 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
     return w
 
 
-def make_spec(sim: SimSettings, scheme: str | Scheme, source: str) -> SimSpec:
+def _spec(sim: SimSettings, scheme: str | Scheme, source: str) -> SimSpec:
     """The `SimSpec` of a [sim] table; `ConfigError` unless the horizon is a whole number of
     steps and `record_every` divides it."""
     n = round(sim.horizon / sim.dt)
@@ -203,7 +201,7 @@ def make_spec(sim: SimSettings, scheme: str | Scheme, source: str) -> SimSpec:
     return SimSpec(scheme, sim.dt, n, sim.substeps, sim.record_every)
 
 
-def check_scenario(p: Scenario, spec: SimSpec, scheme: Scheme, source: str) -> None:
+def _cross_checks(p: Scenario, spec: SimSpec, scheme: Scheme, source: str) -> None:
     """The rules across keys (model kind vs plant, faults and disturbances the plant has,
     the scheme's CHECKS, eta, t_settle < horizon); `ConfigError` on the first broken one."""
     plant = PLANTS[scheme.plant]
@@ -241,6 +239,11 @@ def check_scenario(p: Scenario, spec: SimSpec, scheme: Scheme, source: str) -> N
             f"{source}: metrics.t_settle = {p.metrics.t_settle!r}: must be below "
             f"sim.horizon = {spec.horizon!r}"
         )
+
+
+# public for the notebook API (api.sim_spec, api.simulate): the same checks as a config file
+make_spec = _spec
+check_scenario = _cross_checks
 
 
 def key_reference() -> str:
