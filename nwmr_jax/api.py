@@ -32,6 +32,7 @@ from .params import allowed_range, in_range
 from .plugins import load_entry_points
 from .results import signals_frame
 from .schemes import SCHEMES, Scheme, get_scheme
+from .sensors import spec_for
 from .sim import Scenario, SimSpec, float_dtype, make_rollout
 from .specs import ConfigError, check_value, merge, suggest
 
@@ -78,12 +79,19 @@ def scenario(
         table = merge(table, _nested(key, value, source))
     for key, value in tables.items():
         table = merge(table, {key: value})
-    for head in ("scheme", "sim"):
+    for head in ("scheme", "sim", "detection"):
         if head in table:
             raise ConfigError(
-                f"{source}: {head}: is the run's structure, not the scenario's; give it to "
-                "simulate(...) or sim_spec(...)"
+                f"{source}: {head}: is the run's structure, not the scenario's; give dt and "
+                "horizon to simulate(...) or sim_spec(...), a [detection] table in a config "
+                "(load_config)"
             )
+    sensors = table.get("sensors")
+    if isinstance(sensors, dict) and "delay_max" not in sensors:
+        # the delay buffer is static structure that simulate/sim_spec size from sensors.delay
+        d = sensors.get("delay")
+        if isinstance(d, (int, float)) and not isinstance(d, bool) and d >= 0 and d == int(d):
+            table["sensors"] = {**sensors, "delay_max": int(d)}
     table["scheme"] = s.name
     return _config.from_table(_plain(table, source), source, scheme=s).scenario
 
@@ -95,8 +103,13 @@ def sim_spec(
     horizon: float = 45.0,
     substeps: int = 1,
     record_every: int = 1,
+    scenario: Scenario | None = None,
 ) -> SimSpec:
     """The static structure of a run, checked as a config's [sim] table.
+
+    `scenario`: the scenario the spec will run, whose measurement model (`sensors.*`: which
+    of noise, bias, encoder ticks and delay are compiled in, and the delay buffer) the spec
+    takes; without it the measurement is exact (every sensor part off).
 
     >>> from nwmr_jax import sim_spec
     >>> sim_spec("kanayama", horizon=2.0).n_steps
@@ -111,7 +124,12 @@ def sim_spec(
     s = _resolve_scheme(scheme, source)
     table = {"dt": dt, "horizon": horizon, "substeps": substeps, "record_every": record_every}
     sim = _config.build(_config.SimSettings, _plain(table, source), "sim", source)
-    return _config.make_spec(sim, s.name if SCHEMES.get(s.name) is s else s, source)
+    spec = _config.make_spec(sim, s.name if SCHEMES.get(s.name) is s else s, source)
+    if scenario is None:
+        return spec
+    # the measurement model's static parts, from the scenario's numbers (as a config does)
+    delay_max = int(np.max(np.asarray(scenario.sensors.delay)))
+    return dataclasses.replace(spec, sensors=spec_for(scenario.sensors, delay_max))
 
 
 def load_config(path_or_table: str | Path | dict) -> _config.RunConfig:
@@ -239,7 +257,9 @@ def batch(p: Scenario, values: dict[str, Any]) -> tuple[Scenario, Any]:
                 "length for every key"
             )
         n = a.shape[0]
-        out[key] = jnp.asarray(_checked(a, get_leaf(p, key), meta, key, source), float_dtype())
+        current = get_leaf(p, key)
+        dtype = jnp.int32 if isinstance(current, int) else float_dtype()  # sensors.seed, .draw
+        out[key] = jnp.asarray(_checked(a, current, meta, key, source), dtype)
     return batched_scenario(p, out), batch_axes(p, out)
 
 
@@ -282,9 +302,8 @@ def simulate(
         raise ConfigError(f"{source}: p: a {type(p).__name__}; allowed: a Scenario (scenario())")
     if not isinstance(spec, SimSpec):
         scheme = _infer_scheme(p, source) if spec is None else spec
-        spec = sim_spec(
-            scheme, dt=dt, horizon=horizon, substeps=substeps, record_every=record_every
-        )
+        kw = {"dt": dt, "horizon": horizon, "substeps": substeps, "record_every": record_every}
+        spec = sim_spec(scheme, **kw, scenario=p)
     s = _resolve_scheme(spec.scheme, source)
     if not isinstance(p.gains, s.gains):
         raise ConfigError(

@@ -416,3 +416,20 @@ def test_a_scheme_object_traces_to_the_same_program_as_its_name():
         a = jax.make_jaxpr(make_rollout(cfg.spec, record=record))(cfg.scenario)
         b = jax.make_jaxpr(make_rollout(by_object, record=record))(cfg.scenario)
         assert str(a) == str(b)
+
+
+def test_simulate_compiles_in_the_scenarios_sensors():
+    """A scenario with sensor noise and delay runs with them, as its config file does: the
+    same metrics as the jitted rollout of the config (same program, exact)."""
+    sensors = {"std_x": 0.002, "std_y": 0.002, "delay": 3.0}
+    table = {"scheme": "kanayama", "sim": {"horizon": HORIZON}, "sensors": sensors}
+    cfg = config.from_table({**table, "sensors": {**sensors, "delay_max": 3}})
+    m, _ = jax.jit(make_rollout(cfg.spec, record=True))(cfg.scenario)
+    p = nw.scenario("kanayama", sensors=sensors)
+    spec = nw.sim_spec("kanayama", horizon=HORIZON, scenario=p)
+    assert spec.sensors == cfg.spec.sensors and spec.sensors.noise
+    res = nw.simulate(p, horizon=HORIZON)
+    assert res.metrics == {k: np.asarray(v).item() for k, v in m.items()}
+    assert res.metrics != nw.simulate(nw.scenario("kanayama"), horizon=HORIZON).metrics
+    with pytest.raises(nw.ConfigError, match="sensors.delay = 2.5: must be a whole number"):
+        nw.scenario("kanayama", sensors={"delay": 2.5})
