@@ -305,7 +305,12 @@ def test_plot_redraws_figures_from_files(runs, capsys):
     for f in out.glob("*.png"):
         f.unlink()
     assert main(["plot", str(out)]) == 0
-    assert sorted(f.name for f in out.glob("*.png")) == ["dist_pos_rmse.png", "vs_pos_rmse.png"]
+    assert sorted(f.name for f in out.glob("*.png")) == [
+        "dist_pos_rmse.png",
+        "paired.png",
+        "paired_pos_rmse.png",
+        "vs_pos_rmse.png",
+    ]
     assert main(["plot", str(out / "nope")]) == 2
     assert "has no manifest.json" in capsys.readouterr().err
 
