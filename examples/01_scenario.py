@@ -51,5 +51,7 @@ q = nw.with_leaf(p, "gains.kinematic.k_y", 20.0)
 print("k_y = 20:", round(nw.simulate(q, horizon=10.0).metrics["pos_rmse"], 4))
 
 # %%
-path = nw.run_figure(res.signals, OUT / "01_scenario.png", "kanayama_pi_fo, 30 % loss of omega")
-print("wrote", path)
+fig = res.figure("kanayama_pi_fo, 30 % loss of omega")  # a matplotlib Figure
+OUT.mkdir(parents=True, exist_ok=True)
+fig.savefig(OUT / "01_scenario.png", dpi=100)
+print("wrote", OUT / "01_scenario.png")

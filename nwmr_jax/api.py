@@ -40,12 +40,19 @@ DEFAULT_SCHEME = _config.DEFAULT_SCHEME
 
 
 class Result(NamedTuple):
-    """One recorded run: its metrics (floats), its signals (one row per recorded step) and
-    the `SimSpec` it ran with."""
+    """One recorded run: its metrics (floats), its signals (one row per recorded step), the
+    `SimSpec` it ran with and its scenario; `figure()` draws it (`nwmr run`'s run.png)."""
 
     metrics: dict[str, float]
     signals: pd.DataFrame
     spec: SimSpec
+    scenario: Scenario
+
+    def figure(self, title: str = ""):
+        """The matplotlib Figure of this run (path, errors, velocities, inputs, estimates)."""
+        from .plots import run_figure, run_info
+
+        return run_figure(self.signals, run_info(self, title))
 
 
 # --- scenarios ------------------------------------------------------------------------------
@@ -313,7 +320,7 @@ def simulate(
     _config.check_scenario(p, spec, s, source)
     m, sig = _recorded(spec, s)(p)
     metrics = {k: np.asarray(v).item() for k, v in m.items()}
-    return Result(metrics, signals_frame(sig), spec)
+    return Result(metrics, signals_frame(sig), spec, p)
 
 
 _ROLLOUTS: collections.OrderedDict = collections.OrderedDict()

@@ -384,10 +384,10 @@ def _window_label(w, what: str, i: int, skip: tuple[str, ...]) -> str:
 
 def run_info(cfg, title: str = "") -> RunInfo:
     """RunInfo of a loaded config (config.RunConfig)."""
-    from .schemes import SCHEMES
+    from .schemes import get_scheme
 
     sc = cfg.scenario
-    kind = met.input_kind(SCHEMES[cfg.spec.scheme].plant, sc.model)
+    kind = met.input_kind(get_scheme(cfg.spec.scheme).plant, sc.model)
     windows = []
     for i, w in enumerate(sc.faults):
         lab = _window_label(w, "fault", i, ("v_freq", "w_freq", "v_phase", "w_phase"))
