@@ -11,6 +11,10 @@
     nwmr reproduce NAME [--out DIR] [--horizon T]     the dissertation's figures and tables
                                                       (ch2, ch3_1, ch3_2, ch3_3, ch4)
 
+run, sweep, tune, bench, list and keys take `--plugin FILE_OR_MODULE` (repeatable): a Python
+file or module registering schemes of your own, imported before the config is read; entry
+points of the group `nwmr_jax.schemes` are loaded for every command (`nwmr_jax.plugins`).
+
 On the CPU, XLA runs one device per core only if told how many: before jax is imported,
 `nwmr` adds --xla_force_host_platform_device_count=<usable cores> to XLA_FLAGS, unless
 XLA_FLAGS already sets it; NWMR_CPU_DEVICES=N or `--devices N` choose N instead.
@@ -64,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
             import jax
 
             jax.config.update("jax_enable_x64", True)
+        from .plugins import load_plugins
+
+        load_plugins(*(getattr(args, "plugin", None) or ()))
         return args.func(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -124,9 +131,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--seed", type=int, help="seed of the sensor-noise streams (overrides sensors.seed)"
     )
+    _plugin_arg(r)
     r.set_defaults(func=cmd_run)
 
     ls = sub.add_parser("list", help="list schemes, references, models and fault kinds")
+    _plugin_arg(ls)
     ls.set_defaults(func=cmd_list)
 
     k = sub.add_parser("keys", help="print the reference of every config key (Markdown)")
@@ -135,6 +144,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="rewrite the block between <!-- keys:begin --> and <!-- keys:end -->",
     )
+    _plugin_arg(k)
     k.set_defaults(func=cmd_keys)
 
     sw = sub.add_parser("sweep", help="Monte-Carlo sweep of a spec over all devices")
@@ -147,6 +157,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-report", action="store_true", help="skip report.html")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    _plugin_arg(sw)
     sw.set_defaults(func=cmd_sweep)
 
     pl = sub.add_parser("plot", help="redraw a sweep's figures from DIR's files")
@@ -173,6 +184,7 @@ def _parser() -> argparse.ArgumentParser:
         help="CPU devices to shard the draws over (default 1: a small batch's reverse pass "
         "is bound by the per-step cost, not the batch width)",
     )
+    _plugin_arg(tu)
     tu.set_defaults(func=cmd_tune)
 
     b = sub.add_parser("bench", help="robot-steps/s per scheme, batch size, devices, dtype")
@@ -189,6 +201,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="instead: gradient costs and the tuners' race on the shipped tune specs",
     )
+    _plugin_arg(b)
     b.set_defaults(func=cmd_bench)
 
     from .reproduce import TARGETS
@@ -204,6 +217,16 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-report", action="store_true", help="skip report.html")
     rp.set_defaults(func=cmd_reproduce)
     return p
+
+
+def _plugin_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--plugin",
+        action="append",
+        metavar="FILE_OR_MODULE",
+        help="a Python file or module that registers schemes, imported before the config is "
+        "read (repeatable; entry points of the group nwmr_jax.schemes load by themselves)",
+    )
 
 
 def set_cpu_devices(n: int | None = None) -> None:

@@ -35,7 +35,7 @@ from .metrics import DERIVED, DetectionSpec, DetectorParams, MetricParams
 from .params import allowed_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
-from .schemes import CHECKS, SCHEMES
+from .schemes import CHECKS, SCHEMES, Scheme
 from .sensors import SensorParams, spec_for
 from .sim import InitialCondition, Scenario, SimSpec, scheme_estimates
 from .specs import ConfigError, check_keys, check_value, fmt, read_toml, suggest, warn
@@ -109,23 +109,28 @@ def load(path: str | Path) -> RunConfig:
     return from_table(table, str(path))
 
 
-def from_table(table: dict, source: str = "<config>", quiet: bool = False) -> RunConfig:
+def from_table(
+    table: dict, source: str = "<config>", quiet: bool = False, scheme: Scheme | None = None
+) -> RunConfig:
     """Validate a parsed TOML table; raise `ConfigError` on the first problem.
 
     Unless `quiet`, what will silently do nothing (a fault or disturbance window that starts at
     or after the horizon) and an adapted default (`metrics.t_settle`, see `_settle`) are
     reported as `NwmrWarning`s.
+
+    `scheme`: a `Scheme` to use instead of the table's `scheme` key (one that need not be
+    registered: the run's `SimSpec` then holds the object, a registered one its name).
     """
     check_keys(table, TOP_KEYS, "", source)
-    scheme_name = table.get("scheme", DEFAULT_SCHEME)
-    if not isinstance(scheme_name, str) or scheme_name not in SCHEMES:
+    scheme_name = table.get("scheme", DEFAULT_SCHEME) if scheme is None else scheme.name
+    if scheme is None and (not isinstance(scheme_name, str) or scheme_name not in SCHEMES):
         raise ConfigError(
             f"{source}: scheme = {scheme_name!r}: unknown scheme{suggest(scheme_name, SCHEMES)}; "
             f"allowed: {', '.join(sorted(SCHEMES))}"
         )
-    scheme = SCHEMES[scheme_name]
+    scheme = SCHEMES[scheme_name] if scheme is None else scheme
     sim = build(SimSettings, table.get("sim", {}), "sim", source)
-    spec = _spec(sim, scheme_name, source)
+    spec = _spec(sim, scheme_name if SCHEMES.get(scheme_name) is scheme else scheme, source)
 
     reference = _build_kind(table.get("reference", {}), "reference", REFERENCES, "figure8", source)
     # the default model is the first the scheme's plant accepts (dc_servo; torque for torque)
@@ -337,7 +342,9 @@ def _detection(table: Any, p: Scenario, spec: SimSpec, source: str):
     return det, tuple(params)
 
 
-def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
+def _spec(sim: SimSettings, scheme: str | Scheme, source: str) -> SimSpec:
+    """The `SimSpec` of a [sim] table; `ConfigError` unless the horizon is a whole number of
+    steps (at most what the int32 step index holds) and `record_every` divides it."""
     ratio = sim.horizon / sim.dt
     if not ratio < MAX_STEPS + 0.5:
         raise ConfigError(
@@ -358,7 +365,9 @@ def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
     return SimSpec(scheme, sim.dt, n, sim.substeps, sim.record_every)
 
 
-def _cross_checks(p: Scenario, spec: SimSpec, scheme, source: str) -> None:
+def _cross_checks(p: Scenario, spec: SimSpec, scheme: Scheme, source: str) -> None:
+    """The rules across keys (model kind vs plant, faults and disturbances the plant has,
+    the scheme's CHECKS, eta, t_settle < horizon); `ConfigError` on the first broken one."""
     plant = PLANTS[scheme.plant]
     kind = next((k for k, cls in MODELS.items() if isinstance(p.model, cls)), None)
     if kind not in plant.models:
@@ -394,6 +403,11 @@ def _cross_checks(p: Scenario, spec: SimSpec, scheme, source: str) -> None:
             f"{source}: metrics.t_settle = {p.metrics.t_settle!r}: must be below "
             f"sim.horizon = {spec.horizon!r}"
         )
+
+
+# public for the notebook API (api.sim_spec, api.simulate): the same checks as a config file
+make_spec = _spec
+check_scenario = _cross_checks
 
 
 def key_reference() -> str:

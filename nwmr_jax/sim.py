@@ -34,7 +34,7 @@ from .faults import FaultWindow
 from .params import group, leaf, pytree_dataclass
 from .references import Figure8, evaluate
 from .robot import PLANTS, DCServo, PlantState, realised_velocity, tracking_error
-from .schemes import SCHEMES
+from .schemes import Scheme, get_scheme, scheme_name
 
 
 @pytree_dataclass
@@ -78,12 +78,28 @@ class Scenario:
     sensors: _sensors.SensorParams = group(_sensors.SensorParams, "measurement model")
     detection: tuple[metrics.DetectorParams, ...] = ()  # one per SimSpec.detection estimate
 
+    @classmethod
+    def for_scheme(cls, scheme: str | Scheme = "kanayama_pi", overrides=None, /, **tables):
+        """The scenario of `scheme` with its default gains and model: `nwmr_jax.scenario`.
+
+        >>> from nwmr_jax import Scenario
+        >>> Scenario.for_scheme("kanayama_pi", {"gains.kinematic.k_x": 3.0}).gains.kinematic.k_x
+        3.0
+        """
+        from .api import scenario
+
+        return scenario(scheme, overrides, **tables)
+
 
 @dataclasses.dataclass(frozen=True)
 class SimSpec:
-    """The static structure of a run: fixed at trace time, not drawable."""
+    """The static structure of a run: fixed at trace time, not drawable.
 
-    scheme: str
+    `scheme` is a registered scheme's name or a `Scheme` itself (`nwmr_jax.sim_spec` builds
+    one with the config file's checks).
+    """
+
+    scheme: str | Scheme
     dt: float
     n_steps: int
     substeps: int = 1
@@ -94,6 +110,10 @@ class SimSpec:
     @property
     def horizon(self) -> float:
         return self.n_steps * self.dt
+
+    @property
+    def scheme_name(self) -> str:
+        return scheme_name(self.scheme)
 
 
 class Carry(NamedTuple):
@@ -207,9 +227,9 @@ def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
     return [n for n in out if n in truth_names(PLANTS[scheme.plant])]
 
 
-def scheme_estimates(scheme_name: str, p: Scenario, dt: float) -> list[str]:
+def scheme_estimates(scheme_name: str | Scheme, p: Scenario, dt: float) -> list[str]:
     """Every estimate `scheme_name`'s step returns, with or without a truth (traced only)."""
-    scheme = SCHEMES[scheme_name]
+    scheme = get_scheme(scheme_name)
 
     def estimates(p):
         s0 = initial_state(p)
@@ -259,7 +279,7 @@ def com_error(x, y, theta, ref, d) -> tuple[Array, Array]:
 
 def make_step(spec: SimSpec, record: bool = False) -> Callable:
     """The closed-loop step `step(p, truth, carry, k) -> (carry, signals)` of `spec.scheme`."""
-    scheme = SCHEMES[spec.scheme]
+    scheme = get_scheme(spec.scheme)
     plant = PLANTS[scheme.plant]
     dt, substeps = spec.dt, spec.substeps
     sens, det = spec.sensors, spec.detection
@@ -393,8 +413,15 @@ def make_rollout(spec: SimSpec, record: bool = False, segments: int | None = Non
     (static, metrics only): `checkpointed_scan` with that many segments (1: the steps under
     jax.checkpoint, no segments), for cheap reverse-mode gradients whose memory does not
     grow with the horizon; None (the default) compiles the plain scan.
+
+    >>> import jax
+    >>> import nwmr_jax as nw
+    >>> rollout = jax.jit(nw.make_rollout(nw.sim_spec("kanayama", horizon=6.0)))
+    >>> metrics, signals = rollout(nw.scenario("kanayama", {"initial.dy": 0.2}))
+    >>> signals is None, bool(metrics["pos_max"] < 0.01)
+    (True, True)
     """
-    scheme = SCHEMES[spec.scheme]
+    scheme = get_scheme(spec.scheme)
     step = make_step(spec, record)
     n, every = spec.n_steps, spec.record_every
     if segments is not None and (record or segments < 1):

@@ -37,7 +37,7 @@ from .config import RunConfig
 from .draws import Draw
 from .params import allowed_range, in_range, leaf
 from .robot import PLANTS
-from .schemes import SCHEMES
+from .schemes import SCHEMES, get_scheme
 from .sim import Scenario, has_com
 from .specs import (
     ConfigError,
@@ -237,7 +237,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             notes.setdefault(m.replace(cfg.source, f"{source}: base {base}"), None)
     keys = [d.key for d in draws]
     configs = {n: with_noise(c, keys, settings.seed) for n, c in configs.items()}
-    com = all(has_com(PLANTS[SCHEMES[c.spec.scheme].plant]) for c in configs.values())
+    com = all(has_com(PLANTS[get_scheme(c.spec.scheme).plant]) for c in configs.values())
     plot_metrics, bins = _plots(table.get("plots", {}), source, configs, com)
     spec = SweepSpec(
         source, table, base, configs, draws, settings, plot_metrics, bins, notes=tuple(notes)
