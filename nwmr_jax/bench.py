@@ -283,6 +283,7 @@ def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[d
     dtypes = [False] if quick else [False, True]
     main_n = max([s for s in sizes if s <= 8192] or [min(sizes)])
     rows = []
+    width = max(len(s) for s in ["kanayama_pi", *schemes])
     x64_before = jax.config.jax_enable_x64
     try:
         for x64 in dtypes:
@@ -292,16 +293,16 @@ def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[d
                     if n % len(devs):
                         continue
                     rows.append(measure("kanayama_pi", n, steps, devs))
-                    progress(_line(rows[-1]))
+                    progress(_line(rows[-1], width))
         jax.config.update("jax_enable_x64", False)
         for s in schemes:
             if s == "kanayama_pi" and main_n in sizes:
                 continue
             if main_n % len(all_dev) == 0:
                 rows.append(measure(s, main_n, steps, all_dev))
-                progress(_line(rows[-1]))
+                progress(_line(rows[-1], width))
         rows.append(measure_numpy(main_n, steps))
-        progress(_line(rows[-1]))
+        progress(_line(rows[-1], width))
     finally:
         jax.config.update("jax_enable_x64", x64_before)
     info = machine()
@@ -309,29 +310,35 @@ def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[d
     return rows, info
 
 
-def _line(r: dict) -> str:
+def _line(r: dict, width: int = 0) -> str:
+    """One progress line; `width` is that of the longest scheme name measured."""
     return (
-        f"{r['impl']:>5} {r['scheme']:<18} batch {r['batch']:>6} dev {r['devices']} "
+        f"{r['impl']:>5} {r['scheme']:<{width}} batch {r['batch']:>6} dev {r['devices']} "
         f"{r['dtype']:<7} {r['robot_steps_per_s']:10.3g} robot-steps/s  "
         f"compile {r['compile_s']:.2f} s"
     )
 
 
 def markdown(rows: list[dict], info: dict) -> str:
+    """The results as a Markdown table whose columns fit their longest cell."""
+    from .tables import markdown_table
+
+    header = ["scheme", "impl", "batch", "devices", "dtype", "robot-steps/s", "compile s", "XLA MB"]
+    cells = [
+        [
+            r["scheme"], r["impl"], str(r["batch"]), str(r["devices"]), r["dtype"],
+            f"{r['robot_steps_per_s']:.3g}", f"{r['compile_s']:.2f}",
+            f"{r['xla_bytes'] / 2**20:.1f}" if r["xla_bytes"] else "",
+        ]
+        for r in rows
+    ]  # fmt: skip
     lines = [
         f"Measured on {info['cpu']} ({info['usable_cores']} cores, {info['platform']}, "
         f"jax {info['jax']}), {rows[0]['steps']} steps of {DT * 1e3:g} ms, peak RSS "
         f"{info['peak_rss_mb']:.0f} MB.",
         "",
-        "| scheme | impl | batch | devices | dtype | robot-steps/s | compile s | XLA MB |",
-        "| --- | --- | ---: | ---: | --- | ---: | ---: | ---: |",
+        markdown_table(header, cells, "llrrlrrr"),
     ]
-    for r in rows:
-        mb = f"{r['xla_bytes'] / 2**20:.1f}" if r["xla_bytes"] else ""
-        lines.append(
-            f"| {r['scheme']} | {r['impl']} | {r['batch']} | {r['devices']} | {r['dtype']} | "
-            f"{r['robot_steps_per_s']:.3g} | {r['compile_s']:.2f} | {mb} |"
-        )
     np_rows = [r for r in rows if r["impl"] == "numpy"]
     best = [
         r for r in rows if r["impl"] == "jax" and r["scheme"] == "kanayama_pi"

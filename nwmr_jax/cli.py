@@ -2,7 +2,7 @@
 
     nwmr run CONFIG [--out DIR] [--x64] [--no-plot]   one closed-loop run, recorded
     nwmr list                                         schemes, references, models, fault kinds
-    nwmr keys                                         every config key with default and range
+    nwmr keys [--write FILE]                          every config key with default and range
     nwmr sweep SPEC [--out DIR] [--chunk N] [--resume] Monte-Carlo sweep of a spec (sweeps/)
     nwmr plot DIR                                     redraw a sweep's figures from its files
     nwmr tune SPEC [--out DIR] [--steps N]            tune gains by autodiff (tunes/)
@@ -58,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="simulate one scenario and record its trajectory")
     r.add_argument("config", help="scenario TOML file (see configs/)")
-    r.add_argument("--out", help="output folder (default: results/<config name>)")
+    r.add_argument("--out", metavar="DIR", help="output folder (default: results/<config name>)")
     r.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     r.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
     r.set_defaults(func=cmd_run)
@@ -68,32 +68,41 @@ def _parser() -> argparse.ArgumentParser:
 
     k = sub.add_parser("keys", help="print the reference of every config key (Markdown)")
     k.add_argument(
+        "--write",
         "--readme",
+        dest="write",
         metavar="FILE",
-        help="rewrite the block between <!-- keys:begin --> and <!-- keys:end -->",
+        help="rewrite the block between <!-- keys:begin --> and <!-- keys:end --> in FILE "
+        "(docs/keys.md) instead of printing",
     )
     k.set_defaults(func=cmd_keys)
 
     sw = sub.add_parser("sweep", help="Monte-Carlo sweep of a spec over all devices")
     sw.add_argument("spec", help="sweep spec TOML file (see sweeps/)")
-    sw.add_argument("--out", help="output folder (default: results/<spec name>)")
-    sw.add_argument("--chunk", type=int, help="draws per batch (overrides the spec's chunk)")
+    sw.add_argument("--out", metavar="DIR", help="output folder (default: results/<spec name>)")
+    sw.add_argument(
+        "--chunk", type=int, metavar="N", help="draws per batch (overrides the spec's chunk)"
+    )
     sw.add_argument("--resume", action="store_true", help="skip chunks already in DIR/chunks")
     sw.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     sw.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
-    sw.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    sw.add_argument(
+        "--devices", type=int, metavar="N", help="CPU devices (default: one per usable core)"
+    )
     sw.set_defaults(func=cmd_sweep)
 
     pl = sub.add_parser("plot", help="redraw a sweep's figures from DIR's files")
     pl.add_argument("dir", help="a sweep's output folder")
-    pl.add_argument("--metrics", nargs="+", help="metrics to plot (default: the spec's)")
+    pl.add_argument(
+        "--metrics", nargs="+", metavar="M", help="metrics to plot (default: the spec's)"
+    )
     pl.set_defaults(func=cmd_plot)
 
     tu = sub.add_parser("tune", help="tune a scheme's gains by gradient descent (optax)")
     tu.add_argument("spec", help="tune spec TOML file (see tunes/)")
-    tu.add_argument("--out", help="output folder (default: results/<spec name>)")
-    tu.add_argument("--steps", type=int, help="optimizer steps (overrides the spec's)")
+    tu.add_argument("--out", metavar="DIR", help="output folder (default: results/<spec name>)")
+    tu.add_argument("--steps", type=int, metavar="N", help="optimizer steps (overrides the spec's)")
     tu.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     tu.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     tu.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -101,20 +110,31 @@ def _parser() -> argparse.ArgumentParser:
         "--devices",
         type=int,
         default=1,
+        metavar="N",
         help="CPU devices to shard the draws over (default 1: a small batch's reverse pass "
         "is bound by the per-step cost, not the batch width)",
     )
     tu.set_defaults(func=cmd_tune)
 
     b = sub.add_parser("bench", help="robot-steps/s per scheme, batch size, devices, dtype")
-    b.add_argument("--out", help="also write bench.csv and bench.json here")
     b.add_argument(
-        "--sizes", type=int, nargs="+", help="batch sizes (default 1 64 1024 8192 65536)"
+        "--out", metavar="DIR", help="also write bench.csv, bench.json and bench.md here"
     )
-    b.add_argument("--steps", type=int, default=2000, help="steps per rollout (default 2000)")
-    b.add_argument("--schemes", nargs="+", help="schemes (default: all)")
+    b.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="batch sizes (default 1 64 1024 8192 65536)",
+    )
+    b.add_argument(
+        "--steps", type=int, default=2000, metavar="S", help="steps per rollout (default 2000)"
+    )
+    b.add_argument("--schemes", nargs="+", metavar="NAME", help="schemes (default: all)")
     b.add_argument("--quick", action="store_true", help="float32 and all devices only")
-    b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
+    b.add_argument(
+        "--devices", type=int, metavar="N", help="CPU devices (default: one per usable core)"
+    )
     b.set_defaults(func=cmd_bench)
 
     from .reproduce import TARGETS
@@ -124,8 +144,10 @@ def _parser() -> argparse.ArgumentParser:
         "name",
         help="what to reproduce: " + "; ".join(f"{k} ({v[2]})" for k, v in TARGETS.items()),
     )
-    rp.add_argument("--out", help="output folder (default: results/<name>)")
-    rp.add_argument("--horizon", type=float, help="shorten every run to T seconds (quick look)")
+    rp.add_argument("--out", metavar="DIR", help="output folder (default: results/<name>)")
+    rp.add_argument(
+        "--horizon", type=float, metavar="T", help="shorten every run to T seconds (quick look)"
+    )
     rp.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     rp.set_defaults(func=cmd_reproduce)
     return p
@@ -204,60 +226,52 @@ def cmd_run(args) -> int:
 
 
 def _metrics_table(metrics: dict, met) -> str:
-    head = f"{'signal':<8}" + "".join(f"{s:>12}" for s in met.STATS)
-    rows = [head, "-" * len(head)]
-    for s in met.ERROR_SIGNALS:
-        rows.append(f"{s:<8}" + "".join(f"{metrics[f'{s}_{k}']:>12.5g}" for k in met.STATS))
-    rows.append(f"effort = {metrics['effort']:.5g}   diverged = {bool(metrics['diverged'])}")
-    return "\n".join(rows)
+    from .tables import text_table
+
+    rows = [[s, *(f"{metrics[f'{s}_{k}']:.5g}" for k in met.STATS)] for s in met.ERROR_SIGNALS]
+    table = text_table(["signal", *met.STATS], rows, "l" + "r" * len(met.STATS), sep="   ")
+    return f"{table}\neffort = {metrics['effort']:.5g}   diverged = {bool(metrics['diverged'])}"
 
 
 def cmd_list(args) -> int:
+    print(_list_text())
+    return 0
+
+
+def _list_text() -> str:
+    """What `nwmr list` prints: each section's names in one column as wide as the longest."""
     from .faults import KINDS
     from .references import REFERENCES
     from .robot import MODELS, PLANTS
     from .schemes import SCHEMES
+    from .tables import text_table
 
-    print("schemes:")
-    for name, s in SCHEMES.items():
-        print(f"  {name:<16} [{s.plant} plant] {s.doc}")
-    print("references (reference.kind):")
-    for name, cls in REFERENCES.items():
-        print(f"  {name:<16} {cls.__doc__.splitlines()[0]}")
-    print("models (model.kind):")
-    for name, cls in MODELS.items():
-        print(f"  {name:<16} {cls.__doc__.splitlines()[0]}")
-    print("plants:")
-    for name, pk in PLANTS.items():
-        print(f"  {name:<16} {pk.doc}")
-    print("fault kinds ([[faults]] keys):")
-    for name, doc in KINDS.items():
-        print(f"  {name:<36} {doc}")
-    return 0
+    def first_line(cls):
+        return cls.__doc__.splitlines()[0]
 
-
-KEYS_BEGIN, KEYS_END = "<!-- keys:begin -->", "<!-- keys:end -->"
+    sections = [
+        ("schemes:", [[n, f"[{s.plant} plant]", s.doc] for n, s in SCHEMES.items()]),
+        ("references (reference.kind):", [[n, first_line(c)] for n, c in REFERENCES.items()]),
+        ("models (model.kind):", [[n, first_line(c)] for n, c in MODELS.items()]),
+        ("plants:", [[n, pk.doc] for n, pk in PLANTS.items()]),
+        ("fault kinds ([[faults]] keys):", [[n, doc] for n, doc in KINDS.items()]),
+    ]
+    out = []
+    for title, rows in sections:
+        out += [title, text_table(None, rows, "l" * len(rows[0]), indent="  ", sep=" ")]
+    return "\n".join(out)
 
 
 def cmd_keys(args) -> int:
-    from .config import ConfigError, key_reference
+    from .config import key_reference
+    from .docgen import write_block
 
     ref = key_reference()
-    if not args.readme:
+    if not args.write:
         print(ref)
         return 0
-    text = Path(args.readme).read_text()
-    if KEYS_BEGIN not in text or KEYS_END not in text:
-        raise ConfigError(f"{args.readme}: has no {KEYS_BEGIN} ... {KEYS_END} block")
-    head, rest = text.split(KEYS_BEGIN, 1)
-    tail = rest.split(KEYS_END, 1)[1]
-    from .results import atomic_write
-
-    atomic_write(
-        args.readme,
-        lambda tmp: Path(tmp).write_text(f"{head}{KEYS_BEGIN}\n{ref}\n{KEYS_END}{tail}"),
-    )
-    print(f"updated the key reference in {args.readme}")
+    changed = write_block(args.write, "keys", ref)
+    print(f"{'updated' if changed else 'unchanged:'} the key reference in {args.write}")
     return 0
 
 
@@ -364,9 +378,7 @@ def cmd_tune(args) -> int:
     )
     result = tune.tune(spec, progress=not args.no_progress)
     man = tune.write_outputs(spec, result, out, plot=not args.no_plot)
-    width = max(len(k) for k in spec.keys)
-    for g in man["gains"]:
-        print(f"  {g['key']:<{width}}  {g['initial']:>12.6g} -> {g['final']:<12.6g} {g['unit']}")
+    print(_gain_table(man["gains"]))
     if man["rejected_steps"]:
         print(
             f"warning: {len(man['rejected_steps'])} step(s) rejected (non-finite objective or "
@@ -379,6 +391,14 @@ def cmd_tune(args) -> int:
         f"(compile {man['compile_s']:.1f} s); wrote {out}/"
     )
     return 0
+
+
+def _gain_table(gains: list[dict]) -> str:
+    """The tuned gains (`manifest.json`'s "gains"): key, start, tuned value, unit."""
+    from .tables import text_table
+
+    rows = [[g["key"], f"{g['initial']:.6g}", f"{g['final']:.6g}", g["unit"]] for g in gains]
+    return text_table(["gain", "start", "tuned", "unit"], rows, "lrrl", indent="  ")
 
 
 def cmd_bench(args) -> int:

@@ -239,7 +239,8 @@ def key_reference() -> str:
 
     def row(key, default, meta):
         unit = meta.get("unit", "")
-        lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {meta['doc']} |")
+        doc = meta["doc"].replace("|", "\\|")  # a pipe in a doc would end the cell
+        lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {doc} |")
 
     def walk(cls, prefix):
         for f in dataclasses.fields(cls):

@@ -1,7 +1,6 @@
-"""Config validation (clear one-line errors, nothing written), `nwmr run` outputs, the docs."""
+"""Config validation (clear one-line errors, nothing written), `nwmr run` outputs, `nwmr list`."""
 
 import json
-import re
 from pathlib import Path
 
 import pandas as pd
@@ -127,13 +126,6 @@ def test_nwmr_run_writes_trajectory_metrics_and_figure(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert f"{m['pos_rmse']:.5g}" in printed
     assert (out / "run.png").stat().st_size > 10_000
-
-
-def test_readme_key_reference_is_current():
-    text = (ROOT / "README.md").read_text()
-    block = re.search(r"<!-- keys:begin -->\n(.*)\n<!-- keys:end -->", text, re.S)
-    assert block, "README.md lacks the key reference block"
-    assert block.group(1) == config.key_reference(), "run: nwmr keys --readme README.md"
 
 
 def test_every_key_has_a_doc():

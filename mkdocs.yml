@@ -1,0 +1,37 @@
+site_name: nwmr_jax
+site_description: Monte-Carlo studies of fault-tolerant trajectory tracking for wheeled mobile robots, in JAX
+docs_dir: docs
+exclude_docs: |
+  hooks.py
+# the navigation is docs/.nav.yml (mkdocs-awesome-nav): the guide pages in order, then every
+# other page of docs/ by its glob, so that a page added later is listed without editing it
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+plugins:
+  - search
+  - awesome-nav
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 2
+hooks:
+  # `>>>` examples in docstrings rendered as Python sessions
+  - docs/hooks.py
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
