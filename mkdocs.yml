@@ -25,6 +25,13 @@ plugins:
             members_order: source
             filters: ["!^_"]
             heading_level: 2
+# a link to a repository file outside docs/ (../configs/ch4.toml) works where the pages are
+# read in the repository; tests/test_docs.py checks that every relative link of every page
+# resolves to a file, so --strict need not fail on those (broken anchors still fail it)
+validation:
+  links:
+    not_found: info
+    anchors: warn
 hooks:
   # `>>>` examples in docstrings rendered as Python sessions
   - docs/hooks.py

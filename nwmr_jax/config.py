@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -239,7 +240,8 @@ def key_reference() -> str:
 
     def row(key, default, meta):
         unit = meta.get("unit", "")
-        doc = meta["doc"].replace("|", "\\|")  # a pipe in a doc would end the cell
+        # a pipe would end the cell, and `<name>` would read as an HTML tag
+        doc = re.sub(r"<(?=[A-Za-z])", "&lt;", meta["doc"].replace("|", "\\|"))
         lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {doc} |")
 
     def walk(cls, prefix):
