@@ -5,7 +5,8 @@ Markdown file; everything around it is written by hand. The parts:
 
 - `docs/keys.md`, block `keys`: every config key (`config.key_reference`);
 - `docs/commands.md`, one block `options:COMMAND` per `nwmr` command: its usage and every
-  argument with its default and help, read from the argparse parser;
+  argument with its default and help, read from the argparse parser (a command without a
+  section gets one at the end of the page, where its prose goes);
 - `README.md`, block `commands`: the table of commands.
 
 `python -m nwmr_jax.docgen [--check] [ROOT]` rewrites them in the checkout at ROOT (default:
@@ -160,11 +161,10 @@ def generated(root: str | Path = ".") -> dict[Path, str]:
     blocks = {n.split(":", 1)[1] for n in block_names(text) if n.startswith("options:")}
     if stale := sorted(blocks - set(ref)):
         raise ConfigError(f"{path}: has an options block for unknown command(s) {stale}")
-    if missing := [n for n in ref if n not in blocks]:
-        raise ConfigError(
-            f"{path}: no section for command(s) {missing}; add a '## `nwmr NAME`' section "
-            "with a <!-- options:NAME:begin --> <!-- options:NAME:end --> pair"
-        )
+    for name in ref:
+        if name not in blocks:  # a new command: a section at the end, for its prose
+            begin, end = markers(f"options:{name}")
+            text = f"{text.rstrip()}\n\n## `nwmr {name}`\n\n{begin}\n{end}\n"
     for name, content in ref.items():
         text = replace_block(text, f"options:{name}", content, str(path))
     files[path] = text

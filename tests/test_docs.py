@@ -112,18 +112,26 @@ def _copy_docs(tmp_path):
     return tmp_path
 
 
-def test_docgen_names_a_command_without_a_section_and_writes_nothing(tmp_path, capsys):
+def test_docgen_adds_a_section_for_a_new_command_and_refuses_a_stale_one(tmp_path, capsys):
     root = _copy_docs(tmp_path)
     page = root / "docs/commands.md"
     text = page.read_text()
     cut = re.sub(r"## `nwmr plot`.*?(?=## `nwmr tune`)", "", text, flags=re.S)
     page.write_text(cut)
+    assert docgen.main([str(root)]) == 0
+    new = page.read_text()
+    assert new.startswith(cut.split("<!-- options:run:begin -->")[0])
+    plot = new.split("## `nwmr plot`\n\n", 1)[1]
+    assert plot.startswith("<!-- options:plot:begin -->\nRedraw a sweep's figures")
+    assert "| `--metrics M [M ...]` |" in plot and plot.endswith("<!-- options:plot:end -->\n")
+
+    gone = new.replace("`nwmr plot`", "`nwmr plotted`").replace("options:plot:", "options:x:")
+    page.write_text(gone)
     (root / "docs/keys.md").write_text("<!-- keys:begin -->\nstale\n<!-- keys:end -->\n")
-    with pytest.raises(ConfigError, match=r"commands.md: no section for command\(s\) \['plot'\]"):
+    with pytest.raises(ConfigError, match=r"commands.md: has an options block for unknown"):
         docgen.generated(root)
-    assert docgen.main([str(root)]) == 2
-    assert "plot" in capsys.readouterr().err
-    assert page.read_text() == cut and "stale" in (root / "docs/keys.md").read_text()
+    assert docgen.main([str(root)]) == 2 and "['x']" in capsys.readouterr().err
+    assert page.read_text() == gone and "stale" in (root / "docs/keys.md").read_text()
 
 
 def test_docgen_check_reports_then_fixes_a_stale_part(tmp_path, capsys):
