@@ -87,9 +87,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     sw.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
-    sw.add_argument(
-        "--devices", type=int, metavar="N", help="CPU devices (default: one per usable core)"
-    )
+    sw.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
     sw.set_defaults(func=cmd_sweep)
 
     pl = sub.add_parser("plot", help="redraw a sweep's figures from DIR's files")
@@ -132,9 +130,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--schemes", nargs="+", metavar="NAME", help="schemes (default: all)")
     b.add_argument("--quick", action="store_true", help="float32 and all devices only")
-    b.add_argument(
-        "--devices", type=int, metavar="N", help="CPU devices (default: one per usable core)"
-    )
+    b.add_argument("--devices", type=int, help="CPU devices (default: one per usable core)")
     b.set_defaults(func=cmd_bench)
 
     from .reproduce import TARGETS

@@ -56,12 +56,10 @@ def write_block(path: str | Path, name: str, content: str) -> bool:
     from .results import atomic_write
 
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such file")
-    text = path.read_text()
+    text = _read(path)
     new = replace_block(text, name, content, str(path))
     if new != text:
-        atomic_write(path, lambda tmp: Path(tmp).write_text(new))
+        atomic_write(path, lambda tmp: Path(tmp).write_text(new, encoding="utf-8"))
     return new != text
 
 
@@ -175,14 +173,22 @@ def generated(root: str | Path = ".") -> dict[Path, str]:
 
 
 def _read(path: Path) -> str:
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such file")
-    return path.read_text()
+    """The text of a Markdown file, or a one-line ConfigError saying why it cannot be read."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a Markdown file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (not UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror})") from None
 
 
 def stale(root: str | Path = ".") -> list[Path]:
     """The files whose generated parts differ from what the code generates now."""
-    return [p for p, text in generated(root).items() if p.read_text() != text]
+    return [p for p, text in generated(root).items() if _read(p) != text]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -201,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         from .results import atomic_write
 
         for path, text in generated(args.root).items():
-            if path.read_text() != text:
-                atomic_write(path, lambda tmp, text=text: Path(tmp).write_text(text))
+            if _read(path) != text:
+                atomic_write(path, lambda tmp, text=text: Path(tmp).write_text(text, "utf-8"))
                 print(f"updated {path}")
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

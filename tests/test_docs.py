@@ -105,6 +105,24 @@ def test_nwmr_keys_write_rewrites_any_file_with_markers(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["page.md", "plain.md"]
 
 
+@pytest.mark.parametrize(
+    "make, why",
+    [
+        (lambda p: None, "no such file"),
+        (lambda p: p.mkdir(), "is a folder, not a Markdown file"),
+        (lambda p: p.write_bytes(b"\xff\xfe<!-- keys:begin -->\x80"), "not a text file"),
+    ],
+)
+def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why):
+    target = tmp_path / "keys.md"
+    make(target)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert cli.main(["keys", "--write", str(target)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {target}: {why}" + (" (not UTF-8)" if "text" in why else "")]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
 def _copy_docs(tmp_path):
     for f in ("README.md", "docs/keys.md", "docs/commands.md"):
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
