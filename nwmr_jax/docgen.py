@@ -7,6 +7,7 @@ Markdown file; everything around it is written by hand. The parts:
 - `docs/commands.md`, one block `options:COMMAND` per `nwmr` command: its usage and every
   argument with its default and help, read from the argparse parser (a command without a
   section gets one at the end of the page, where its prose goes);
+- `docs/sections.md`, block `schemes`: every registered scheme with its plant;
 - `README.md`, block `commands`: the table of commands.
 
 `python -m nwmr_jax.docgen [--check] [ROOT]` rewrites them in the checkout at ROOT (default:
@@ -25,6 +26,7 @@ from .specs import ConfigError
 
 KEYS_FILE = Path("docs/keys.md")
 COMMANDS_FILE = Path("docs/commands.md")
+SCHEMES_FILE = Path("docs/sections.md")
 README = Path("README.md")
 _BLOCK = re.compile(r"<!-- ([\w:.-]+):begin -->")
 
@@ -142,6 +144,15 @@ def command_table(parser: argparse.ArgumentParser) -> str:
     return "\n".join(lines)
 
 
+def scheme_table() -> str:
+    """Every registered scheme: name, plant, one-line description."""
+    from .schemes import SCHEMES
+
+    lines = ["| scheme | plant | what |", "| --- | --- | --- |"]
+    lines += [f"| `{n}` | {s.plant} | {_cell(s.doc)} |" for n, s in SCHEMES.items()]
+    return "\n".join(lines)
+
+
 def generated(root: str | Path = ".") -> dict[Path, str]:
     """The new text of every file that has generated parts, from the checkout at `root`."""
     from .cli import _parser
@@ -166,6 +177,9 @@ def generated(root: str | Path = ".") -> dict[Path, str]:
     for name, content in ref.items():
         text = replace_block(text, f"options:{name}", content, str(path))
     files[path] = text
+
+    path = root / SCHEMES_FILE
+    files[path] = replace_block(_read(path), "schemes", scheme_table(), str(path))
 
     path = root / README
     files[path] = replace_block(_read(path), "commands", command_table(parser), str(path))

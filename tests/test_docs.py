@@ -124,7 +124,7 @@ def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why
 
 
 def _copy_docs(tmp_path):
-    for f in ("README.md", "docs/keys.md", "docs/commands.md"):
+    for f in ("README.md", "docs/keys.md", "docs/commands.md", "docs/sections.md"):
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / f, tmp_path / f)
     return tmp_path
