@@ -8,6 +8,8 @@ Markdown file; everything around it is written by hand. The parts:
   argument with its default and help, read from the argparse parser (a command without a
   section gets one at the end of the page, where its prose goes);
 - `docs/sections.md`, block `schemes`: every registered scheme with its plant;
+- `docs/api/more.md`, block `api:more`: a `:::` directive for every module of the package
+  that no other API page documents (a module added later is on the site at once);
 - `README.md`, block `commands`: the table of commands.
 
 `python -m nwmr_jax.docgen [--check] [ROOT]` rewrites them in the checkout at ROOT (default:
@@ -27,6 +29,9 @@ from .specs import ConfigError
 KEYS_FILE = Path("docs/keys.md")
 COMMANDS_FILE = Path("docs/commands.md")
 SCHEMES_FILE = Path("docs/sections.md")
+API_DIR = Path("docs/api")
+API_MORE = API_DIR / "more.md"
+_DIRECTIVE = re.compile(r"^::: (nwmr_jax(?:\.\w+)*)\s*$", re.M)
 README = Path("README.md")
 _BLOCK = re.compile(r"<!-- ([\w:.-]+):begin -->")
 
@@ -153,6 +158,37 @@ def scheme_table() -> str:
     return "\n".join(lines)
 
 
+def modules(root: str | Path = ".") -> list[str]:
+    """Every public module of the package in the checkout at `root`, by its dotted name."""
+    pkg = Path(root) / "nwmr_jax"
+    names = []
+    for f in sorted(pkg.rglob("*.py")):
+        parts = f.relative_to(pkg.parent).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        if not any(p.startswith("_") for p in parts):
+            names.append(".".join(parts))
+    return names
+
+
+def api_directives(root: str | Path = ".") -> dict[Path, list[str]]:
+    """Per API page (except the generated one): the objects its `:::` directives render."""
+    out = {}
+    for page in sorted((Path(root) / API_DIR).glob("*.md")):
+        if page.name != API_MORE.name:
+            out[page] = _DIRECTIVE.findall(_read(page))
+    return out
+
+
+def api_more(root: str | Path = ".") -> str:
+    """`:::` directives for the modules no hand-written API page documents."""
+    done = {name for names in api_directives(root).values() for name in names}
+    rest = [m for m in modules(root) if m not in done]
+    if not rest:
+        return "Every module is on one of the pages above."
+    return "\n\n".join(f"::: {m}" for m in rest)
+
+
 def generated(root: str | Path = ".") -> dict[Path, str]:
     """The new text of every file that has generated parts, from the checkout at `root`."""
     from .cli import _parser
@@ -180,6 +216,9 @@ def generated(root: str | Path = ".") -> dict[Path, str]:
 
     path = root / SCHEMES_FILE
     files[path] = replace_block(_read(path), "schemes", scheme_table(), str(path))
+
+    path = root / API_MORE
+    files[path] = replace_block(_read(path), "api:more", api_more(root), str(path))
 
     path = root / README
     files[path] = replace_block(_read(path), "commands", command_table(parser), str(path))

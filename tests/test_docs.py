@@ -72,6 +72,36 @@ def test_relative_links_resolve(page):
         assert file.exists(), f"{page}: link to {target} does not resolve"
 
 
+def test_every_api_directive_names_a_module_and_every_module_is_on_a_page():
+    import importlib.util
+
+    pages = docgen.api_directives(ROOT)
+    named = [name for names in pages.values() for name in names]
+    assert len(named) == len(set(named)), "a module is on two API pages"
+    for name in named:
+        assert importlib.util.find_spec(name) is not None, f"docs/api: ::: {name} is no module"
+    more = (ROOT / docgen.API_MORE).read_text()
+    listed = set(named) | set(re.findall(r"^::: (\S+)$", more, flags=re.M))
+    assert listed >= set(docgen.modules(ROOT)), FIX
+    assert {"nwmr_jax", "nwmr_jax.sim", "nwmr_jax.observers.eso", "nwmr_jax.tune.loop"} <= listed
+
+
+def test_a_new_module_lands_on_the_more_modules_page(tmp_path):
+    root = _copy_docs(tmp_path)
+    for f in ("__init__.py", "sim.py", "brand_new.py", "_private.py", "tune/__init__.py"):
+        (root / "nwmr_jax" / f).parent.mkdir(parents=True, exist_ok=True)
+        (root / "nwmr_jax" / f).write_text('"""A module."""\n')
+    assert docgen.modules(root) == [
+        "nwmr_jax",
+        "nwmr_jax.brand_new",
+        "nwmr_jax.sim",
+        "nwmr_jax.tune",
+    ]
+    assert docgen.api_more(root) == "::: nwmr_jax.brand_new"
+    text = docgen.generated(root)[root / docgen.API_MORE]
+    assert "<!-- api:more:begin -->\n::: nwmr_jax.brand_new\n<!-- api:more:end -->" in text
+
+
 def test_replace_block_keeps_the_text_around_it_and_refuses_bad_markers():
     text = "head\n<!-- x:begin -->\nold\n<!-- x:end -->\ntail\n"
     new = docgen.replace_block(text, "x", "new | row", "f.md")
@@ -124,7 +154,8 @@ def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why
 
 
 def _copy_docs(tmp_path):
-    for f in ("README.md", "docs/keys.md", "docs/commands.md", "docs/sections.md"):
+    files = ["README.md", "docs/keys.md", "docs/commands.md", "docs/sections.md"]
+    for f in files + [str(p.relative_to(ROOT)) for p in (ROOT / "docs/api").glob("*.md")]:
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / f, tmp_path / f)
     return tmp_path

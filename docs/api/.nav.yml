@@ -6,5 +6,6 @@ nav:
   - closed_loops.md
   - studies.md
   - output.md
+  - more.md
   - glob: "*.md"
     ignore_no_matches: true
