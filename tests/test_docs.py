@@ -40,7 +40,10 @@ def test_every_command_and_flag_is_on_the_commands_page():
     readme = (ROOT / "README.md").read_text()
     for name in names:
         helptext = docgen._commands(parser)[name][1].format_help()
-        flags = set(re.findall(r"(?<![\w-])(--[a-z][\w-]*)", helptext)) - {"--help"}
+        # the option column of argparse's help ("  --out DIR   help"), not the help texts
+        cols = re.findall(r"^  (-\S.*?)(?:\s{2,}|$)", helptext, flags=re.M)
+        flags = {f for c in cols for f in re.findall(r"--[\w-]+", c)} - {"--help"}
+        assert name not in ("run", "sweep", "tune") or "--out" in flags, helptext
         missing = [f for f in sorted(flags) if f"`{f}" not in sections[name]]
         assert not missing, f"nwmr {name}: {missing} not on docs/commands.md; {FIX}"
         assert f"[`nwmr {name}" in readme, f"nwmr {name} is not in README's table; {FIX}"
