@@ -1,9 +1,10 @@
 """MkDocs hook: a docstring's `>>>` examples rendered as a Python session.
 
 mkdocstrings renders docstrings as Markdown, in which a bare `>>> f(1)` line is a nested block
-quote. This adds a Markdown preprocessor that wraps every run of lines starting at `>>> `
-(up to the next blank line) in a ```pycon fence, outside existing fences. The examples stay
-plain doctests in the source.
+quote, and an indented one a code block without highlighting. This adds a Markdown
+preprocessor that puts every run of lines starting at `>>> ` (up to the next blank line) in
+a ```pycon fence, outside existing fences; a run indented by 4 or more spaces loses 4 of
+them, the indent that made it a code block. The examples stay plain doctests in the source.
 """
 
 from markdown.extensions import Extension
@@ -19,10 +20,14 @@ class _Pycon(Preprocessor):
             if line.lstrip().startswith(("```", "~~~")):
                 fenced = not fenced
             elif not fenced and line.lstrip().startswith(">>> "):
-                indent = line[: len(line) - len(line.lstrip())]
+                # 4 more spaces of indent make an indented code block: the fence replaces it
+                n = len(line) - len(line.lstrip())
+                cut = 4 if n >= 4 else 0
+                indent = " " * (n - cut)
                 out.append(f"{indent}```pycon")
                 while i < len(lines) and lines[i].strip():
-                    out.append(lines[i])
+                    row = lines[i]
+                    out.append(row[cut:] if not row[:cut].strip() else row.lstrip())
                     i += 1
                 out.append(f"{indent}```")
                 continue

@@ -205,6 +205,20 @@ def test_the_docs_hook_fences_doctest_examples():
     hooks = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(hooks)
     lines = ["Text.", "", ">>> f(1)", "2", "", "```python", ">>> kept", "```", "  >>> g()", "  3"]
-    out = hooks._Pycon(None).run(lines)
+    out = hooks._Pycon(None).run(lines + ["", "    >>> h(", "    ...   2)", "    4", "end"])
     assert out == ["Text.", "", "```pycon", ">>> f(1)", "2", "```", "", "```python", ">>> kept",
-                   "```", "  ```pycon", "  >>> g()", "  3", "  ```"]  # fmt: skip
+                   "```", "  ```pycon", "  >>> g()", "  3", "  ```", "", "```pycon",
+                   ">>> h(", "...   2)", "4", "end", "```"]  # fmt: skip
+
+
+def test_the_api_docs_see_every_public_name():
+    """mkdocstrings reads `nwmr_jax.__all__` statically (griffe): it must be a literal list,
+    or the API index renders none of the public names."""
+    griffe = pytest.importorskip("griffe", reason="the docs extra is not installed")
+    import nwmr_jax
+
+    static = griffe.load("nwmr_jax", search_paths=[str(ROOT)], resolve_aliases=False).exports
+    runtime = getattr(nwmr_jax, "__all__", None)
+    assert sorted(map(str, static or [])) == sorted(runtime or []), (
+        "write nwmr_jax.__all__ as a literal list of strings"
+    )
