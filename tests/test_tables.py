@@ -52,17 +52,18 @@ def test_list_columns_fit_the_longest_scheme(monkeypatch):
         assert line[desc:] == SCHEMES[line.split()[0]].doc and line[desc - 1] == " "
 
 
-def test_metrics_table_columns_line_up():
+@pytest.mark.parametrize("com", [False, True])
+def test_metrics_table_columns_line_up(com):
     vals = [1.5e-05, -2.25e-3, 123456.7, 0.0, 9.87654e4, 3.0]
-    m = {f"{s}_{k}": vals[(i + j) % 6] for i, s in enumerate(metrics.ERROR_SIGNALS)
+    m = {f"{s}_{k}": vals[(i + j) % 6] for i, s in enumerate(metrics.signals(com))
          for j, k in enumerate(metrics.STATS)}  # fmt: skip
     m.update(effort=12.5, diverged=False)
     lines = cli._metrics_table(m, metrics).splitlines()
-    head, rule, rows = lines[0], lines[1], lines[2 : 2 + len(metrics.ERROR_SIGNALS)]
+    head, rule, rows = lines[0], lines[1], lines[2 : 2 + len(metrics.signals(com))]
     assert set(rule) == {"-"} and len(rule) == len(head)
     for k in metrics.STATS:  # each value ends where its header ends
         end = head.index(k) + len(k)
-        for s, row in zip(metrics.ERROR_SIGNALS, rows, strict=True):
+        for s, row in zip(metrics.signals(com), rows, strict=True):
             cell = f"{m[f'{s}_{k}']:.5g}"
             assert row[end - len(cell) : end] == cell, (s, k, row)
             assert row[end : end + 1] in ("", " ")
