@@ -16,6 +16,7 @@ Layout of a scenario file (every table optional, defaults shown by `nwmr keys`):
     [gains]        the scheme's gains (sub-tables for nested groups, e.g. [gains.inner])
     [[faults]]     any number of fault windows
     [[disturbances]] any number of disturbance windows
+    [sensors]      measurement model: noise, biases, encoder ticks, delay (all off by default)
 """
 
 from __future__ import annotations
@@ -26,15 +27,18 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
-from .metrics import MetricParams
+from .metrics import DERIVED, DetectionSpec, DetectorParams, MetricParams
 from .params import allowed_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES
-from .sim import InitialCondition, Scenario, SimSpec
+from .sensors import SensorParams, spec_for
+from .sim import InitialCondition, Scenario, SimSpec, scheme_estimates
 from .specs import ConfigError, check_keys, check_value, read_toml, suggest
 
 
@@ -68,6 +72,24 @@ TOP_KEYS = {
     "gains": "the scheme's gains",
     "faults": "array of fault windows ([[faults]])",
     "disturbances": "array of disturbance windows ([[disturbances]])",
+    "sensors": "measurement model the controllers and observers see (noise, bias, ticks, delay)",
+    "detection": "fault alarms per estimate ([detection.dv] ...) and their ROC threshold grids",
+}
+DETECTION_STATIC = {
+    "roc_low": leaf(1e-3, "lowest threshold of the ROC grid (log-spaced)", gt=0).metadata,
+    "roc_high": leaf(1.0, "highest threshold of the ROC grid (above roc_low)", gt=0).metadata,
+    "roc_n": leaf(
+        32, "number of ROC thresholds (static: accumulators per draw)", ge=2, le=256
+    ).metadata,
+}
+DETECTION_DEFAULTS = {"roc_low": 1e-3, "roc_high": 1.0, "roc_n": 32}
+TARGET_PFA = leaf(
+    0.01, "false-alarm probability of the reported operating point", gt=0, lt=1
+).metadata
+SENSOR_STATIC = {
+    "delay_max": leaf(
+        0, "largest sensors.delay (static: the length of the delay buffer)", ge=0, le=10000
+    ).metadata
 }
 SECTION_TYPES = {
     "uncertainty": Uncertainty,
@@ -112,16 +134,31 @@ def from_table(table: dict, source: str = "<config>") -> RunConfig:
         _window(DisturbanceWindow, w, f"disturbances.{i}", source)
         for i, w in enumerate(_array(table, "disturbances", source))
     )
+    sensors, delay_max = _sensors(table.get("sensors", {}), source)
+    spec = dataclasses.replace(spec, sensors=spec_for(sensors, delay_max))
     scenario = Scenario(
         reference=reference,
         model=model,
         gains=gains,
         faults=faults,
         disturbances=dists,
+        sensors=sensors,
         **sections,
     )
+    if "detection" in table:
+        det, params = _detection(table["detection"], scenario, spec, source)
+        spec = dataclasses.replace(spec, detection=det)
+        scenario = dataclasses.replace(scenario, detection=params)
     _cross_checks(scenario, spec, scheme, source)
     return RunConfig(source, spec, scenario, table)
+
+
+def with_seed(cfg: RunConfig, seed: int) -> RunConfig:
+    """`cfg` with the sensor-noise seed `seed` (`nwmr run --seed`)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise ConfigError(f"--seed {seed!r}: must be an integer in [0, 2**32)")
+    sensors = dataclasses.replace(cfg.scenario.sensors, seed=seed)
+    return dataclasses.replace(cfg, scenario=dataclasses.replace(cfg.scenario, sensors=sensors))
 
 
 def build(cls: type, table: Any, path: str, source: str) -> Any:
@@ -179,6 +216,75 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
             f"{source}: {path}.t_off = {w.t_off!r}: must be greater than {path}.t_on = {w.t_on!r}"
         )
     return w
+
+
+def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
+    """The [sensors] table: the leaves of `SensorParams` and the static `delay_max`."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: sensors = {table!r}: must be a table of keys")
+    known = [f.name for f in dataclasses.fields(SensorParams)] + list(SENSOR_STATIC)
+    check_keys(table, known, "sensors", source)
+    table = dict(table)
+    meta = SENSOR_STATIC["delay_max"]
+    delay_max = check_value(table.pop("delay_max", 0), 0, meta, "sensors.delay_max", source)
+    p = build(SensorParams, table, "sensors", source)
+    if p.delay != round(p.delay):
+        raise ConfigError(
+            f"{source}: sensors.delay = {p.delay!r}: must be a whole number of samples; "
+            f"allowed: 0, 1, ..., sensors.delay_max = {delay_max}"
+        )
+    if p.delay > delay_max:
+        raise ConfigError(
+            f"{source}: sensors.delay = {p.delay!r}: above sensors.delay_max = {delay_max}; "
+            f"allowed: 0, 1, ..., {delay_max} (raise sensors.delay_max)"
+        )
+    return p, delay_max
+
+
+def _detection(table: Any, p: Scenario, spec: SimSpec, source: str):
+    """The [detection] table: target_pfa and one sub-table per watched estimate."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: detection = {table!r}: must be a table of keys")
+    have = scheme_estimates(spec.scheme, p, spec.dt)
+    names = have + [d for d, parts in DERIVED.items() if all(n in have for n in parts)]
+    if not names:
+        raise ConfigError(
+            f"{source}: detection: scheme {spec.scheme!r} has no estimates to watch; "
+            f"use a scheme with a fault observer (e.g. kanayama_pi_fo)"
+        )
+    table = dict(table)
+    target = check_value(
+        table.pop("target_pfa", 0.01), 0.01, TARGET_PFA, "detection.target_pfa", source
+    )
+    check_keys(table, names, "detection", source)
+    if not table:
+        raise ConfigError(
+            f"{source}: detection: names no estimate; add a sub-table per estimate, "
+            f"e.g. [detection.{names[0]}]; allowed: {', '.join(names)}"
+        )
+    estimates, grids, params = [], [], []
+    for name, sub in table.items():
+        kp = f"detection.{name}"
+        if not isinstance(sub, dict):
+            raise ConfigError(f"{source}: {kp} = {sub!r}: must be a table of keys")
+        known = [f.name for f in dataclasses.fields(DetectorParams)] + list(DETECTION_STATIC)
+        check_keys(sub, known, kp, source)
+        sub = dict(sub)
+        grid = {
+            k: check_value(sub.pop(k, d), d, DETECTION_STATIC[k], f"{kp}.{k}", source)
+            for k, d in DETECTION_DEFAULTS.items()
+        }
+        if not grid["roc_low"] < grid["roc_high"]:
+            raise ConfigError(
+                f"{source}: {kp}.roc_high = {grid['roc_high']!r}: must be above "
+                f"{kp}.roc_low = {grid['roc_low']!r}"
+            )
+        params.append(build(DetectorParams, sub, kp, source))
+        estimates.append(name)
+        g = [float(x) for x in np.geomspace(grid["roc_low"], grid["roc_high"], grid["roc_n"])]
+        grids.append(tuple(g))
+    det = DetectionSpec(tuple(estimates), tuple(grids), target)
+    return det, tuple(params)
 
 
 def _spec(sim: SimSettings, scheme: str, source: str) -> SimSpec:
@@ -267,6 +373,12 @@ def key_reference() -> str:
     for name, s in SCHEMES.items():
         lines.append(f"| `gains` for scheme {name!r} | | | | {s.doc} |")
         walk(s.gains, "gains")
+    row("detection.target_pfa", 0.01, TARGET_PFA)
+    walk(DetectorParams, "detection.NAME")
+    for key, meta in DETECTION_STATIC.items():
+        row(f"detection.NAME.{key}", DETECTION_DEFAULTS[key], meta)
+    walk(SensorParams, "sensors")
+    row("sensors.delay_max", 0, SENSOR_STATIC["delay_max"])
     walk(FaultWindow, "faults.N")
     walk(DisturbanceWindow, "disturbances.N")
     return "\n".join(lines)
