@@ -24,7 +24,7 @@ import re
 import sys
 from pathlib import Path
 
-from .specs import ConfigError
+from .specs import ConfigError, read_error
 
 KEYS_FILE = Path("docs/keys.md")
 COMMANDS_FILE = Path("docs/commands.md")
@@ -229,14 +229,10 @@ def _read(path: Path) -> str:
     """The text of a Markdown file, or a one-line ConfigError saying why it cannot be read."""
     try:
         return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a Markdown file") from None
+    except OSError as exc:
+        raise read_error(path, exc, "a Markdown file") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file (not UTF-8)") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot be read ({exc.strerror})") from None
 
 
 def stale(root: str | Path = ".") -> list[Path]:

@@ -22,18 +22,23 @@ class ConfigError(ValueError):
     the file, the key, the value and what is allowed."""
 
 
+def read_error(path: str | Path, exc: OSError, what: str) -> ConfigError:
+    """The one-line error for a file that could not be opened: missing, a directory, other."""
+    if isinstance(exc, FileNotFoundError):
+        return ConfigError(f"{path}: no such file")
+    if isinstance(exc, IsADirectoryError):
+        return ConfigError(f"{path}: is a directory, not {what}")
+    return ConfigError(f"{path}: cannot be read ({exc.strerror})")
+
+
 def read_toml(path: str | Path) -> dict:
     """The parsed TOML file at `path`; `ConfigError` if it is missing or not TOML."""
     src = str(path)
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{src}: no such file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{src}: is a directory, not a TOML file") from None
     except OSError as exc:
-        raise ConfigError(f"{src}: cannot be read ({exc.strerror})") from None
+        raise read_error(src, exc, "a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{src}: not valid TOML ({exc})") from None
     except UnicodeDecodeError:

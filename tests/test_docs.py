@@ -142,7 +142,7 @@ def test_nwmr_keys_write_rewrites_any_file_with_markers(tmp_path, capsys):
     "make, why",
     [
         (lambda p: None, "no such file"),
-        (lambda p: p.mkdir(), "is a folder, not a Markdown file"),
+        (lambda p: p.mkdir(), "is a directory, not a Markdown file"),
         (lambda p: p.write_bytes(b"\xff\xfe<!-- keys:begin -->\x80"), "not a text file"),
     ],
 )
