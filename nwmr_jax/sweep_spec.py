@@ -93,6 +93,7 @@ SPEC_KEYS = {
     "scheme_override": "per-scheme tables merged into the base, e.g. [scheme_override.kanayama]",
     "draw": "array of draws ([[draw]]): key, dist and its parameters",
     "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
+    "tune": "tune every scheme first, then compare at default and tuned gains (compare.py)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
 }
 PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
@@ -110,6 +111,7 @@ class SweepSpec:
     settings: SweepSettings
     plot_metrics: tuple[str, ...]
     bins: int
+    tune: Any = None  # compare.TunePlan of a [tune] table
 
     @property
     def schemes(self) -> tuple[str, ...]:
@@ -211,7 +213,12 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     configs = {n: with_noise(c, keys, settings.seed) for n, c in configs.items()}
     com = all(has_com(PLANTS[SCHEMES[c.spec.scheme].plant]) for c in configs.values())
     plot_metrics, bins = _plots(table.get("plots", {}), source, com)
-    return SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
+    spec = SweepSpec(source, table, base, configs, draws, settings, plot_metrics, bins)
+    if "tune" in table:  # validated here so that a bad [tune] fails before anything runs
+        from .compare import plan
+
+        spec = dataclasses.replace(spec, tune=plan(table, spec, source, root))
+    return spec
 
 
 # the sensor-noise stream of a draw: set by the sweep to the global draw index, never drawn
