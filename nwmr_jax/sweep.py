@@ -18,12 +18,14 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from . import metrics
 from .batch import batched_scenario, compile_batch, local_mesh, metric_order
 from .chunks import chunk_path, chunk_size, fingerprint, merge_chunks, wait_for_chunks
 from .draws import DrawTable
+from .schemes import SCHEMES
 from .sim import float_dtype
 from .specs import ConfigError
-from .sweep_spec import NOISE_DRAW, SweepSpec, describe, noise_keys
+from .sweep_spec import NOISE_DRAW, SweepSpec, describe, noise_keys, resolve
 
 
 def run_sweep(
@@ -218,6 +220,13 @@ def sweep(
         "robot_steps_run": info["robot_steps"],
         "robot_steps_per_s": round(info["robot_steps"] / info["run_s"]) if info["run_s"] else 0,
         "plots": {"metrics": list(spec.plot_metrics), "bins": spec.bins},
+        # what each scheme's inputs are (effort's unit) and the settling time of *_max
+        "inputs": {
+            n: metrics.input_kind(SCHEMES[c.spec.scheme].plant, c.scenario.model)
+            for n, c in spec.configs.items()
+        },
+        "t_settle": float(cfg0.scenario.metrics.t_settle),
+        "drawn_units": {k: resolve(cfg0.scenario, k, k, spec.source)["unit"] for k in keys},
         "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
         "detection": detection,
     }

@@ -148,6 +148,8 @@ def test_tuned_comparison_end_to_end(tmp_path, capsys):
         ref_t
     )
     assert (comp.kind == "win_rate").any()
+    for folder in (out, out / "default", out / "tuned"):  # one report per sweep and the whole
+        assert (folder / "report.html").is_file(), folder
     text = (out / "tuned_gains.toml").read_text()
     assert "[scheme_override.kanayama.gains]" in text
 

@@ -34,7 +34,7 @@ METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 
 def run(out: Path, horizon: float | None = None) -> list[Path]:
-    from ..results import write_csv
+    from ..results import save_figure, write_csv
 
     rows, traj, onset = [], {}, {}
     for case, stem in CASES:
@@ -55,24 +55,17 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     ):
         runs = {s: traj[case, s] for s in SCHEMES}
         title = f"Section 3.3.3 {case}: tracking errors"
-        written.append(errors_figure(runs, out / fig_e, title, onset[case]))
-        written.append(paths_figure(runs, out / fig_p, f"Section 3.3.3 {case}: paths"))
-    written.append(
-        estimate_figure(
-            traj["case 1", SCHEMES[0]],
-            ("Dv", "Dw"),
-            out / "fig3_21_eso_disturbance.png",
-            "Fig. 3.21: disturbance (3.78) and its ESO estimate (FB-IFO-SMC-ESO)",
-        )
-    )
-    written.append(
-        estimate_figure(
-            traj["case 2", SCHEMES[0]],
-            ("dv", "dw"),
-            out / "fig3_23_ifo_faults.png",
-            "Fig. 3.23: fault (3.79) and its IFO estimate (FB-IFO-SMC-ESO)",
-        )
-    )
+        written.append(save_figure(errors_figure(runs, title, onset[case]), out / fig_e))
+        fig = paths_figure(runs, f"Section 3.3.3 {case}: paths")
+        written.append(save_figure(fig, out / fig_p))
+    for case, names, name, title in (
+        ("case 1", ("Dv", "Dw"), "fig3_21_eso_disturbance.png",
+         "Fig. 3.21: disturbance (3.78) and its ESO estimate (FB-IFO-SMC-ESO)"),
+        ("case 2", ("dv", "dw"), "fig3_23_ifo_faults.png",
+         "Fig. 3.23: fault (3.79) and its IFO estimate (FB-IFO-SMC-ESO)"),
+    ):  # fmt: skip
+        fig = estimate_figure(traj[case, SCHEMES[0]], names, title)
+        written.append(save_figure(fig, out / name))
     return written
 
 
@@ -131,29 +124,31 @@ def offset_angle_figure(table: pd.DataFrame, metric: str = "pos_iae", pair=OFFSE
     """Two panels against the offset direction: the mean paired difference of `metric`
     (first minus second scheme of `pair`, < 0: the first is better) and the first scheme's
     win rate with its Wilson interval. Returns the matplotlib Figure (not saved)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .. import metrics as met
+    from .. import style
 
     t = table[table.offset_angle_rad.notna()]
     deg = t.offset_angle_deg.to_numpy()
-    fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True, constrained_layout=True)
-    ax[0].axhline(0.0, color="k", lw=0.8)
-    ax[0].plot(deg, t[f"mean_diff_{metric}"], "C3o-", lw=1.2, label="mean")
-    ax[0].plot(deg, t[f"median_diff_{metric}"], "C0s--", lw=1.0, label="median")
-    ax[0].set(ylabel=f"{metric}: {pair[0]}\nminus {pair[1]}")
-    ax[0].legend(loc="best")
-    ax[1].axhline(0.5, color="k", lw=0.8)
-    err = [t.win_rate - t.win_rate_lo, t.win_rate_hi - t.win_rate]
-    ax[1].errorbar(deg, t.win_rate, yerr=err, fmt="C2o-", lw=1.2, capsize=3)
-    ax[1].set(
-        ylabel=f"win rate of {pair[0]}",
-        xlabel="direction of the initial offset from the reference heading [deg]",
-        ylim=(-0.02, 1.02),
-        xticks=deg,
-    )
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.suptitle("Section 3.3: fuzzy scheduling vs fixed gains by initial offset direction")
+    c = style.color(SCHEMES.index(pair[0]))  # the scheme's colour in every ch3_3 figure
+    with style.context():
+        fig, ax = style.figure(2, 1, width=7, height=6)
+        a, b = ax[0, 0], ax[1, 0]
+        b.sharex(a)
+        a.axhline(0.0, color="k", lw=0.8)
+        a.plot(deg, t[f"mean_diff_{metric}"], "o-", color=c, lw=1.2, label="mean")
+        a.plot(deg, t[f"median_diff_{metric}"], "s--", color=style.REFERENCE, lw=1.0,
+               label="median")  # fmt: skip
+        unit = met.unit(metric)
+        a.set(ylabel=style.label(f"{metric}: {pair[0]}\nminus {pair[1]}", unit))
+        a.legend(loc="best")
+        b.axhline(0.5, color="k", lw=0.8)
+        err = [t.win_rate - t.win_rate_lo, t.win_rate_hi - t.win_rate]
+        b.errorbar(deg, t.win_rate, yerr=err, fmt="o-", color=c, lw=1.2, capsize=3)
+        b.set(
+            ylabel=f"win rate of {pair[0]}",
+            xlabel="direction of the initial offset from the reference heading [deg]",
+            ylim=(-0.02, 1.02),
+            xticks=deg,
+        )
+        fig.suptitle("Section 3.3: fuzzy scheduling vs fixed gains by initial offset direction")
     return fig
