@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -416,7 +417,9 @@ def key_reference() -> str:
 
     def row(key, default, meta):
         unit = meta.get("unit", "")
-        lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {meta['doc']} |")
+        # a pipe would end the cell, and `<name>` would read as an HTML tag
+        doc = re.sub(r"<(?=[A-Za-z])", "&lt;", meta["doc"].replace("|", "\\|"))
+        lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {doc} |")
 
     def walk(cls, prefix):
         for f in dataclasses.fields(cls):
