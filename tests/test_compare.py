@@ -23,7 +23,7 @@ TUNE = """
 n_draws = 3
 seed = 8
 objective = { pos_ise = 1.0, effort = 1e-5 }
-optimizer = { name = "cmaes", steps = 2, population = 4 }
+optimizer = { name = "cmaes", steps = 2, population = 4, polish = 0 }
 [tune.gains]
 kanayama_pi = [{ key = "gains.kinematic.k_x" }, { key = "gains.inner.kp_v" }]
 kanayama = [{ key = "gains.k_x" }]

@@ -143,7 +143,7 @@ def test_nwmr_keys_write_rewrites_any_file_with_markers(tmp_path, capsys):
     [
         (lambda p: None, "no such file"),
         (lambda p: p.mkdir(), "is a directory, not a Markdown file"),
-        (lambda p: p.write_bytes(b"\xff\xfe<!-- keys:begin -->\x80"), "not a text file"),
+        (lambda p: p.write_bytes(b"\xff\xfe<!-- keys:begin -->\x80"), "not valid Markdown"),
     ],
 )
 def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why):
@@ -152,7 +152,7 @@ def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why
     before = sorted(p.name for p in tmp_path.iterdir())
     assert cli.main(["keys", "--write", str(target)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"error: {target}: {why}" + (" (not UTF-8)" if "text" in why else "")]
+    assert err == [f"error: {target}: {why}" + (" (not UTF-8 text)" if "valid" in why else "")]
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 

@@ -235,8 +235,10 @@ key = "gains.kinematic.k_x"
 [objective]
 pos_ise = 1.0
 [optimizer]
+name = "adam"
 learning_rate = 0.01
 steps = 100000
+tol = 0.0
 """,
     )
     out = tmp_path / "t"

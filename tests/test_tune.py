@@ -45,7 +45,7 @@ disturbances = [{ t_on = 0.2, t_off = 0.8, v_amp = 3.0, v_freq = 1.0, w_amp = 2.
 """
 GAINS = "".join(f'[[gain]]\nkey = "{k}"\n' for k in KEYS)
 OBJECTIVE = "[objective]\npos_ise = 1.0\ntheta_e_iae = 0.1\nx_e_rmse = 0.5\neffort = 1e-5\n"
-OPTIMIZER = "[optimizer]\nlearning_rate = 0.1\nsteps = 4\nclip = 1.0\n"
+OPTIMIZER = '[optimizer]\nname = "adam"\nlearning_rate = 0.1\nsteps = 4\nclip = 1.0\n'
 DRAWS = """
 [[draw]]
 key = "faults.0.t_on"
@@ -492,7 +492,7 @@ BAD = {
         "optimizer.gradient = 'backward': unknown gradient mode; allowed: auto, forward, reverse",
     ),
     "population without cmaes": (
-        dict(rest="[optimizer]\npopulation = 8\n"),
+        dict(rest='[optimizer]\nname = "adam"\npopulation = 8\n'),
         "optimizer.population: only for name = 'cmaes' (name is 'adam')",
     ),
     "population of one": (

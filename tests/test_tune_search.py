@@ -37,7 +37,7 @@ def test_cmaes_minimizes_a_convex_toy_and_never_leaves_the_box(spec):
     """J = (k_x - 3.5)^2 + (ln k_theta - ln 7)^2: the minimum over the box is k_x = 3 (the
     upper end: the unconstrained optimum lies outside), k_theta = 7. Every candidate the
     search evaluates is recorded and must lie in its box."""
-    s = _boxed(spec).with_overrides(steps=120, tol=0.0, population=8, sigma=1.0)
+    s = _boxed(spec).with_overrides(steps=120, tol=0.0, population=8, sigma=1.0, polish=0)
     seen = []
 
     def value(x, values, mask):
@@ -62,7 +62,7 @@ def test_cmaes_minimizes_a_convex_toy_and_never_leaves_the_box(spec):
 def test_cmaes_rejects_diverged_candidates(spec):
     """Candidates with k_theta > 5 'diverge' (NaN): told +inf, never the best, counted."""
     s = dataclasses.replace(
-        _boxed(spec).with_overrides(steps=30, tol=0.0, population=6), optimizer="cmaes"
+        _boxed(spec).with_overrides(steps=30, tol=0.0, population=6, polish=0), optimizer="cmaes"
     )
 
     def value(x, values, mask):

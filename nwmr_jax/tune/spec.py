@@ -43,6 +43,12 @@ INTEGRAL_SUFFIXES = ("_ise", "_iae", "_mse", "_mae", "_rmse", "_est_rms")
 MAX_BATCH = 4096
 
 
+# the default method: CMA-ES with 20 adam steps of polish reached the lowest objective at
+# equal budget (forward-equivalent evaluations) on both shipped specs (`nwmr bench --tune`,
+# docs/tuning.md)
+DEFAULT_OPTIMIZER = "cmaes"
+
+
 @dataclasses.dataclass(frozen=True)
 class OptimizerSettings:
     """The [optimizer] table (besides `name`)."""
@@ -75,7 +81,7 @@ class OptimizerSettings:
         0.5, "cmaes initial step size in the unconstrained coordinates", gt=0, le=10
     )
     polish: int = leaf(
-        0,
+        20,
         "cmaes: adam steps (learning_rate, clip, gradient) from the best candidate",
         ge=0,
         le=100000,
@@ -119,7 +125,7 @@ GAIN_KEYS = {
     "high": "upper end of the tuning box (default: the key's upper bound)",
 }
 OPTIMIZER_KEYS = {
-    "name": "adam, sgd, rmsprop or cmaes",
+    "name": "cmaes (default: CMA-ES, then `polish` adam steps), adam, sgd or rmsprop",
     "gradient": "auto, forward or reverse (gradient methods and cmaes' polish)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(OptimizerSettings)},
 }
@@ -404,7 +410,7 @@ def _optimizer(raw: Any, source: str) -> tuple[str, OptimizerSettings]:
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: optimizer = {raw!r}: must be a table of keys")
     check_keys(raw, OPTIMIZER_KEYS, "optimizer", source)
-    name = raw.get("name", "adam")
+    name = raw.get("name", DEFAULT_OPTIMIZER)
     if not isinstance(name, str) or name not in OPTIMIZERS:
         raise ConfigError(
             f"{source}: optimizer.name = {name!r}: unknown optimizer"
