@@ -1,5 +1,5 @@
 """Pieces the built-in schemes share: the tracking-error measurement the fault observers see,
-the Kanayama command with and without fault compensation, and Kanayama as an outer law of
+the compensated Kanayama command (3.25)/(3.71), and Kanayama as an outer law of
 `cascade` (`kanayama_law`, `KANAYAMA`)."""
 
 from __future__ import annotations
@@ -10,12 +10,6 @@ from ..controllers import OuterLaw, VelocityCommand
 from ..controllers.kinematic import KanayamaGains, kanayama
 from ..observers import fo as _fo
 from ..robot import error_dynamics, tracking_error
-
-
-def kinematic_command(g: KanayamaGains, limits, meas, ref):
-    """Kanayama (2.6) on the measured tracking error, clipped to the command limits."""
-    x_e, y_e, th_e = tracking_error(meas.x, meas.y, meas.theta, ref.x, ref.y, ref.theta)
-    return limits.clip(*kanayama(g, x_e, y_e, th_e, ref.v, ref.w))
 
 
 def error_meas(meas, ref) -> _fo.ErrorMeas:
