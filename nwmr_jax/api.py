@@ -28,12 +28,13 @@ import pandas as pd
 from . import config as _config
 from . import sweep_spec as _sweep_spec
 from .batch import batch_axes, batched_scenario
+from .dtype import float_dtype
 from .params import allowed_range, in_range
 from .plugins import load_entry_points
 from .results import signals_frame
 from .schemes import SCHEMES, Scheme, get_scheme
 from .sensors import spec_for
-from .sim import Scenario, SimSpec, float_dtype, make_rollout
+from .sim import Scenario, SimSpec, make_rollout
 from .specs import ConfigError, check_value, merge, suggest
 
 DEFAULT_SCHEME = _config.DEFAULT_SCHEME

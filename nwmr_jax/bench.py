@@ -105,7 +105,7 @@ def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> di
 
     from . import config
     from .batch import batched_scenario, make_batch
-    from .sim import float_dtype
+    from .dtype import float_dtype
     from .sweep_spec import NOISE_DRAW
 
     table = bench_table(scheme, steps)

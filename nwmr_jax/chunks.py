@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sim import float_dtype
+from .dtype import float_dtype
 from .specs import ConfigError
 from .sweep_spec import SweepSpec
 

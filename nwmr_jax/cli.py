@@ -336,9 +336,10 @@ def _run(args, cfg, out: Path) -> int:
     import numpy as np
 
     from . import metrics as met
+    from .dtype import float_dtype
     from .outdir import remove_stale
     from .results import signals_frame, write_json, write_parquet
-    from .sim import float_dtype, make_rollout
+    from .sim import make_rollout
 
     remove_stale(out, RUN_FILES)  # an earlier run's files never sit beside this run's
 
@@ -689,8 +690,8 @@ def cmd_tune(args) -> int:
     import numpy as np
 
     from .budget import check, device_bytes, grad_bytes
+    from .dtype import float_dtype
     from .outdir import Lock
-    from .sim import float_dtype
 
     print(
         f"{spec.source}: {len(spec.keys)} gains of {spec.config.spec.scheme}, "

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .sim import float_dtype
+from .dtype import float_dtype
 
 if TYPE_CHECKING:
     from .sweep_spec import SweepSpec

@@ -30,10 +30,12 @@ from . import sensors as _sensors
 from .barrier import materialize
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
+from .dtype import float_dtype
 from .faults import FaultWindow
 from .params import group, leaf, pytree_dataclass
 from .references import Figure8, evaluate
 from .robot import PLANTS, DCServo, PlantState, realised_velocity, tracking_error
+from .scan import checkpointed_scan
 from .schemes import Scheme, get_scheme, scheme_name
 
 
@@ -77,18 +79,6 @@ class Scenario:
     disturbances: tuple[DisturbanceWindow, ...] = ()
     sensors: _sensors.SensorParams = group(_sensors.SensorParams, "measurement model")
     detection: tuple[metrics.DetectorParams, ...] = ()  # one per SimSpec.detection estimate
-
-    @classmethod
-    def for_scheme(cls, scheme: str | Scheme = "kanayama_pi", overrides=None, /, **tables):
-        """The scenario of `scheme` with its default gains and model: `nwmr_jax.scenario`.
-
-        >>> from nwmr_jax import Scenario
-        >>> Scenario.for_scheme("kanayama_pi", {"gains.kinematic.k_x": 3.0}).gains.kinematic.k_x
-        3.0
-        """
-        from .api import scenario
-
-        return scenario(scheme, overrides, **tables)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,11 +148,6 @@ def initial_state(p: Scenario) -> PlantState:
     x0 = r0.x + i.dx + i.offset * jnp.cos(r0.theta + i.offset_angle)
     y0 = r0.y + i.dy + i.offset * jnp.sin(r0.theta + i.offset_angle)
     return PlantState(x0, y0, r0.theta + i.dtheta, 0.0 * r0.x + i.v, 0.0 * r0.x + i.w)
-
-
-def float_dtype():
-    """float64 when jax_enable_x64 is on, else float32."""
-    return jnp.result_type(float)
 
 
 def truths(p: Scenario, plant, truth, t, s: PlantState, u1, u2) -> dict[str, Array]:
@@ -374,39 +359,6 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         return new, sig
 
     return step
-
-
-def checkpointed_scan(body: Callable, carry: Any, n: int, segments: int) -> Any:
-    """The final carry of `lax.scan(body, carry, arange(n))`, for reverse mode: each step
-    under `jax.checkpoint`, and the scan split into `segments` segments, each under
-    `jax.checkpoint`.
-
-    Step: the transposed scan stores only the step's input carry and recomputes the step
-    (its residuals, about 175 arrays per step for kanayama_pi, each a dynamic-update-slice
-    into a stacked buffer and a dynamic-slice back, made the plain reverse pass cost 20-28
-    forward passes; recomputing costs one more forward pass). Segments (segments > 1): an
-    outer scan over the segments' first step indices, an inner scan over a segment's steps
-    (their indices generated inside the segment, so no array of the horizon's length is
-    stored; the last segment takes the remainder): one carry per segment and one segment's
-    carries at a time are stored, memory O(segments + steps per segment) carries. The values
-    are those of the plain scan.
-    """
-    step = jax.checkpoint(body)
-    if segments <= 1:
-        return jax.lax.scan(step, carry, jnp.arange(n, dtype=jnp.int32))[0]
-    length = n // segments
-
-    def run(c, first, size):
-        return jax.lax.scan(step, c, first + jnp.arange(size, dtype=jnp.int32))[0]
-
-    segment = jax.checkpoint(lambda c, first: run(c, first, length))
-    starts = jnp.arange(segments, dtype=jnp.int32) * length
-    carry, _ = jax.lax.scan(lambda c, first: (segment(c, first), None), carry, starts)
-    if n > segments * length:
-        carry = jax.checkpoint(
-            lambda c: run(c, jnp.int32(segments * length), n - segments * length)
-        )(carry)
-    return carry
 
 
 def make_rollout(spec: SimSpec, record: bool = False, segments: int | None = None) -> Callable:

@@ -39,8 +39,8 @@ from .chunks import (
     wait_for_chunks,
 )
 from .draws import DrawTable
+from .dtype import float_dtype
 from .schemes import SCHEMES
-from .sim import float_dtype
 from .specs import ConfigError, warn
 from .sweep_spec import SweepSpec, describe, noise_keys, noise_values, resolve
 

@@ -79,7 +79,6 @@ def test_scenario_defaults_are_the_config_files(name):
     and the plant's default model)."""
     assert nw.scenario(name) == config.from_table({"scheme": name}).scenario
     assert nw.scenario(name).gains == nw.get_scheme(name).gains()
-    assert nw.Scenario.for_scheme(name) == nw.scenario(name)
 
 
 def test_scenario_overrides_dotted_nested_and_keywords_equal_toml():

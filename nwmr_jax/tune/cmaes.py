@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..sim import float_dtype
+from ..dtype import float_dtype
 from ..specs import ConfigError
 from .objective import Batch, make_objective
 from .param import make_transform

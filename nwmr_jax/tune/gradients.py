@@ -8,7 +8,7 @@ optimizer.gradient = "auto" | "forward" | "reverse":
   carry), independent of the horizon; cost about 1 + 0.75 n forward passes where flops
   bound it (256 draws, one device), 2.7-2.8x for kanayama_pi's 7 gains at 8 draws on 2
   devices (`nwmr bench --tune`; 6-9x on one device).
-- reverse: `jax.value_and_grad` of a rollout through `sim.checkpointed_scan`: every step
+- reverse: `jax.value_and_grad` of a rollout through `scan.checkpointed_scan`: every step
   under `jax.checkpoint` and the scan split into segments of `SEGMENT_STEPS` steps, each
   under `jax.checkpoint`. The backward pass recomputes each segment's forward pass once (the
   carries) and each step once (its residuals). Memory: (n_steps / SEGMENT_STEPS) +

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..batch import local_mesh
 from ..config import RunConfig
-from ..sim import float_dtype
+from ..dtype import float_dtype
 from ..specs import ConfigError
 from .gradients import gradient_mode, make_value_and_grad
 from .objective import make_batch

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from .. import config as _cfg
-from ..sim import float_dtype
+from ..dtype import float_dtype
 from ..specs import set_path
 from ..sweep import versions
 from ..sweep_spec import describe

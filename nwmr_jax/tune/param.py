@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..batch import path_str
-from ..sim import float_dtype
+from ..dtype import float_dtype
 from .spec import Gain
 
 # --- the parametrization -------------------------------------------------------------------
