@@ -40,6 +40,7 @@ from .chunks import (
 )
 from .draws import DrawTable
 from .dtype import float_dtype
+from .progress import bar as progress_bar
 from .schemes import SCHEMES
 from .specs import ConfigError, warn
 from .sweep_spec import SweepSpec, describe, noise_keys, noise_values, resolve
@@ -280,7 +281,7 @@ def run(spec: SweepSpec, progress: bool = True, chunk: int | None = None) -> Swe
     check_sizes(spec, chunk)
     t0 = time.perf_counter()
     r = _Runner(spec, chunk)
-    bar = _bar(progress, spec.n_total, 0)
+    bar = progress_bar(progress, spec.n_total, "sweep", "draw")
     frames = []
     try:
         for i in range(r.n_chunks):
@@ -335,7 +336,9 @@ def run_sweep(
     own_state = state_path(out, pid)
     own = _read_state(own_state) if own_state.exists() else {}
     own.setdefault("checksums", {})
-    bar = _bar(progress, spec.n_total, min((len(mine) - len(todo)) * c, spec.n_total))
+    bar = progress_bar(
+        progress, spec.n_total, "sweep", "draw", min((len(mine) - len(todo)) * c, spec.n_total)
+    )
     run_now = 0
     try:
         for count, i in enumerate(todo):
@@ -395,17 +398,6 @@ def _chunk_ok(out: Path, i: int, sums: dict[str, str]) -> bool:
         warn(f"{path}: does not match its checksum in chunks/sweep.json (damaged); recomputing it")
         return False
     return True
-
-
-def _bar(progress: bool, total: int, initial: int):
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(
-        total=total, initial=initial, unit="draw", unit_scale=True, desc="sweep",
-        dynamic_ncols=True,
-    )  # fmt: skip
 
 
 def init_distributed() -> bool:

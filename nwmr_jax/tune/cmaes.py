@@ -29,10 +29,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..dtype import float_dtype
+from ..progress import bar as progress_bar
 from ..specs import ConfigError
 from .objective import Batch, make_objective
 from .param import make_transform
 from .spec import TuneSpec
+from .stopping import converged
 
 
 def population_size(spec: TuneSpec) -> int:
@@ -60,8 +62,6 @@ def search(
     value: the population objective (default `make_population_value`, compiled here)."""
     from cmaes import CMA
 
-    from .loop import _bar, converged
-
     dtype = float_dtype()
     s = spec.settings
     pop = population_size(spec)
@@ -78,7 +78,7 @@ def search(
     opt = CMA(mean=z0, sigma=s.sigma, population_size=pop, seed=spec.sweep.settings.seed)
     rows, bests, rejected = [], [], []
     best, stop, evals = None, "steps", 0
-    bar = _bar(progress, s.steps + 1)
+    bar = progress_bar(progress, s.steps + 1, "tune", "step")
     t_run = time.perf_counter()
     for gen in range(s.steps + 1):
         if gen == 0:  # the start itself (padded to the compiled population), as adam's step 0

@@ -13,11 +13,14 @@ import numpy as np
 from ..batch import local_mesh
 from ..config import RunConfig
 from ..dtype import float_dtype
+from ..progress import bar as progress_bar
 from ..specs import ConfigError
+from .cmaes import search
 from .gradients import gradient_mode, make_value_and_grad
 from .objective import make_batch
 from .param import Transform, make_transform
 from .spec import OptimizerSettings, TuneSpec, leaf_value
+from .stopping import converged
 
 # --- the optimizer step --------------------------------------------------------------------
 
@@ -86,14 +89,6 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
     }
 
 
-def converged(best: list[float], tol: float, window: int) -> bool:
-    """The best objective improved by at most `tol` (relative) over the last `window` steps."""
-    if tol <= 0 or len(best) <= window:
-        return False
-    old, new = best[-1 - window], best[-1]
-    return old - new <= tol * abs(old)
-
-
 def tune(
     spec: TuneSpec, progress: bool = True, vg=None, batch=None, value=None, on_accept=None
 ) -> dict:
@@ -113,7 +108,6 @@ def tune(
     batch = batch or make_batch(spec, mesh)
     s = spec.settings
     if spec.optimizer == "cmaes":
-        from .cmaes import search
 
         res = search(spec, batch, mesh, progress, value, on_accept)
         if s.polish:
@@ -196,7 +190,7 @@ def _descend(
     rows, rejected, bests = [], [], []
     best = None
     stop = "steps"
-    bar = _bar(progress, steps + 1)
+    bar = progress_bar(progress, steps + 1, "tune", "step")
     t_run = time.perf_counter()
     for k in range(steps + 1):
         x = x0 if k == 0 else forward(state.z)  # the start exactly, not T(T^-1(start))
@@ -262,11 +256,3 @@ def _descend(
         "vg": vg,
         "batch": batch,
     }
-
-
-def _bar(progress: bool, total: int):
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="step", desc="tune", dynamic_ncols=True)
