@@ -335,7 +335,7 @@ def _run(args, cfg, out: Path) -> int:
     import jax
     import numpy as np
 
-    from . import metrics as met
+    from . import summary
     from .dtype import float_dtype
     from .outdir import remove_stale
     from .results import signals_frame, write_json, write_parquet
@@ -370,7 +370,7 @@ def _run(args, cfg, out: Path) -> int:
 
         title = f"{cfg.spec.scheme}: {args.config} ({cfg.spec.horizon:g} s)"
         save_figure(run_figure(traj, run_info(cfg, title)), out / "run.png")
-    print(_metrics_table(metrics, met))
+    print(summary.run_table(metrics))
     if cfg.spec.detection is not None:
         for n in cfg.spec.detection.estimates:
             print(
@@ -386,15 +386,6 @@ def _run(args, cfg, out: Path) -> int:
     if metrics["diverged"]:
         print("warning: the run diverged (non-finite or out-of-bounds state)", file=sys.stderr)
     return 0
-
-
-def _metrics_table(metrics: dict, met) -> str:
-    from .tables import text_table
-
-    signals = met.signals("com_iae" in metrics)
-    rows = [[s, *(f"{metrics[f'{s}_{k}']:.5g}" for k in met.STATS)] for s in signals]
-    table = text_table(["signal", *met.STATS], rows, "l" + "r" * len(met.STATS), sep="   ")
-    return f"{table}\neffort = {metrics['effort']:.5g}   diverged = {bool(metrics['diverged'])}"
 
 
 def cmd_list(args) -> int:
@@ -440,8 +431,8 @@ def cmd_keys(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    from . import summary, sweep_spec
     from . import sweep as sw
-    from . import sweep_spec
     from .config import ConfigError
     from .outdir import Lock
 
@@ -476,11 +467,11 @@ def cmd_sweep(args) -> int:
             _sweep_figures(out, spec.plot_metrics, spec.bins)
         if not args.no_report:
             _report(out)
-    print(_summary_table(out, spec.plot_metrics))
+    print(summary.sweep_table(out, spec.plot_metrics))
     if man.get("detection"):
-        print(_detection_lines(out, man["detection"]))
+        print(summary.detection_lines(out, man["detection"]))
     if len(man["schemes"]) >= 2:
-        print("\n" + _paired_table(out, spec.plot_metrics))
+        print("\n" + summary.paired_table(out, spec.plot_metrics))
     print(
         f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
         f"({man['robot_steps_per_s']:.3g} robot-steps/s, compile "
@@ -496,8 +487,9 @@ def _nothing():
 
 
 def _sweep_figures(out: Path, metrics, bins: int) -> list:
-    from .plots import study_from_manifest, sweep_figures
+    from .plots import sweep_figures
     from .results import save_figure
+    from .study import study_from_manifest
     from .sweep import SweepResult
 
     res = SweepResult.read(out)  # every file checked against the manifest's checksums
@@ -507,14 +499,6 @@ def _sweep_figures(out: Path, metrics, bins: int) -> list:
     if res.manifest.get("detection"):
         written += _detection_figures(out, res.draws, res.manifest["detection"])
     return written
-
-
-def _study(out: Path):
-    import json
-
-    from .plots import study_from_manifest
-
-    return study_from_manifest(json.loads((out / "manifest.json").read_text()))
 
 
 def _detection_figures(out: Path, draws, det: dict) -> list:
@@ -533,75 +517,6 @@ def _detection_figures(out: Path, draws, det: dict) -> list:
         fig = delay_figure(draws, table, ops, est, by)
         written.append(save_figure(fig, out / f"delay_{est}.png"))
     return written
-
-
-def _detection_lines(out: Path, det: dict) -> str:
-    """Per scheme (and grid cell) and estimate: the operating point at the target p_fa."""
-    import pandas as pd
-
-    ops = pd.read_csv(out / "detection_summary.csv")
-    rows = [f"\ndetection at p_fa <= {det['target_pfa']:g} (detection_summary.csv):"]
-    for r in ops.to_dict("records"):
-        cell = ", ".join(f"{k}={r[k]:g}" for k in det["by"])
-        head = f"  {r['scheme']}{f' [{cell}]' if cell else ''} {r['estimate']}:"
-        if r["threshold"] != r["threshold"]:
-            rows.append(f"{head} no grid threshold reaches the target (AUC {r['auc']:.3f})")
-            continue
-        rows.append(
-            f"{head} threshold {r['threshold']:.4g}, p_fa {r['p_fa']:.3f}, p_d {r['p_d']:.3f} "
-            f"[{r['p_d_ci_low']:.3f}, {r['p_d_ci_high']:.3f}], delay median "
-            f"{r['delay_median']:.3g} s, p95 {r['delay_p95']:.3g} s, AUC {r['auc']:.3f}"
-        )
-    return "\n".join(rows)
-
-
-def _summary_table(out: Path, metrics) -> str:
-    """The summary of the plot metrics, one row per scheme and metric, with its unit."""
-    import pandas as pd
-
-    study = _study(out)
-    s = pd.read_csv(out / "summary.csv")
-    s = s[s.metric.isin(list(metrics))]
-    units = [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()]
-    ws = max([6, *(len(x) for x in s.scheme)]) + 2
-    wm = max([6, *(len(x) for x in s.metric)]) + 2
-    wu = max([4, *(len(u) for u in units)]) + 2
-    head = (
-        f"{'scheme':<{ws}}{'metric':<{wm}}{'unit':<{wu}}{'mean':>11}{'p50':>11}{'p95':>11}"
-        f"{'cvar95':>11}{'fail':>8}"
-    )
-    rows = [head, "-" * len(head)]
-    for r, u in zip(s.itertuples(), units, strict=True):
-        rows.append(
-            f"{r.scheme:<{ws}}{r.metric:<{wm}}{u:<{wu}}{r.mean:>11.4g}{r.p50:>11.4g}"
-            f"{r.p95:>11.4g}{r.cvar95:>11.4g}{r.failure_rate:>8.2%}"
-        )
-    return "\n".join(rows)
-
-
-def _paired_table(out: Path, metrics) -> str:
-    """Per pair and plot metric: the win rate of A and the mean difference A - B with their
-    CIs (stats.paired's numbers); pairs in different units are marked, not differenced."""
-    import pandas as pd
-
-    study = _study(out)
-    p = pd.read_csv(out / "paired.csv")
-    p = p[p.metric.isin(list(metrics))]
-    pairs = [f"{r.scheme_a} - {r.scheme_b}" for r in p.itertuples()]
-    wp = max([4, *(len(x) for x in pairs)]) + 2
-    wm = max([6, *(len(x) for x in p.metric)]) + 2
-    head = f"{'A - B':<{wp}}{'metric':<{wm}}{'win rate A [CI]':<24}{'mean A - B [CI]':<36}unit"
-    rows = ["paired comparison (< 0 and win rate > 0.5: A better)", head, "-" * len(head)]
-    for r, pair in zip(p.itertuples(), pairs, strict=True):
-        if not study.comparable(r.metric, r.scheme_a, r.scheme_b):
-            ua, ub = study.unit(r.metric, r.scheme_a), study.unit(r.metric, r.scheme_b)
-            rows.append(f"{pair:<{wp}}{r.metric:<{wm}}not comparable: {ua} vs {ub}")
-            continue
-        win = f"{r.win_rate_a:.3f} [{r.win_rate_ci_low:.3f}, {r.win_rate_ci_high:.3f}]"
-        diff = f"{r.mean_diff:.4g} [{r.mean_diff_ci_low:.4g}, {r.mean_diff_ci_high:.4g}]"
-        unit = study.unit(r.metric, r.scheme_a) or ""
-        rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{win:<24}{diff:<36}{unit}")
-    return "\n".join(rows)
 
 
 def _report(out: Path) -> None:
@@ -647,7 +562,7 @@ def cmd_report(args) -> int:
 def _tuned_comparison(spec, out, args) -> int:
     import jax
 
-    from . import compare
+    from . import compare, summary
 
     if args.resume or jax.process_count() > 1:
         from .config import ConfigError
@@ -668,7 +583,7 @@ def _tuned_comparison(spec, out, args) -> int:
         )
     for kind in ("default", "tuned"):
         print(f"\n{kind} gains:")
-        print(_summary_table(out / kind, spec.plot_metrics))
+        print(summary.sweep_table(out / kind, spec.plot_metrics))
     print(f"\ntuned comparison in {man['wall_s']:.1f} s; wrote {out}/ (comparison.csv)")
     if not args.no_report:
         for kind in ("default", "tuned"):
@@ -714,6 +629,7 @@ def cmd_tune(args) -> int:
 
 
 def _tune(args, tune, spec, out: Path) -> int:
+    from . import summary
     from .outdir import remove_stale
 
     remove_stale(out, TUNE_FILES)  # an earlier tune's files never sit beside this tune's
@@ -741,7 +657,7 @@ def _tune(args, tune, spec, out: Path) -> int:
                   f"in {out}/tuned.toml", file=sys.stderr)  # fmt: skip
         raise
     man = tune.write_outputs(spec, result, out, plot=not args.no_plot)
-    print(_gain_table(man["gains"]))
+    print(summary.gain_table(man["gains"]))
     if man["rejected_steps"]:
         print(
             f"warning: {len(man['rejected_steps'])} step(s) rejected (non-finite objective or "
@@ -765,14 +681,6 @@ def _tune(args, tune, spec, out: Path) -> int:
     if not args.no_report:
         _report(out)
     return 0
-
-
-def _gain_table(gains: list[dict]) -> str:
-    """The tuned gains (`manifest.json`'s "gains"): key, start, tuned value, unit."""
-    from .tables import text_table
-
-    rows = [[g["key"], f"{g['initial']:.6g}", f"{g['final']:.6g}", g["unit"]] for g in gains]
-    return text_table(["gain", "start", "tuned", "unit"], rows, "lrrl", indent="  ")
 
 
 def cmd_bench(args) -> int:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import textwrap
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -20,6 +19,7 @@ import pandas as pd
 
 from . import metrics as met
 from . import style
+from .study import Study, with_unit
 
 SCATTER_MAX = 20000
 
@@ -28,56 +28,6 @@ def _ticks():
     from matplotlib.ticker import FuncFormatter
 
     return FuncFormatter(_tick)
-
-
-class Study(NamedTuple):
-    """What a sweep's figures say about the study they come from."""
-
-    name: str
-    n_draws: int
-    horizon: float
-    schemes: tuple[str, ...]
-    inputs: dict[str, str]  # scheme -> what its inputs are (metrics.input_kind)
-    t_settle: float | None
-    drawn_units: dict[str, str] = {}  # drawn key -> its unit ("" for a ratio)
-
-    def title(self, what: str) -> str:
-        return f"{what}  ({self.name}: {self.n_draws} draws, {self.horizon:g} s horizon)"
-
-    def unit(self, metric: str, scheme: str) -> str | None:
-        return met.unit(metric, self.inputs.get(scheme))
-
-    def label(self, metric: str, scheme: str | None = None) -> str:
-        """An axis label for `metric` (of `scheme`, for effort), unit and settling included."""
-        scheme = scheme if scheme is not None else self.schemes[0]
-        text = style.label(metric, self.unit(metric, scheme))
-        if metric in met.SETTLED:
-            ts = f" = {self.t_settle:g} s" if self.t_settle is not None else ""
-            text += f", over t >= t_settle{ts}"
-        return text
-
-    def groups(self, metric: str) -> list[tuple[str | None, list[str]]]:
-        """The schemes grouped by the unit of `metric` (one panel per group), in study order."""
-        out: dict[str | None, list[str]] = {}
-        for s in self.schemes:
-            out.setdefault(self.unit(metric, s), []).append(s)
-        return list(out.items())
-
-    def comparable(self, metric: str, a: str, b: str) -> bool:
-        return self.unit(metric, a) == self.unit(metric, b)
-
-
-def study_from_manifest(man: dict) -> Study:
-    """The Study of a sweep's manifest.json (older manifests lack inputs and t_settle)."""
-    return Study(
-        name=Path(str(man.get("spec", "sweep"))).stem,
-        n_draws=int(man.get("n_total", 0)),
-        horizon=float(man.get("dt", 0.0)) * int(man.get("n_steps", 0)),
-        schemes=tuple(man["schemes"]),
-        inputs=dict(man.get("inputs", {})),
-        t_settle=man.get("t_settle"),
-        drawn_units=dict(man.get("drawn_units", {})),
-    )
 
 
 def sweep_figures(
@@ -156,7 +106,7 @@ def vs_figure(draws: pd.DataFrame, sens: pd.DataFrame, study: Study, metric: str
                 rho = f", rho = {r.spearman.iloc[0]:.2f}" if len(r) else ""
                 a.scatter(d[param], d[metric], s=4, alpha=0.4, color=colors[s], label=f"{s}{rho}")
             unit = study.drawn_units.get(param)
-            a.set(xlabel=style.label(param, unit or ("1" if unit == "" else None)),
+            a.set(xlabel=with_unit(param, unit or ("1" if unit == "" else None)),
                   ylabel=study.label(metric, schemes[0]))  # fmt: skip
             a.legend(loc="best", markerscale=3)
         fig.suptitle(study.title(f"{metric} vs its most influential draw"))
@@ -506,7 +456,7 @@ def run_figure(traj: pd.DataFrame, info: RunInfo):
             a.plot(t, traj[f"{n}_true"], color=style.REFERENCE, lw=1.6, label=f"{lab} true")
             a.plot(t, traj[f"{n}_hat"], color=style.color(1), ls="--", lw=1.1,
                    label=f"{lab} estimate")  # fmt: skip
-            a.set(ylabel=style.label(lab, unit), title=f"estimate vs truth: {lab}")
+            a.set(ylabel=with_unit(lab, unit), title=f"estimate vs truth: {lab}")
             timed.append(a)
         for j in range(len(est), 3 * n_est_rows):
             ax[3 + j // 3, j % 3].remove()

@@ -94,7 +94,7 @@ def build(out: Path) -> str:
 
 
 def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
-    from .plots import study_from_manifest
+    from .study import study_from_manifest
     from .style import scheme_colors
 
     study = study_from_manifest(man)

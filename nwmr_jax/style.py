@@ -76,8 +76,3 @@ def figure(rows: int = 1, cols: int = 1, width: float = WIDTH, height: float | N
     fig = Figure(figsize=(width, height or PANEL_HEIGHT * rows), layout="constrained")
     ax = fig.subplots(rows, cols, squeeze=False)
     return fig, ax
-
-
-def label(name: str, unit: str | None) -> str:
-    """An axis label: `name [unit]`, or the name alone where the unit is unknown."""
-    return f"{name} [{unit}]" if unit else name

@@ -26,6 +26,7 @@ from matplotlib.patches import Rectangle
 from nwmr_jax import metrics as met
 from nwmr_jax import plots, report, stats
 from nwmr_jax.results import save_figure, write_csv, write_json, write_parquet
+from nwmr_jax.study import Study, study_from_manifest
 
 SCHEMES = ["kanayama_pi", "fuzzy_ifo_smc_eso", "kanayama"]
 INPUTS = {"kanayama_pi": "dc_servo", "fuzzy_ifo_smc_eso": "dc_servo", "kanayama": "kinematic"}
@@ -60,7 +61,7 @@ def _draws(n: int = 300, seed: int = 3) -> pd.DataFrame:
     return df
 
 
-STUDY = plots.Study("synthetic", 300, 20.0, tuple(SCHEMES), INPUTS, 5.0)
+STUDY = Study("synthetic", 300, 20.0, tuple(SCHEMES), INPUTS, 5.0)
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +100,7 @@ def sweep_dir(tmp_path_factory):
     write_csv(detection, out / "detection.csv")
     sens = pd.read_csv(out / "sensitivity.csv")
     pair = pd.read_csv(out / "paired.csv")
-    study = plots.study_from_manifest(man)
+    study = study_from_manifest(man)
     for name, fig in plots.sweep_figures(df, pair, sens, study, METRICS, 30):
         save_figure(fig, out / name)
     report.write_report(out)
@@ -416,7 +417,8 @@ def test_report_renders_in_headless_chromium(sweep_dir, tmp_path):
 
 
 def test_summary_and_paired_tables_fit_their_names(sweep_dir, capsys):
-    from nwmr_jax.cli import _paired_table, _summary_table
+    from nwmr_jax.summary import paired_table as _paired_table
+    from nwmr_jax.summary import sweep_table as _summary_table
 
     for table in (_summary_table(sweep_dir, METRICS), _paired_table(sweep_dir, METRICS)):
         lines = [x for x in table.splitlines() if x and not x.startswith(("-", "paired"))]

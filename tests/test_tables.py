@@ -4,7 +4,7 @@ import doctest
 
 import pytest
 
-from nwmr_jax import bench, cli, metrics, tables
+from nwmr_jax import bench, cli, metrics, summary, tables
 
 LONG = "fuzzy_ifo_smc_eso"
 LONGER = "my_user_scheme_with_a_much_longer_name"
@@ -58,7 +58,7 @@ def test_metrics_table_columns_line_up(com):
     m = {f"{s}_{k}": vals[(i + j) % 6] for i, s in enumerate(metrics.signals(com))
          for j, k in enumerate(metrics.STATS)}  # fmt: skip
     m.update(effort=12.5, diverged=False)
-    lines = cli._metrics_table(m, metrics).splitlines()
+    lines = summary.run_table(m).splitlines()
     head, rule, rows = lines[0], lines[1], lines[2 : 2 + len(metrics.signals(com))]
     assert set(rule) == {"-"} and len(rule) == len(head)
     for k in metrics.STATS:  # each value ends where its header ends
@@ -77,7 +77,7 @@ def test_tune_gain_table_fits_the_longest_key():
          "unit": ""},
         {"key": "gains.c", "initial": 500.0, "final": 437.123456789, "unit": "V s/m"},
     ]  # fmt: skip
-    lines = cli._gain_table(gains).splitlines()
+    lines = summary.gain_table(gains).splitlines()
     head, body = lines[0], lines[2:]
     assert len(body) == 3
     for col, field in (("start", "initial"), ("tuned", "final")):

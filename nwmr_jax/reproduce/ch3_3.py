@@ -126,6 +126,7 @@ def offset_angle_figure(table: pd.DataFrame, metric: str = "pos_iae", pair=OFFSE
     win rate with its Wilson interval. Returns the matplotlib Figure (not saved)."""
     from .. import metrics as met
     from .. import style
+    from ..study import with_unit
 
     t = table[table.offset_angle_rad.notna()]
     deg = t.offset_angle_deg.to_numpy()
@@ -139,7 +140,7 @@ def offset_angle_figure(table: pd.DataFrame, metric: str = "pos_iae", pair=OFFSE
         a.plot(deg, t[f"median_diff_{metric}"], "s--", color=style.REFERENCE, lw=1.0,
                label="median")  # fmt: skip
         unit = met.unit(metric)
-        a.set(ylabel=style.label(f"{metric}: {pair[0]}\nminus {pair[1]}", unit))
+        a.set(ylabel=with_unit(f"{metric}: {pair[0]}\nminus {pair[1]}", unit))
         a.legend(loc="best")
         b.axhline(0.5, color="k", lw=0.8)
         err = [t.win_rate - t.win_rate_lo, t.win_rate_hi - t.win_rate]

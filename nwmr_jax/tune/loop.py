@@ -108,7 +108,6 @@ def tune(
     batch = batch or make_batch(spec, mesh)
     s = spec.settings
     if spec.optimizer == "cmaes":
-
         res = search(spec, batch, mesh, progress, value, on_accept)
         if s.polish:
             start = np.asarray([res["best"][k] for k in spec.keys], np.float64)

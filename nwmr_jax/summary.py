@@ -1,0 +1,97 @@
+"""The printed summaries of runs, sweeps and tunes, as text (what `nwmr` prints at the end).
+
+Read from a study's files (summary.csv, paired.csv, detection_summary.csv and manifest.json),
+so the command line, a notebook and the report print the same numbers with the same units.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from . import metrics as met
+from .study import study_from_manifest
+from .tables import text_table
+
+
+def run_table(metrics: dict) -> str:
+    """`nwmr run`'s table: each error signal's statistics, then effort and the diverged flag."""
+    signals = met.signals("com_iae" in metrics)
+    rows = [[s, *(f"{metrics[f'{s}_{k}']:.5g}" for k in met.STATS)] for s in signals]
+    table = text_table(["signal", *met.STATS], rows, "l" + "r" * len(met.STATS), sep="   ")
+    return f"{table}\neffort = {metrics['effort']:.5g}   diverged = {bool(metrics['diverged'])}"
+
+
+def _study(out: Path):
+    return study_from_manifest(json.loads((out / "manifest.json").read_text()))
+
+
+def detection_lines(out: Path, det: dict) -> str:
+    """Per scheme (and grid cell) and estimate: the operating point at the target p_fa."""
+    ops = pd.read_csv(out / "detection_summary.csv")
+    rows = [f"\ndetection at p_fa <= {det['target_pfa']:g} (detection_summary.csv):"]
+    for r in ops.to_dict("records"):
+        cell = ", ".join(f"{k}={r[k]:g}" for k in det["by"])
+        head = f"  {r['scheme']}{f' [{cell}]' if cell else ''} {r['estimate']}:"
+        if r["threshold"] != r["threshold"]:
+            rows.append(f"{head} no grid threshold reaches the target (AUC {r['auc']:.3f})")
+            continue
+        rows.append(
+            f"{head} threshold {r['threshold']:.4g}, p_fa {r['p_fa']:.3f}, p_d {r['p_d']:.3f} "
+            f"[{r['p_d_ci_low']:.3f}, {r['p_d_ci_high']:.3f}], delay median "
+            f"{r['delay_median']:.3g} s, p95 {r['delay_p95']:.3g} s, AUC {r['auc']:.3f}"
+        )
+    return "\n".join(rows)
+
+
+def sweep_table(out: Path, metrics) -> str:
+    """The summary of the plot metrics, one row per scheme and metric, with its unit."""
+    study = _study(out)
+    s = pd.read_csv(out / "summary.csv")
+    s = s[s.metric.isin(list(metrics))]
+    units = [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()]
+    ws = max([6, *(len(x) for x in s.scheme)]) + 2
+    wm = max([6, *(len(x) for x in s.metric)]) + 2
+    wu = max([4, *(len(u) for u in units)]) + 2
+    head = (
+        f"{'scheme':<{ws}}{'metric':<{wm}}{'unit':<{wu}}{'mean':>11}{'p50':>11}{'p95':>11}"
+        f"{'cvar95':>11}{'fail':>8}"
+    )
+    rows = [head, "-" * len(head)]
+    for r, u in zip(s.itertuples(), units, strict=True):
+        rows.append(
+            f"{r.scheme:<{ws}}{r.metric:<{wm}}{u:<{wu}}{r.mean:>11.4g}{r.p50:>11.4g}"
+            f"{r.p95:>11.4g}{r.cvar95:>11.4g}{r.failure_rate:>8.2%}"
+        )
+    return "\n".join(rows)
+
+
+def paired_table(out: Path, metrics) -> str:
+    """Per pair and plot metric: the win rate of A and the mean difference A - B with their
+    CIs (stats.paired's numbers); pairs in different units are marked, not differenced."""
+    study = _study(out)
+    p = pd.read_csv(out / "paired.csv")
+    p = p[p.metric.isin(list(metrics))]
+    pairs = [f"{r.scheme_a} - {r.scheme_b}" for r in p.itertuples()]
+    wp = max([4, *(len(x) for x in pairs)]) + 2
+    wm = max([6, *(len(x) for x in p.metric)]) + 2
+    head = f"{'A - B':<{wp}}{'metric':<{wm}}{'win rate A [CI]':<24}{'mean A - B [CI]':<36}unit"
+    rows = ["paired comparison (< 0 and win rate > 0.5: A better)", head, "-" * len(head)]
+    for r, pair in zip(p.itertuples(), pairs, strict=True):
+        if not study.comparable(r.metric, r.scheme_a, r.scheme_b):
+            ua, ub = study.unit(r.metric, r.scheme_a), study.unit(r.metric, r.scheme_b)
+            rows.append(f"{pair:<{wp}}{r.metric:<{wm}}not comparable: {ua} vs {ub}")
+            continue
+        win = f"{r.win_rate_a:.3f} [{r.win_rate_ci_low:.3f}, {r.win_rate_ci_high:.3f}]"
+        diff = f"{r.mean_diff:.4g} [{r.mean_diff_ci_low:.4g}, {r.mean_diff_ci_high:.4g}]"
+        unit = study.unit(r.metric, r.scheme_a) or ""
+        rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{win:<24}{diff:<36}{unit}")
+    return "\n".join(rows)
+
+
+def gain_table(gains: list[dict]) -> str:
+    """The tuned gains (`manifest.json`'s "gains"): key, start, tuned value, unit."""
+    rows = [[g["key"], f"{g['initial']:.6g}", f"{g['final']:.6g}", g["unit"]] for g in gains]
+    return text_table(["gain", "start", "tuned", "unit"], rows, "lrrl", indent="  ")
