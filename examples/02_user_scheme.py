@@ -36,16 +36,17 @@ class TanhGains:
     e_sat: float = nw.leaf(0.2, "error at which the tanh saturates", gt=0, unit="m")
 
 
-def init(gains, model, limits, meas, ref, dt):
+def init(gains, ctx):
     return ()  # no controller state
 
 
-def step(g, model, limits, cstate, meas, ref, t, dt):
-    x_e, y_e, th_e = nw.tracking_error(meas.x, meas.y, meas.theta, ref.x, ref.y, ref.theta)
+def step(g, cstate, ctx):  # ctx: nominal model, limits, measurement, reference, t, dt
+    m, ref = ctx.meas, ctx.ref
+    x_e, y_e, th_e = nw.tracking_error(m.x, m.y, m.theta, ref.x, ref.y, ref.theta)
     sx, sy = g.e_sat * jnp.tanh(x_e / g.e_sat), g.e_sat * jnp.tanh(y_e / g.e_sat)
     v = ref.v * jnp.cos(th_e) + g.k_x * sx
     w = ref.w + g.k_y * ref.v * sy + g.k_theta * jnp.sin(th_e)
-    v, w = limits.clip(v, w)
+    v, w = ctx.limits.clip(v, w)
     return cstate, nw.Command(v, w, v, w), {}  # kinematic plant: u = (v, omega)
 
 

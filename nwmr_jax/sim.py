@@ -3,7 +3,7 @@
 One step (period dt, the command held over it):
 
     r = reference(t);  y = measure(plant)
-    cstate, cmd, est = scheme.step(gains, nominal model, limits, cstate, y, r, t, dt)
+    cstate, cmd, est = scheme.step(gains, cstate, Context(nominal model, limits, y, r, t, dt))
     u = saturate(true model, cmd)                  actuator limits
     plant = RK4(plant derivative with faults and disturbances at each stage, u held, dt)
     acc = metrics.update(acc, error(y, r), u)     running IAE / ISE / max / effort
@@ -32,6 +32,7 @@ from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .dtype import float_dtype
 from .faults import FaultWindow
+from .observers import Context
 from .params import group, leaf, pytree_dataclass
 from .references import Figure8, evaluate
 from .robot import PLANTS, DCServo, PlantState, realised_velocity, tracking_error
@@ -198,13 +199,17 @@ def detection_onset(p: Scenario) -> Array:
     return onset
 
 
+def scheme_context(p: Scenario, meas, ref, t, dt: float) -> Context:
+    """What the scheme sees at time t (None at init): its nominal model, the command limits,
+    the measurement and the reference; never the true plant."""
+    return Context(p.model, p.limits, meas, ref, None, t, dt)
+
+
 def estimated_names(scheme, p: Scenario, c0, s0, ref0, dt: float) -> list[str]:
     """The estimates of `scheme` that have a truth, found by tracing its step (no compute)."""
     out = jax.eval_shape(
-        lambda g, m, lim, c, s, r: scheme.step(g, m, lim, c, s, r, 0.0 * s.x, dt)[2],
-        p.gains,
-        p.model,
-        p.limits,
+        lambda p, c, s, r: scheme.step(p.gains, c, scheme_context(p, s, r, 0.0 * s.x, dt))[2],
+        p,
         c0,
         s0,
         ref0,
@@ -219,8 +224,8 @@ def scheme_estimates(scheme_name: str | Scheme, p: Scenario, dt: float) -> list[
     def estimates(p):
         s0 = initial_state(p)
         ref0 = evaluate(p.reference, jnp.asarray(0.0, dtype=float_dtype()))
-        c0 = scheme.init(p.gains, p.model, p.limits, s0, ref0, dt)
-        return scheme.step(p.gains, p.model, p.limits, c0, s0, ref0, 0.0 * s0.x, dt)[2]
+        c0 = scheme.init(p.gains, scheme_context(p, s0, ref0, None, dt))
+        return scheme.step(p.gains, c0, scheme_context(p, s0, ref0, 0.0 * s0.x, dt))[2]
 
     return list(jax.eval_shape(estimates, p))
 
@@ -278,7 +283,7 @@ def make_step(spec: SimSpec, record: bool = False) -> Callable:
         if sens.on:  # static: without a measurement model the controller reads the state
             sensor, meas = _sensors.measure(sens, p.sensors, truth, p.model, sensor, s, k, dt)
             meas = materialize(meas, t)  # computed once, not inside each consumer's fusion
-        cstate, cmd, est = scheme.step(p.gains, p.model, p.limits, carry.ctrl, meas, ref, t, dt)
+        cstate, cmd, est = scheme.step(p.gains, carry.ctrl, scheme_context(p, meas, ref, t, dt))
         u1, u2 = truth.saturate(cmd.u1, cmd.u2) if plant.has_motors else (cmd.u1, cmd.u2)
         # the controller's outputs feed every state variable, accumulator and observer update
         cstate, cmd, est, u1, u2 = materialize((cstate, cmd, est, u1, u2), t)
@@ -392,7 +397,7 @@ def make_rollout(spec: SimSpec, record: bool = False, segments: int | None = Non
         sensor0, meas0 = (), s0
         if spec.sensors.on:
             sensor0, meas0 = _sensors.init(spec.sensors, p.sensors, truth, p.model, s0, spec.dt)
-        c0 = scheme.init(p.gains, p.model, p.limits, meas0, ref0, spec.dt)
+        c0 = scheme.init(p.gains, scheme_context(p, meas0, ref0, None, spec.dt))
         zero = 0.0 * s0.x
         names = estimated_names(scheme, p, c0, meas0, ref0, spec.dt)
         com = has_com(PLANTS[scheme.plant])

@@ -43,11 +43,11 @@ def clean_registry():
 def _feedforward_scheme(name="feedforward"):
     """A user scheme: the reference velocities, no feedback (so errors stay)."""
 
-    def init(gains, model, limits, meas, ref, dt):
+    def init(gains, ctx):
         return ()
 
-    def step(gains, model, limits, cstate, meas, ref, t, dt):
-        v, w = limits.clip(ref.v, ref.w)
+    def step(gains, cstate, ctx):
+        v, w = ctx.limits.clip(ctx.ref.v, ctx.ref.w)
         return cstate, nw.Command(v, w, v, w), {}
 
     gains = nw.get_scheme("kanayama").gains

@@ -238,8 +238,9 @@ class _HandState(NamedTuple):
     eso: Any
 
 
-def _hand_init(gains, model, limits, meas, ref, dt):
+def _hand_init(gains, ctx):
     """kanayama_smc_eso as it was written by hand before the cascade (reference copy)."""
+    meas, ref = ctx.meas, ctx.ref
     return _HandState(
         pi_smc_init(0.0 * meas.v),
         ifo.init(gains.observer, error_meas(meas, ref)),
@@ -247,7 +248,8 @@ def _hand_init(gains, model, limits, meas, ref, dt):
     )
 
 
-def _hand_step(gains, model, limits, cstate, meas, ref, t, dt):
+def _hand_step(gains, cstate, ctx):
+    model, limits, meas, ref, t, dt = ctx.model, ctx.limits, ctx.meas, ctx.ref, ctx.t, ctx.dt
     em = error_meas(meas, ref)
     f_v, f_w = ifo.estimate(gains.observer, cstate.obs, em, dt)
 
@@ -357,8 +359,8 @@ def test_cascade_rejects_what_does_not_fit():
     ref = evaluate(p.reference, jnp.asarray(0.0))
 
     def trace(s, g):
-        c = s.init(g, p.model, p.limits, m, ref, DT)
-        return s.step(g, p.model, p.limits, c, m, ref, jnp.asarray(0.0), DT)
+        c = s.init(g, Context(p.model, p.limits, m, ref, None, None, DT))
+        return s.step(g, c, Context(p.model, p.limits, m, ref, None, jnp.asarray(0.0), DT))
 
     two = cascade(KANAYAMA, PI_SMC, {"eso": eso.ESO, "eso2": eso.ESO}, inner_key="smc", name="_2")
     with pytest.raises(ValueError, match=r"two observers estimate \['Dv', 'Dw', 'v', 'w'\]"):

@@ -33,9 +33,9 @@ def test_contract_catches_a_broken_scheme():
 
     base = nw.get_scheme("kanayama")
 
-    def step(gains, model, limits, cstate, meas, ref, t, dt):
-        cstate, cmd, est = base.step(gains, model, limits, cstate, meas, ref, t, dt)
-        bad = jnp.where(t > 0.05, jnp.nan, 1.0)
+    def step(gains, cstate, ctx):
+        cstate, cmd, est = base.step(gains, cstate, ctx)
+        bad = jnp.where(ctx.t > 0.05, jnp.nan, 1.0)
         return cstate, cmd._replace(u1=cmd.u1 * bad), est
 
     with pytest.raises(SchemeContractError, match="scheme 'broken'"):

@@ -1,11 +1,14 @@
 """The named closed-loop architectures: each is an (init, step) pair built from its parts.
 
-A scheme's controller sees only its gains, the *nominal* model, the command limits, the
-measurement and the reference; never the true plant, the faults or the disturbances.
+A scheme's controller sees only its gains and the step's `observers.Context`: the *nominal*
+model, the command limits, the measurement, the reference, t and dt; never the true plant, the
+faults or the disturbances. It has the shape of its parts (`observers.Observer`,
+`controllers.InnerLoop`):
 
-    init(gains, model, limits, meas, ref, dt) -> cstate
-    step(gains, model, limits, cstate, meas, ref, t, dt) -> (cstate, Command, estimates)
+    init(gains, ctx) -> cstate                            ctx.t is None at init
+    step(gains, cstate, ctx) -> (cstate, Command, estimates)
 
+`ctx.err` is None: a scheme computes the tracking error it needs (`common.error_meas`) itself.
 `estimates` maps names such as "dv" to the controller's estimate of that quantity; the
 simulator records each as `<name>_hat` beside its truth `<name>_true`. Adding a controller is
 adding a module and one `register(Scheme(...))`; `sim.py` does not change. The built-in
@@ -47,18 +50,18 @@ class Scheme(NamedTuple):
     - `gains`: a parameter dataclass (`params.pytree_dataclass`, every field a
       `params.leaf` or `params.group`), default-constructible: its defaults are the scheme's
       default gains and its field metadata the key reference of `gains.*`;
-    - `init(gains, model, limits, meas, ref, dt) -> cstate`;
-    - `step(gains, model, limits, cstate, meas, ref, t, dt) -> (cstate, Command, estimates)`;
+    - `init(gains, ctx) -> cstate`, with `ctx` the `observers.Context` at t = 0 (ctx.t None);
+    - `step(gains, cstate, ctx) -> (cstate, Command, estimates)`;
     - `doc`: one line for `nwmr list` and the key reference.
 
     Example:
 
     >>> from nwmr_jax import Command, Scheme
     >>> from nwmr_jax.controllers.kinematic import KanayamaGains
-    >>> def init(gains, model, limits, meas, ref, dt):
+    >>> def init(gains, ctx):
     ...     return ()
-    >>> def step(gains, model, limits, cstate, meas, ref, t, dt):
-    ...     v, w = limits.clip(ref.v, ref.w)  # feed-forward only
+    >>> def step(gains, cstate, ctx):
+    ...     v, w = ctx.limits.clip(ctx.ref.v, ctx.ref.w)  # feed-forward only
     ...     return cstate, Command(v, w, v, w), {}
     >>> s = Scheme("feedforward", "kinematic", KanayamaGains, init, step, "reference velocities")
     >>> s.plant

@@ -1,6 +1,7 @@
 """`cascade`: a scheme from an outer law, observers and an inner loop.
 
-One control step of a cascade, with `ctx` the step's `observers.Context`:
+One control step of a cascade, `step(gains, state, ctx)` with `ctx` the step's
+`observers.Context` (its model wrapped in a `NominalModel`, its `err` the tracking error):
 
     signals = {**obs.estimate(gains.<key>, state, ctx) for each observer}     in order
     fault   = (gains.compensate, signals["dv"], signals["dw"])  if an observer estimates dv
@@ -143,15 +144,17 @@ def cascade(
     rates = inner is not None and inner.rates
     barrier = inner is not None or bool(obs)
 
-    def init(g, model, limits, meas, ref, dt) -> CascadeState:
+    def init(g, ctx: Context) -> CascadeState:
         # only an observer's init may read the tracking error (the inner loops' do not)
-        err = error_meas(meas, ref) if obs else None
-        ctx = Context(NominalModel(model), limits, meas, ref, err, None, dt)
+        err = error_meas(ctx.meas, ctx.ref) if obs else None
+        ctx = ctx._replace(model=NominalModel(ctx.model), err=err)
         s_in = inner.init(_part(g, inner_key), ctx) if inner is not None else ()
         return CascadeState(s_in, tuple(o.init(getattr(g, k), ctx) for k, o in obs.items()))
 
-    def step(g, model, limits, cstate: CascadeState, meas, ref, t, dt):
-        ctx = Context(NominalModel(model), limits, meas, ref, error_meas(meas, ref), t, dt)
+    def step(g, cstate: CascadeState, ctx: Context):
+        err = error_meas(ctx.meas, ctx.ref)
+        ctx = ctx._replace(model=NominalModel(ctx.model), err=err)
+        t = ctx.t
         signals: dict = {}
         for (key, o), s in zip(obs.items(), cstate.observers, strict=True):
             est = o.estimate(getattr(g, key), s, ctx)

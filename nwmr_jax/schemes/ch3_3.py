@@ -84,26 +84,26 @@ class FuzzySMCESOState(NamedTuple):
     fuzzy: _fuzzy.FuzzyState
 
 
-def _init(gains, model, limits, meas, ref, dt):
+def _init(gains, ctx: Context):
+    meas = ctx.meas
     zero = 0.0 * meas.v
     return FuzzySMCESOState(
         pi_smc_init(zero),
-        _ifo.init(gains.observer, error_meas(meas, ref)),
+        _ifo.init(gains.observer, error_meas(meas, ctx.ref)),
         _eso.init(gains.eso, _eso.VelocityMeas(meas.v, meas.w)),
         _fuzzy.init(gains.kinematic, zero),
     )
 
 
-def _step(gains, model, limits, cstate, meas, ref, t, dt):
+def _step(gains, cstate, ctx: Context):
+    meas, ref, limits, t, dt = ctx.meas, ctx.ref, ctx.limits, ctx.t, ctx.dt
     em = error_meas(meas, ref)
-    fault = _ifo.IFO.estimate(
-        gains.observer, cstate.obs, Context(model, limits, meas, ref, em, t, dt)
-    )
+    fault = _ifo.IFO.estimate(gains.observer, cstate.obs, ctx._replace(err=em))
     f_v, f_w = fault["dv"], fault["dw"]
     rates = error_dynamics(em.x_e, em.y_e, em.theta_e, meas.v, meas.w, ref.v, ref.w, f_v, f_w)
     # the errors and rates feed the three inferences, the jvp and the observers: compute once
     em, rates = materialize((em, rates), t)
-    ctx = Context(NominalModel(model), limits, meas, ref, em, t, dt)
+    ctx = ctx._replace(model=NominalModel(ctx.model), err=em)
     target = _fuzzy.targets(gains.fuzzy, gains.kinematic, (em.x_e, em.y_e, em.theta_e), rates)
     target = materialize(target, t)
     k_rates = _fuzzy.rates(gains.fuzzy, cstate.fuzzy, target)

@@ -41,7 +41,7 @@ from ..controllers import ppc as _ppc
 from ..observers import ido as _ido
 from ..params import group, leaf, pytree_dataclass
 from ..trig import cos_sin
-from . import CHECKS, Command, Scheme, register
+from . import Command, Scheme, register
 
 
 @pytree_dataclass
@@ -123,7 +123,8 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
             )
         return g, _ppc.PPCParams()  # the funnel is not used without `prescribed`
 
-    def init(gains, model, limits, meas, ref, dt):
+    def init(gains, ctx):
+        model, meas, ref = ctx.model, ctx.meas, ctx.ref
         g, pp = law_params(gains)
         o = _ido.com_output(model, meas)
         z1d, dz1d, _ = _reference(model, ref)
@@ -135,7 +136,8 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
         adapt = () if with_ido else _asmc.adaptive_smc_init(gains.smc, t0)
         return Chapter4State(law, ido, adapt)
 
-    def step(gains, model, limits, cstate, meas, ref, t, dt):
+    def step(gains, cstate, ctx):
+        model, meas, ref, t, dt = ctx.model, ctx.meas, ctx.ref, ctx.t, ctx.dt
         g, pp = law_params(gains)
         o = _ido.com_output(model, meas)
         z1d, dz1d, ddz1d = _reference(model, ref)
@@ -173,8 +175,7 @@ def _variant(name: str, gains_cls: type, prescribed: bool, with_ido: bool, doc: 
             )
         return Chapter4State(law, ido, adapt), Command(tau_r, tau_l, v_c, w_c), out
 
-    CHECKS[name] = [_needs_offset]
-    return register(Scheme(name, "torque", gains_cls, init, step, doc))
+    return register(Scheme(name, "torque", gains_cls, init, step, doc), checks=[_needs_offset])
 
 
 def _needs_offset(p) -> str | None:
