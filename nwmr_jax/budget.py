@@ -80,9 +80,8 @@ def n_leaves(scenario) -> int:
 def metric_count(scheme_name: str) -> int:
     """An upper bound of the metrics a scheme's rollout returns (every estimate counted)."""
     from . import metrics
-    from .robot import PLANTS
+    from .robot import PLANTS, truth_names
     from .schemes import SCHEMES
-    from .sim import truth_names
 
     plant = PLANTS[SCHEMES[scheme_name].plant]
     return len(metrics.names(True)) + len(metrics.estimation_names(truth_names(plant)))

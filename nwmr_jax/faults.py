@@ -22,6 +22,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
+from .dtype import float_dtype
 from .params import leaf, pytree_dataclass
 
 INF = float("inf")
@@ -67,6 +68,23 @@ NO_FAULT = {
 def is_fault(w: FaultWindow) -> Array:
     """Whether window `w` changes anything (a magnitude drawn as 0 makes a fault-free draw)."""
     return jnp.any(jnp.stack([jnp.asarray(getattr(w, k) != v) for k, v in NO_FAULT.items()]))
+
+
+def fault_onset(faults: tuple[FaultWindow, ...]) -> Array:
+    """The earliest window's t_on (inf without faults): where detection delays start."""
+    onset = jnp.asarray(jnp.inf, dtype=float_dtype())
+    for f in faults:
+        onset = jnp.minimum(onset, f.t_on)
+    return onset
+
+
+def detection_onset(faults: tuple[FaultWindow, ...]) -> Array:
+    """The earliest t_on of the windows that change anything (inf if none does): a draw
+    whose magnitudes are all drawn at rest is fault-free for the detection statistics."""
+    onset = jnp.asarray(jnp.inf, dtype=float_dtype())
+    for f in faults:
+        onset = jnp.minimum(onset, jnp.where(is_fault(f), f.t_on, jnp.inf))
+    return onset
 
 
 def velocity_deviation(

@@ -35,6 +35,7 @@ from jax import Array
 
 from .barrier import materialize
 from .params import leaf, pytree_dataclass
+from .parts import Part
 from .robot import PlantState
 from .trig import cos_sin
 
@@ -250,3 +251,23 @@ def measure(
         read = jnp.mod(k - d, size)
         y = tuple(jax.lax.dynamic_index_in_dim(b, read, 0, keepdims=False) for b in buf)
     return SensorState(state.key, frac, buf), PlantState(*y)
+
+
+def part(spec: SensorSpec) -> Part:
+    """The measurement model as a loop part (`parts.Part`): its output `meas` is what the
+    scheme sees, the plant's state itself where no sensor model is compiled in (`spec.on`)."""
+    if not spec.on:
+        return Part(
+            lambda p, ctx: ((), {"meas": ctx.plant}),
+            lambda p, state, ctx: ((), {"meas": ctx.plant}),
+        )
+
+    def init_(p, ctx):
+        state, y0 = init(spec, p.sensors, ctx.truth, p.model, ctx.plant, ctx.dt)
+        return state, {"meas": y0}
+
+    def step(p, state, ctx):
+        state, y = measure(spec, p.sensors, ctx.truth, p.model, state, ctx.plant, ctx.k, ctx.dt)
+        return state, {"meas": materialize(y, ctx.t)}  # computed once, not in each consumer
+
+    return Part(init_, step)

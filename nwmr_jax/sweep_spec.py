@@ -38,7 +38,7 @@ from .draws import Draw
 from .params import allowed_range, in_range, leaf
 from .robot import PLANTS
 from .schemes import SCHEMES, get_scheme
-from .sim import Scenario, has_com
+from .sim import Scenario
 from .specs import (
     ConfigError,
     check_keys,
@@ -237,8 +237,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             notes.setdefault(m.replace(cfg.source, f"{source}: base {base}"), None)
     keys = [d.key for d in draws]
     configs = {n: with_noise(c, keys, settings.seed) for n, c in configs.items()}
-    com = all(has_com(PLANTS[get_scheme(c.spec.scheme).plant]) for c in configs.values())
-    plot_metrics, bins = _plots(table.get("plots", {}), source, configs, com)
+    plot_metrics, bins = _plots(table.get("plots", {}), source, configs)
     spec = SweepSpec(
         source, table, base, configs, draws, settings, plot_metrics, bins, notes=tuple(notes)
     )
@@ -502,15 +501,18 @@ def _cross_check(draws: tuple[Draw, ...], tables: dict, source: str) -> None:
                 )
 
 
-def _plots(
-    table: Any, source: str, configs: dict, com: bool = False
-) -> tuple[tuple[str, ...], int]:
-    """`com`: every scheme runs on the torque plant, so the com_* metrics exist; observer
-    metrics are looked up in the `configs`' rollouts when one is asked for."""
+def _plots(table: Any, source: str, configs: dict) -> tuple[tuple[str, ...], int]:
+    """The metrics every compared scheme's plant has (com_*: all on the torque plant);
+    observer metrics are looked up in the `configs`' rollouts when one is asked for."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: plots = {table!r}: must be a table")
     check_keys(table, PLOT_KEYS, "plots", source)
-    names = _metrics.names(com)
+    plants = [PLANTS[get_scheme(c.spec.scheme).plant] for c in configs.values()]
+    names = [
+        n
+        for n in _metrics.names(plant=plants[0])
+        if all(n in _metrics.names(plant=q) for q in plants[1:])
+    ]
     ms = table.get("metrics", list(DEFAULT_PLOT_METRICS))
     if not isinstance(ms, list):
         raise ConfigError(f"{source}: plots.metrics = {ms!r}: must be an array of metric names")

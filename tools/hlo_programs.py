@@ -93,12 +93,15 @@ def toml_text(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def compiled_sweep(scheme: str, draws: int, steps: int, plots, tmp: Path):
+def compiled_sweep(scheme: str, draws: int, steps: int, plots, sensors, tmp: Path):
     """The compiled sweep program of `scheme` (what `nwmr sweep` runs per chunk)."""
     from nwmr_jax import bench, sweep, sweep_spec
 
     base = tmp / f"{scheme}.toml"
-    base.write_text(toml_text(bench.bench_table(scheme, steps)))
+    table = bench.bench_table(scheme, steps)
+    if sensors:
+        table["sensors"] = dict(sensors)
+    base.write_text(toml_text(table))
     table = {
         "base": base.name,
         "schemes": [scheme],
@@ -114,7 +117,7 @@ def compiled_sweep(scheme: str, draws: int, steps: int, plots, tmp: Path):
     return runner.compiled[scheme]
 
 
-def write(out: Path, schemes, draws: int, steps: int, plots) -> None:
+def write(out: Path, schemes, draws: int, steps: int, plots, sensors) -> None:
     import jax
 
     from nwmr_jax.schemes import SCHEMES
@@ -123,7 +126,7 @@ def write(out: Path, schemes, draws: int, steps: int, plots) -> None:
     costs = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in schemes or list(SCHEMES):
-            c = compiled_sweep(name, draws, steps, plots, Path(tmp))
+            c = compiled_sweep(name, draws, steps, plots, sensors, Path(tmp))
             text = clean(c.as_text())
             (out / f"{name}.hlo").write_text(text)
             ca = c.cost_analysis()
@@ -137,7 +140,7 @@ def write(out: Path, schemes, draws: int, steps: int, plots) -> None:
             flops, nbytes = ca.get("flops"), ca.get("bytes accessed")
             print(f"{name:<20} flops {flops:>10.0f}  bytes {nbytes:>10.0f}")
     info = {"jax": jax.__version__, "devices": jax.local_device_count(), "draws": draws,
-            "steps": steps, "plots": list(plots or ())}  # fmt: skip
+            "steps": steps, "plots": list(plots or ()), "sensors": sensors}  # fmt: skip
     (out / "costs.json").write_text(json.dumps({"info": info, "costs": costs}, indent=1) + "\n")
 
 
@@ -178,6 +181,13 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=50, help="control steps (default 50)")
     ap.add_argument("--devices", type=int, default=2, help="host CPU devices (default 2)")
     ap.add_argument("--plots", nargs="*", help="the sweep's [plots] metrics (default: none)")
+    ap.add_argument(
+        "--sensors",
+        nargs="*",
+        metavar="KEY=VALUE",
+        default=[],
+        help="a [sensors] table for the base scenario (e.g. std_x=0.002 ticks=512 delay_max=2)",
+    )
     args = ap.parse_args(argv)
     if args.compare:
         return compare(*args.compare)
@@ -186,7 +196,9 @@ def main(argv=None) -> int:
     flag = f"--xla_force_host_platform_device_count={args.devices}"
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    write(args.out, args.schemes, args.draws, args.steps, args.plots)
+    sensors = {k: (int if k == "delay_max" else float)(v) for k, v in
+               (kv.split("=", 1) for kv in args.sensors)}  # fmt: skip
+    write(args.out, args.schemes, args.draws, args.steps, args.plots, sensors)
     return 0
 
 

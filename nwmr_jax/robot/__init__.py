@@ -49,6 +49,8 @@ __all__ = [
     "realised_velocity",
     "torque_dynamics",
     "tracking_error",
+    "truth_names",
+    "truths",
     "unicycle",
     "velocity_dynamics",
     "wrap_angle",
@@ -89,6 +91,37 @@ def realised_velocity(model, faults, dists, t, s: PlantState, on=None) -> tuple[
     dv, dw = _faults.velocity_deviation(faults, t, s.v, s.w, model.h, on_f)
     sv, sw = _dist.slip_velocity(dists, t, model.r, model.h, on_d)
     return s.v - dv - sv, s.w - dw - sw
+
+
+def truths(plant: PlantKind, model, truth, faults, dists, t, s: PlantState, u1, u2) -> dict:
+    """True values of the quantities observers estimate, for `<name>_true` columns.
+
+    dv, dw: the velocity faults (2.7)/(4.1), the fault alone. A fault observer fed the
+    commanded velocities (notes 3) estimates the command minus the realised velocity, which
+    is the fault plus the inner loop's error v_c - v (plus slip): the recording holds that as
+    `dv_lumped_true`, `dw_lumped_true` beside `dv_true`, `dw_true` (the metrics `dv_est_*`
+    compare with the fault alone). v, w: the drive velocities; Dv, Dw: the lumped
+    disturbance relative to the *nominal* `model`, v' minus the part of it the plant kind says
+    that model knows (`known_accel`: k1 u1 + k2 v for the velocity plant (2.30), B tau for the
+    torque plant (3.15)), which holds input faults, model error and external disturbances
+    together. `truth` is the true model the plant runs on.
+    """
+    dv, dw = _faults.velocity_deviation(faults, t, s.v, s.w, truth.h)
+    out = {"dv": dv, "dw": dw, "v": s.v, "w": s.w}
+    if plant.has_motors:
+        ds = plant.derivative(truth, faults, dists, t, s, u1, u2)
+        a_v, a_w = plant.known_accel(model, s, u1, u2)
+        out["Dv"] = ds.v - a_v
+        out["Dw"] = ds.w - a_w
+        ext_v, ext_w = _dist.lumped(dists, t)
+        out["Dv_ext"], out["Dw_ext"] = ext_v + 0.0 * s.v, ext_w + 0.0 * s.v
+    return out
+
+
+def truth_names(plant: PlantKind) -> tuple[str, ...]:
+    """The keys `truths` returns for `plant`."""
+    motors = ("Dv", "Dw", "Dv_ext", "Dw_ext") if plant.has_motors else ()
+    return ("dv", "dw", "v", "w", *motors)
 
 
 def _realised_pose_rate(model, faults, dists, t, s: PlantState, on=None):
