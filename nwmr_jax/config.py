@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from . import sensors as sensor_model
 from .controllers.kinematic import VelocityLimits
 from .disturbances import DisturbanceWindow, Uncertainty
 from .faults import FaultWindow
@@ -37,7 +38,6 @@ from .params import allowed_range, leaf
 from .references import REFERENCES
 from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES, Scheme
-from .sensors import SensorParams, spec_for
 from .sim import InitialCondition, Scenario, SimSpec, scheme_estimates
 from .specs import ConfigError, check_keys, check_value, fmt, read_toml, suggest, warn
 
@@ -150,7 +150,7 @@ def from_table(
         for i, w in enumerate(_array(table, "disturbances", source))
     )
     sensors, delay_max = _sensors(table.get("sensors", {}), source)
-    spec = dataclasses.replace(spec, sensors=spec_for(sensors, delay_max))
+    spec = dataclasses.replace(spec, sensors=sensor_model.spec_for(sensors, delay_max))
     scenario = Scenario(
         reference=reference,
         model=model,
@@ -274,16 +274,16 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
     return w
 
 
-def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
+def _sensors(table: Any, source: str) -> tuple[Any, int]:
     """The [sensors] table: the leaves of `SensorParams` and the static `delay_max`."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: sensors = {table!r}: must be a table of keys")
-    known = [f.name for f in dataclasses.fields(SensorParams)] + list(SENSOR_STATIC)
+    known = [f.name for f in dataclasses.fields(sensor_model.SensorParams)] + list(SENSOR_STATIC)
     check_keys(table, known, "sensors", source)
     table = dict(table)
     meta = SENSOR_STATIC["delay_max"]
     delay_max = check_value(table.pop("delay_max", 0), 0, meta, "sensors.delay_max", source)
-    p = build(SensorParams, table, "sensors", source)
+    p = build(sensor_model.SensorParams, table, "sensors", source)
     if p.delay != round(p.delay):
         raise ConfigError(
             f"{source}: sensors.delay = {p.delay!r}: must be a whole number of samples; "
@@ -448,7 +448,7 @@ def key_reference() -> str:
     walk(DetectorParams, "detection.NAME")
     for key, meta in DETECTION_STATIC.items():
         row(f"detection.NAME.{key}", DETECTION_DEFAULTS[key], meta)
-    walk(SensorParams, "sensors")
+    walk(sensor_model.SensorParams, "sensors")
     row("sensors.delay_max", 0, SENSOR_STATIC["delay_max"])
     walk(FaultWindow, "faults.N")
     walk(DisturbanceWindow, "disturbances.N")

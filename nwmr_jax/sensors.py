@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -43,7 +44,7 @@ CHANNELS = ("x", "y", "theta", "v", "omega")
 
 
 @pytree_dataclass
-class SensorParams:
+class BaseSensorParams:
     """The numbers of the measurement model (all zero: exact measurements)."""
 
     std_x: float = leaf(0.0, "white noise std on the measured x", ge=0, unit="m")
@@ -79,51 +80,100 @@ class SensorParams:
     )
 
 
+SensorParams = BaseSensorParams  # with the registered parts' own keys (`register`)
+
 NOISE_KEYS = ("std_x", "std_y", "std_theta", "std_v", "std_w")
 BIAS_KEYS = ("bias_x", "bias_y", "bias_theta", "bias_v", "bias_w")
 
 
+class SensorContext(NamedTuple):
+    """What a sensor part may read: the true plant (its model and the state measured), the
+    nominal model (what the robot's own conversions use), the step index and dt."""
+
+    truth: Any
+    model: Any
+    plant: PlantState
+    k: Array
+    dt: float
+
+
+class Sensor(NamedTuple):
+    """One part of the measurement model: it turns the measurement so far into the next.
+
+        init(spec, params, sctx, y) -> (state, y)     the measurement at step 0
+        step(spec, params, state, sctx, y) -> (state, y)
+
+    `y` is a `PlantState` of the measured channels (the plant's state before the first
+    part), `params` the scenario's `SensorParams`, `sctx` a `SensorContext`, `spec` the
+    static `SensorSpec`. `keys`: the fields of `SensorParams` that switch the part on where
+    one is nonzero or drawn (`spec_for`, `SensorSpec.with_keys`); `params`: a parameter
+    dataclass of its own numbers, added to the [sensors] table (`register`); `static`:
+    whether the static spec alone switches it on (the delay, by the length of its buffer).
+    """
+
+    name: str
+    keys: tuple[str, ...]
+    init: Callable
+    step: Callable
+    params: type | None = None
+    static: Callable[[Any], bool] | None = None
+
+
+SENSORS: dict[str, Sensor] = {}  # in the order the parts act on the measurement
+
+
 @dataclasses.dataclass(frozen=True)
 class SensorSpec:
-    """Which parts of the measurement model are compiled in (static)."""
+    """Which parts of the measurement model are compiled in (static): `parts`, their names
+    (`SENSORS`), and the length of the delay buffer."""
 
-    noise: bool = False
-    bias: bool = False
-    ticks: bool = False
+    parts: tuple[str, ...] = ()
     delay_max: int = 0
+
+    def compiled(self) -> list[Sensor]:
+        """The parts compiled in, in the order they act."""
+        return [
+            s
+            for s in SENSORS.values()
+            if (s.static(self) if s.static is not None else s.name in self.parts)
+        ]
 
     @property
     def on(self) -> bool:
-        return self.noise or self.bias or self.ticks or self.delay_max > 0
+        return bool(self.compiled())
+
+    @property
+    def noise(self) -> bool:
+        return "noise" in self.parts
+
+    @property
+    def bias(self) -> bool:
+        return "bias" in self.parts
+
+    @property
+    def ticks(self) -> bool:
+        return "encoders" in self.parts
 
     def with_keys(self, keys) -> SensorSpec:
         """This spec with the parts switched on that drawn `sensors.*` keys need."""
         names = {k.split(".", 1)[1] for k in keys if k.startswith("sensors.")}
-        return dataclasses.replace(
-            self,
-            noise=self.noise or bool(names & set(NOISE_KEYS)),
-            bias=self.bias or bool(names & set(BIAS_KEYS)),
-            ticks=self.ticks or "ticks" in names,
-        )
+        drawn = {s.name for s in SENSORS.values() if s.static is None and names & set(s.keys)}
+        return dataclasses.replace(self, parts=_ordered(set(self.parts) | drawn))
+
+
+def _ordered(names) -> tuple[str, ...]:
+    return tuple(n for n in SENSORS if n in names)
 
 
 def spec_for(p: SensorParams, delay_max: int = 0) -> SensorSpec:
-    """The static spec a scenario's sensor numbers need (a part is on where it is nonzero)."""
-    return SensorSpec(
-        noise=any(getattr(p, k) != 0 for k in NOISE_KEYS),
-        bias=any(getattr(p, k) != 0 for k in BIAS_KEYS),
-        ticks=p.ticks != 0,
-        delay_max=int(delay_max),
-    )
-
-
-class SensorState(NamedTuple):
-    """Carried between steps: the draw's noise key, the encoders' tick fractions, the ring
-    buffer of past samples (one array of delay_max + 1 per channel); () where a part is off."""
-
-    key: Any
-    frac: Any
-    buf: Any
+    """The static spec a scenario's sensor numbers need (a part is on where one of its keys
+    is nonzero)."""
+    on = {
+        s.name
+        for s in SENSORS.values()
+        if s.static is None and any(getattr(p, k) != 0 for k in s.keys)
+    }
+    return SensorSpec(_ordered(on), int(delay_max))
 
 
 def draw_key(p: SensorParams) -> tuple[Array, Array]:
@@ -182,50 +232,121 @@ def encoder_counts(frac: Array, rate: Array, ticks: Array, dt: float) -> tuple[A
     return n, c - n
 
 
-def _sample(
-    spec: SensorSpec,
-    p: SensorParams,
-    truth,
-    model,
-    s: PlantState,
-    key: Any,
-    frac: Any,
-    k: Array,
-    dt: float,
-) -> tuple[tuple, Any]:
-    """This step's (undelayed) measurement of `s` and the encoders' new fractions."""
-    x, y, th, v, w = s
-    if spec.ticks:
-        tk = p.ticks
-        on = tk > 0
-        n_r, f_r = encoder_counts(frac[0], (v + truth.h * w) / truth.r, tk, dt)
-        n_l, f_l = encoder_counts(frac[1], (v - truth.h * w) / truth.r, tk, dt)
-        scale = 2.0 * math.pi / (jnp.where(on, tk, 1.0) * dt)
-        rate_r, rate_l = n_r * scale, n_l * scale
-        v = jnp.where(on, 0.5 * model.r * (rate_r + rate_l), v)
-        w = jnp.where(on, 0.5 * model.r * (rate_r - rate_l) / model.h, w)
-        frac = (jnp.where(on, f_r, frac[0]), jnp.where(on, f_l, frac[1]))
-    out = [x, y, th, v, w]
-    if spec.bias:
-        out = [a + getattr(p, b) for a, b in zip(out, BIAS_KEYS, strict=True)]
-    if spec.noise:
-        n = step_noise(key, k, jnp.result_type(x))  # a tuple of 5 scalars
-        stds = [p.std_scale * getattr(p, sd) for sd in NOISE_KEYS]
-        out = [a + sd * n[c] for c, (a, sd) in enumerate(zip(out, stds, strict=True))]
-    return tuple(out), frac
+# --- the built-in sensor parts, in the order they act -----------------------------------
+
+
+def _encoders(spec, p, frac, sc: SensorContext, y: PlantState):
+    """Wheel encoders: the whole ticks each wheel's true angle crossed over the period (true
+    r, h), turned back into (v, omega) with the nominal r, h; frac: each wheel's fraction of a
+    tick kept for the next period (`encoder_counts`)."""
+    truth, model, s, dt = sc.truth, sc.model, sc.plant, sc.dt
+    tk = p.ticks
+    on = tk > 0
+    n_r, f_r = encoder_counts(frac[0], (s.v + truth.h * s.w) / truth.r, tk, dt)
+    n_l, f_l = encoder_counts(frac[1], (s.v - truth.h * s.w) / truth.r, tk, dt)
+    scale = 2.0 * math.pi / (jnp.where(on, tk, 1.0) * dt)
+    rate_r, rate_l = n_r * scale, n_l * scale
+    v = jnp.where(on, 0.5 * model.r * (rate_r + rate_l), y.v)
+    w = jnp.where(on, 0.5 * model.r * (rate_r - rate_l) / model.h, y.w)
+    frac = (jnp.where(on, f_r, frac[0]), jnp.where(on, f_l, frac[1]))
+    return frac, y._replace(v=v, w=w)
+
+
+def _encoders_init(spec, p, sc: SensorContext, y: PlantState):
+    # step 0 measures again from the initial fractions: keep them, so step 0 repeats y0
+    _, y0 = _encoders(spec, p, (0.0 * sc.plant.v, 0.0 * sc.plant.v), sc, y)
+    return (0.0 * sc.plant.v, 0.0 * sc.plant.v), y0
+
+
+def _bias(spec, p, state, sc: SensorContext, y: PlantState):
+    return (), PlantState(*(a + getattr(p, b) for a, b in zip(y, BIAS_KEYS, strict=True)))
+
+
+def _noise(spec, p, key, sc: SensorContext, y: PlantState):
+    """White noise: std_scale * std * n_k on each channel, n_k of step k (`step_noise`)."""
+    n = step_noise(key, sc.k, jnp.result_type(y.x))  # a tuple of 5 scalars
+    stds = [p.std_scale * getattr(p, sd) for sd in NOISE_KEYS]
+    return key, PlantState(*(a + sd * n[c] for c, (a, sd) in enumerate(zip(y, stds, strict=True))))
+
+
+def _delay_init(spec, p, sc: SensorContext, y: PlantState):
+    return tuple(jnp.full((spec.delay_max + 1,), a) for a in y), y
+
+
+def _delay(spec, p, buf, sc: SensorContext, y: PlantState):
+    """The sample of d = round(p.delay) steps ago, from a ring buffer of delay_max + 1."""
+    size, k = spec.delay_max + 1, sc.k
+    slot = jnp.mod(k, size)
+    buf = tuple(
+        jax.lax.dynamic_update_index_in_dim(b, a, slot, 0) for b, a in zip(buf, y, strict=True)
+    )
+    d = jnp.clip(jnp.round(p.delay), 0, spec.delay_max).astype(jnp.int32)
+    read = jnp.mod(k - d, size)
+    return buf, PlantState(*(jax.lax.dynamic_index_in_dim(b, read, 0, keepdims=False) for b in buf))
+
+
+def register(sensor: Sensor, overwrite: bool = False) -> Sensor:
+    """Add a sensor part to the measurement model, after the registered ones.
+
+    Its `params` (a parameter dataclass) become keys of the [sensors] table: `SensorParams`
+    is rebuilt with their fields after the others (so register a part before building the
+    scenarios that use it). A part of a registered name is a `ValueError` unless
+    `overwrite`."""
+    if sensor.name in SENSORS and not overwrite:
+        raise ValueError(
+            f"sensor {sensor.name!r} is already registered; overwrite=True replaces it"
+        )
+    SENSORS[sensor.name] = sensor
+    _rebuild_params()
+    return sensor
+
+
+def unregister(name: str) -> Sensor:
+    """Remove the sensor part `name` (and its keys) from the measurement model; return it."""
+    sensor = SENSORS.pop(name)
+    _rebuild_params()
+    return sensor
+
+
+def _rebuild_params() -> None:
+    """`SensorParams`: the built-in keys, then each registered part's own (`Sensor.params`)."""
+    global SensorParams
+    extra = [
+        (f.name, f.type, dataclasses.field(default=f.default, metadata=f.metadata))
+        for s in SENSORS.values()
+        if s.params is not None
+        for f in dataclasses.fields(s.params)
+    ]
+    if not extra:
+        SensorParams = BaseSensorParams
+        return
+    cls = dataclasses.make_dataclass("SensorParams", extra, bases=(BaseSensorParams,), frozen=True)
+    cls.__doc__ = BaseSensorParams.__doc__
+    cls.__module__ = __name__
+    SensorParams = jax.tree_util.register_dataclass(cls)
+
+
+for _s in (
+    Sensor("encoders", ("ticks",), _encoders_init, _encoders),
+    Sensor("bias", BIAS_KEYS, lambda spec, p, sc, y: _bias(spec, p, (), sc, y), _bias),
+    Sensor("noise", NOISE_KEYS, lambda spec, p, sc, y: _noise(spec, p, draw_key(p), sc, y), _noise),
+    Sensor("delay", (), _delay_init, _delay, static=lambda spec: spec.delay_max > 0),
+):
+    register(_s)
+
+
+# --- the measurement model: its parts in order ------------------------------------------
 
 
 def init(spec: SensorSpec, p: SensorParams, truth, model, s0: PlantState, dt: float):
-    """(state, measurement at step 0) for a run starting in plant state `s0`."""
-    key = draw_key(p) if spec.noise else ()
-    frac = (0.0 * s0.v, 0.0 * s0.v) if spec.ticks else ()
-    y0, frac = _sample(spec, p, truth, model, s0, key, frac, jnp.int32(0), dt)
-    buf = ()
-    if spec.delay_max > 0:
-        buf = tuple(jnp.full((spec.delay_max + 1,), a) for a in y0)
-    # step 0 measures again from the initial fractions: keep them, so step 0 repeats y0
-    frac0 = (0.0 * s0.v, 0.0 * s0.v) if spec.ticks else ()
-    return SensorState(key, frac0, buf), PlantState(*y0)
+    """(state, measurement at step 0) for a run starting in plant state `s0`: each compiled
+    part's state, in the order they act."""
+    sc = SensorContext(truth, model, s0, jnp.int32(0), dt)
+    states, y = [], s0
+    for sensor in spec.compiled():
+        st, y = sensor.init(spec, p, sc, y)
+        states.append(st)
+    return tuple(states), PlantState(*y)
 
 
 def measure(
@@ -233,24 +354,18 @@ def measure(
     p: SensorParams,
     truth,
     model,
-    state: SensorState,
+    state: tuple,
     s: PlantState,
     k: Array,
     dt: float,
-) -> tuple[SensorState, PlantState]:
+) -> tuple[tuple, PlantState]:
     """One step: the measurement the controller sees at step k of plant state `s`."""
-    y, frac = _sample(spec, p, truth, model, s, state.key, state.frac, k, dt)
-    buf = state.buf
-    if spec.delay_max > 0:
-        size = spec.delay_max + 1
-        slot = jnp.mod(k, size)
-        buf = tuple(
-            jax.lax.dynamic_update_index_in_dim(b, a, slot, 0) for b, a in zip(buf, y, strict=True)
-        )
-        d = jnp.clip(jnp.round(p.delay), 0, spec.delay_max).astype(jnp.int32)
-        read = jnp.mod(k - d, size)
-        y = tuple(jax.lax.dynamic_index_in_dim(b, read, 0, keepdims=False) for b in buf)
-    return SensorState(state.key, frac, buf), PlantState(*y)
+    sc = SensorContext(truth, model, s, k, dt)
+    states, y = [], s
+    for sensor, st in zip(spec.compiled(), state, strict=True):
+        st, y = sensor.step(spec, p, st, sc, y)
+        states.append(st)
+    return tuple(states), PlantState(*y)
 
 
 def part(spec: SensorSpec) -> Part:

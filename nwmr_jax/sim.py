@@ -81,7 +81,9 @@ class Scenario:
     gains: Any = None
     faults: tuple[FaultWindow, ...] = ()
     disturbances: tuple[DisturbanceWindow, ...] = ()
-    sensors: _sensors.SensorParams = group(_sensors.SensorParams, "measurement model")
+    sensors: Any = dataclasses.field(  # the registered sensor parts' keys too (sensors.register)
+        default_factory=lambda: _sensors.SensorParams(), metadata={"doc": "measurement model"}
+    )
     detection: tuple[metrics.DetectorParams, ...] = ()  # one per SimSpec.detection estimate
 
 

@@ -189,7 +189,7 @@ def test_noise_free_scenario_has_no_random_number_work_and_reads_the_state(tmp_p
     hlo = jax.jit(make_rollout(base.spec)).lower(base.scenario).as_text()
     assert "threefry" not in hlo and "rng" not in hlo.lower()
     full = dataclasses.replace(
-        base.spec, sensors=sensors.SensorSpec(noise=True, bias=True, delay_max=3)
+        base.spec, sensors=sensors.SensorSpec(("bias", "noise"), delay_max=3)
     )
     noisy_hlo = jax.jit(make_rollout(full)).lower(base.scenario).as_text()
     assert "threefry" in noisy_hlo  # the check above can fail
