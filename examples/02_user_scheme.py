@@ -23,7 +23,7 @@ N_DRAWS = int(os.environ.get("NWMR_EXAMPLES_DRAWS", "256"))
 
 # %% [markdown]
 # Kanayama's law (2.6) with the position errors saturated by tanh, so that a large initial
-# offset does not ask for a large velocity (the user-defined scheme: 25 lines, 19 of them
+# offset does not ask for a large velocity (the user-defined scheme: 26 lines, 20 of them
 # not blank).
 
 

@@ -1,5 +1,8 @@
 """`nwmr bench`: robot-steps per second of the metrics-only batch, and a NumPy peer.
 
+The batch is the one a sweep with the default [plots] metrics compiles: every metric group
+except those on demand (the torque plant's com_*, `metrics.asked`).
+
 The scenario is that of `configs/figure8_faults.toml` (figure-eight, chapter 3.1's velocity
 fault from t = 8 s, chapter 3.2's disturbance on [10, 35) s, 10 % mass and inertia error),
 shifted so that the fault and the disturbance act from t = 0, with the initial offset and the
@@ -17,6 +20,7 @@ same running metrics. `tests/test_bench.py` checks it against the JAX rollout in
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import resource
@@ -106,12 +110,14 @@ def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> di
     from . import config
     from .batch import batched_scenario, make_batch
     from .dtype import float_dtype
-    from .sweep_spec import NOISE_DRAW
+    from .sweep_spec import DEFAULT_PLOT_METRICS, NOISE_DRAW
 
     table = bench_table(scheme, steps)
     if noisy:
         table["sensors"] = dict(NOISY[scheme])
     cfg = config.from_table(table, "<bench>")
+    # the metrics a sweep with the default [plots] compiles (no com_*: `metrics.asked`)
+    cfg = dataclasses.replace(cfg, spec=cfg.spec.asking(DEFAULT_PLOT_METRICS))
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     dtype = np.dtype(float_dtype())
     row = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))

@@ -140,8 +140,9 @@ def plan(table: dict, sweep, source: str, root) -> TunePlan:
 
 
 def tuned_spec(sweep, gains: dict[str, dict[str, float]]):
-    """The sweep spec at the tuned gains (scheme_override.<scheme>.gains...), no [tune]."""
-    from .sweep_spec import spec_from_table
+    """The sweep spec at the tuned gains (scheme_override.<scheme>.gains...), no [tune], with
+    the metrics of the default sweep (its [tune] objective may ask for com_*)."""
+    from .sweep_spec import asked_metrics, asking, spec_from_table
 
     t = {k: v for k, v in sweep.table.items() if k != "tune"}
     per = dict(t.get("scheme_override", {}))
@@ -151,7 +152,8 @@ def tuned_spec(sweep, gains: dict[str, dict[str, float]]):
             o = set_path(o, k, v)
         per[name] = o
     t["scheme_override"] = per
-    return spec_from_table(t, sweep.source, sweep.tune.root)
+    asked = asked_metrics(sweep.table, sweep.plot_metrics)
+    return asking(spec_from_table(t, sweep.source, sweep.tune.root), asked)
 
 
 def default_spec(sweep):

@@ -214,8 +214,8 @@ def error_metric(
     ...     lambda e: {"heading": e}, {"heading": "rad"}, on_demand=True)
     >>> m.register(heading).names(None)[:3]
     ['heading_mse', 'heading_mae', 'heading_rmse']
-    >>> m.unit("heading_ise"), m.asked(["heading_max"]) > m.asked([])
-    ('rad^2 s', True)
+    >>> m.unit("heading_ise"), "heading" in m.asked(["heading_max"]), "heading" in m.asked([])
+    ('rad^2 s', True, False)
     >>> _ = m.unregister("heading")
     """
     sig = tuple(units)

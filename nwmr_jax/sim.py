@@ -19,7 +19,7 @@ compiled), every number is a leaf of `scenario`. Jit it, vmap it over draws:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
 
 import jax
@@ -112,6 +112,12 @@ class SimSpec:
     @property
     def scheme_name(self) -> str:
         return scheme_name(self.scheme)
+
+    def asking(self, metric_names: Iterable[str]) -> SimSpec:
+        """This spec compiling the metric groups a study asks for with `metric_names` (a
+        sweep's [plots] metrics, a tune's objective): every group that is not on demand, and
+        the on-demand ones a name needs (`metrics.asked`: com_*)."""
+        return dataclasses.replace(self, metrics=metrics.asked(metric_names))
 
 
 class Carry(NamedTuple):

@@ -241,6 +241,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     spec = SweepSpec(
         source, table, base, configs, draws, settings, plot_metrics, bins, notes=tuple(notes)
     )
+    spec = asking(spec, asked_metrics(table, plot_metrics))
     if "tune" in table:  # validated here so that a bad [tune] fails before anything runs
         from .compare import plan
 
@@ -277,6 +278,22 @@ def _has_path(table: Any, kp: str) -> bool:
         else:
             return False
     return True
+
+
+def asked_metrics(table: dict, plot_metrics) -> tuple[str, ...]:
+    """The metrics a sweep spec asks for: its [plots] metrics and its [tune] objective's."""
+    tune = table.get("tune")
+    objective = tune.get("objective") if isinstance(tune, dict) else None
+    return (*plot_metrics, *(objective if isinstance(objective, dict) else ()))
+
+
+def asking(spec: SweepSpec, metric_names) -> SweepSpec:
+    """`spec` with every scheme compiling the metric groups that `metric_names` ask for
+    (`SimSpec.asking`): a metric on demand (com_*) only where one of its names is asked for."""
+    configs = {
+        n: dataclasses.replace(c, spec=c.spec.asking(metric_names)) for n, c in spec.configs.items()
+    }
+    return dataclasses.replace(spec, configs=configs)
 
 
 # the sensor-noise stream of a draw: set by the sweep to the global draw index, never drawn

@@ -166,7 +166,7 @@ def test_com_metrics_equal_a_recomputation_from_the_pose(runs):
     assert abs(m["com_iae"] - m["pos_iae"]) > 1e-3
     # only the torque plant gets them
     assert "com_iae" not in runs["velocity"][1]
-    # the metrics-only rollout (what sweeps run) gives the same com_*
+    # the metrics-only rollout (what a sweep that asks for com_* runs) gives the same com_*
     m_only, _ = jax.jit(make_rollout(cfg.spec))(cfg.scenario)
     for k in ("com_iae", "com_ise", "com_max"):
         assert float(m_only[k]) == pytest.approx(m[k], rel=1e-12), k

@@ -21,6 +21,7 @@ entry point in the `nwmr_jax.schemes` group: `nwmr_jax.plugins`).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
 
@@ -178,9 +179,16 @@ def _validate(s: Any) -> None:
         raise ValueError(
             f"{where}: gains {s.gains.__name__}() fails ({exc}): every field needs a default"
         ) from None
-    for part in ("init", "step"):
-        if not callable(getattr(s, part)):
+    for part, args in (("init", "gains, ctx"), ("step", "gains, cstate, ctx")):
+        f = getattr(s, part)
+        if not callable(f):
             raise ValueError(f"{where}: {part} must be a function")
+        try:
+            inspect.signature(f).bind(*args.split(", "))
+        except TypeError:
+            raise ValueError(f"{where}: {part} must take ({args})") from None
+        except ValueError:  # a callable without a signature (a builtin): not checked
+            pass
     if not isinstance(s.doc, str) or not s.doc.strip():
         raise ValueError(f"{where}: doc must be a line describing the scheme")
 

@@ -75,7 +75,6 @@ from .param import Transform, make_transform, set_gains
 from .spec import (
     GAIN_KEYS,
     GRADIENTS,
-    INTEGRAL_SUFFIXES,
     MAX_BATCH,
     OPTIMIZER_KEYS,
     OPTIMIZERS,
@@ -98,7 +97,6 @@ __all__ = [
     "SEGMENT_STEPS",
     "GAIN_KEYS",
     "Gain",
-    "INTEGRAL_SUFFIXES",
     "MAX_BATCH",
     "OPTIMIZERS",
     "OPTIMIZER_KEYS",

@@ -25,6 +25,7 @@ from .. import stats
 from ..batch import batched_scenario, compile_batch, local_mesh
 from ..draws import DrawTable
 from ..sweep_spec import noise_keys, noise_values, with_noise
+from .objective import rollout_spec
 from .param import set_gains
 from .spec import TuneSpec
 
@@ -67,8 +68,9 @@ def heldout(spec: TuneSpec, x_start, x_tuned, mesh=None) -> pd.DataFrame:
     rows = []
     for where, cfg in cases:
         frames = {}
+        asked = dataclasses.replace(cfg, spec=rollout_spec(spec, cfg))
         for name, x in (("tuned", x_tuned), ("start", x_start)):
-            df = per_draw(cfg, spec.keys, x, sweep, mesh)
+            df = per_draw(asked, spec.keys, x, sweep, mesh)
             df["objective"] = sum(w * df[m] for m, w in spec.objective.items())
             cols = ["draw", "diverged", "objective", *spec.objective]
             frames[name] = df[cols].assign(scheme=name)

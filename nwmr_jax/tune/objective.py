@@ -55,6 +55,12 @@ def make_batch(spec: TuneSpec, mesh: jax.sharding.Mesh | None = None) -> Batch:
     return Batch(on, jax.device_put(np.arange(size) < n, row), n)
 
 
+def rollout_spec(spec: TuneSpec, cfg=None):
+    """The `SimSpec` the objective compiles: `cfg`'s (default the spec's) with the metric
+    groups its objective needs (`metrics.asked`: com_* only where the objective names one)."""
+    return (cfg or spec.config).spec.asking(spec.objective)
+
+
 def make_sums(spec: TuneSpec, segments: int | None = None, cfg=None) -> Callable:
     """`sums(x, values, mask) -> (weighted sum, (metric sums, n, n_diverged))` over the draws
     given: the parts of the objective that add up over draws (over devices, `finish`).
@@ -66,7 +72,7 @@ def make_sums(spec: TuneSpec, segments: int | None = None, cfg=None) -> Callable
     horizon), with the same gains and draws.
     """
     cfg = cfg or spec.config
-    rollout = make_rollout(cfg.spec, record=False, segments=segments)
+    rollout = make_rollout(rollout_spec(spec, cfg), record=False, segments=segments)
     keys, weights = spec.keys, spec.objective
     drawn = spec.sweep.keys + (noise_keys(cfg) if spec.sweep.draws else ())
 

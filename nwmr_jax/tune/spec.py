@@ -10,6 +10,7 @@ from typing import Any
 
 import jax
 
+from .. import metrics as _metrics
 from ..batch import metric_order
 from ..config import RunConfig
 from ..params import allowed_range, in_range, leaf
@@ -39,7 +40,6 @@ GRADIENTS = {
     "forward": "forward mode, all gain tangents in one pass (memory flat in the horizon)",
     "reverse": "reverse mode over a checkpointed scan (memory flat in the horizon)",
 }
-INTEGRAL_SUFFIXES = ("_ise", "_iae", "_mse", "_mae", "_rmse", "_est_rms")
 MAX_BATCH = 4096
 
 
@@ -233,7 +233,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> TuneSpe
             f"{source}: n_draws: the draws (grid cells x n_draws = {sweep.n_total}) make a "
             f"batch above {MAX_BATCH}; robust tuning takes a small batch"
         )
-    cfg = sweep.configs[sweep.schemes[0]]
+    cfg = _every_metric(sweep.configs[sweep.schemes[0]])
     gains = _gains(table, cfg, sweep, source)
     objective = _objective(table.get("objective"), cfg, source)
     name, gradient, opt = _optimizer(table.get("optimizer", {}), source)
@@ -259,8 +259,14 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> TuneSpe
         gradient,
         heldout if sweep.draws else 0,
         heldout_seed,
-        _base_config(table, root, cfg, source),
+        _every_metric(_base_config(table, root, cfg, source)),
     )
+
+
+def _every_metric(cfg: RunConfig) -> RunConfig:
+    """`cfg` as its config file runs it, every metric group (the sweep reader compiles those
+    its [plots] ask for; a tune compiles those its objective needs, `objective.rollout_spec`)."""
+    return dataclasses.replace(cfg, spec=dataclasses.replace(cfg.spec, metrics=None))
 
 
 def _base_config(table: dict, root, cfg: RunConfig, source: str) -> RunConfig:
@@ -357,14 +363,14 @@ def leaf_value(scenario: Any, key: str) -> Any:
 
 
 def metric_names(cfg: RunConfig) -> list[str]:
-    """The metrics the rollout of `cfg` returns (tracking, effort, and its estimates')."""
+    """The metrics a rollout of `cfg` returns (tracking, effort, and its estimates')."""
     out = jax.eval_shape(make_rollout(cfg.spec), cfg.scenario)[0]
     return metric_order(out)
 
 
 def differentiable(name: str) -> bool:
     """Whether metric `name` is an integral of the run (a.e. differentiable in the gains)."""
-    return name == "effort" or name.endswith(INTEGRAL_SUFFIXES)
+    return _metrics.integral(name)
 
 
 def _objective(raw: Any, cfg: RunConfig, source: str) -> dict[str, float]:
