@@ -119,8 +119,8 @@ class Metric(NamedTuple):
 
     name: str
     names: Callable[[Setup], list[str]]
-    init: Callable[[Setup, Array], dict]
-    sample: Callable[[Setup, Any], Any]
+    init: Callable[[Setup, Any, Array], tuple[dict, Any]]
+    sample: Callable[[Setup, Any, Any], Any]
     update: Callable[[Setup, dict, Any, At], dict]
     finalize: Callable[[Setup, dict, End], dict]
     carried: bool = True

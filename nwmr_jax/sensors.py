@@ -17,9 +17,12 @@ draw, step, channel), never on the chunk size, device count, process count or on
 channels are on. `draw` is a leaf: a sweep
 sets it to the global draw index, `nwmr run` to 0 (or the config's `sensors.draw`).
 
-What is on is static (`SensorSpec`, fixed at trace time from the config and the sweep's drawn
-keys): a scenario without `[sensors]` compiles to exactly the step it had before, with no
-random-number work and the plant state passed through as the measurement.
+Each of the four is a sensor part (`Sensor`: init and step over its own state, turning the
+measurement so far into the next) in the registry `SENSORS`, in the order above: `encoders`,
+`bias`, `noise`, `delay`; `register` adds one, with its own keys in the [sensors] table. What
+is on is static (`SensorSpec.parts`, fixed at trace time from the config's nonzero keys and
+the sweep's drawn keys): a scenario without `[sensors]` compiles to exactly the step it had
+before, with no random-number work and the plant state passed through as the measurement.
 """
 
 from __future__ import annotations
