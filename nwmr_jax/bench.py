@@ -17,14 +17,13 @@ same running metrics. `tests/test_bench.py` checks it against the JAX rollout in
 
 from __future__ import annotations
 
-import os
-import platform
 import resource
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .machine import machine
 from .schemes import SCHEMES
 
 DT = 0.001
@@ -287,27 +286,6 @@ def measure_numpy(n: int, steps: int) -> dict:
 
 
 # --- the command ---------------------------------------------------------------------------
-
-
-def machine() -> dict:
-    import jax
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "usable_cores": len(os.sched_getaffinity(0)),
-        "platform": jax.default_backend(),
-        "devices": [str(d) for d in jax.local_devices()],
-        "jax": jax.__version__,
-        "python": platform.python_version(),
-    }
 
 
 def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[dict], dict]:

@@ -11,7 +11,7 @@ from numpy_chapter4 import run as numpy_run
 
 from nwmr_jax import config
 from nwmr_jax.controllers.ppc import PPCParams, funnel
-from nwmr_jax.reproduce import config_dir
+from nwmr_jax.shipped import config_dir
 from nwmr_jax.sim import make_rollout
 
 T_CMP = 2.0  # the NumPy comparison: a short horizon with every stage switched on early

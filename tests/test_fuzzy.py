@@ -10,7 +10,7 @@ import pytest
 
 from nwmr_jax import config
 from nwmr_jax.controllers import fuzzy
-from nwmr_jax.reproduce import config_dir
+from nwmr_jax.shipped import config_dir
 from nwmr_jax.sim import make_rollout
 
 GAINS = ("k_x", "k_y", "k_theta")

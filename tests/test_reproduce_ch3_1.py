@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from nwmr_jax import config
-from nwmr_jax.reproduce import config_dir
 from nwmr_jax.reproduce.ch3_1 import SCHEMES, STEMS, has_fault, run
+from nwmr_jax.shipped import config_dir
 from nwmr_jax.sim import make_rollout
 
 H = 8.2

@@ -10,8 +10,8 @@ import pytest
 
 from nwmr_jax import config
 from nwmr_jax.cli import main
-from nwmr_jax.reproduce import config_dir
 from nwmr_jax.reproduce.ch3_3 import SCHEMES
+from nwmr_jax.shipped import config_dir
 from nwmr_jax.sim import make_rollout
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from nwmr_jax import config
 from nwmr_jax.cli import main
-from nwmr_jax.reproduce import config_dir
+from nwmr_jax.shipped import config_dir
 from nwmr_jax.sim import make_rollout
 
 

@@ -9,8 +9,9 @@ checked before anything runs.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
+
+from ..shipped import config_dir
 
 # name -> (module:function, the configs/ stems it runs, a line for `nwmr reproduce --help`);
 # a function takes (out: Path, horizon: float | None) and returns the paths it wrote
@@ -41,15 +42,6 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
         "section 4.3.2, GISMC vs ASMC and SMC-IDO, Table 4.3",
     ),
 }
-
-
-def config_dir() -> Path:
-    """The committed configs/: beside the package in a clone or an editable install, else
-    where `pip install .` puts them (`<prefix>/share/nwmr_jax/configs`)."""
-    beside = Path(__file__).resolve().parent.parent.parent / "configs"
-    if beside.is_dir():
-        return beside
-    return Path(sys.prefix) / "share" / "nwmr_jax" / "configs"
 
 
 def check(name: str, horizon: float | None) -> None:

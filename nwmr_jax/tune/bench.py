@@ -215,8 +215,8 @@ def markdown(costs: list[dict], races: list[dict], info: dict) -> str:
 
 
 def main(args) -> int:
-    from ..bench import machine
-    from ..reproduce import config_dir
+    from ..machine import machine
+    from ..shipped import config_dir
 
     root = config_dir().parent  # tunes/ beside configs/
 
