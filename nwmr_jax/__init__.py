@@ -41,7 +41,7 @@ _EXPORTS = {
     "with_leaf": "api",
     # sweeps in memory (sweep.py): the draws, statistics and manifest; .write(out) for files
     "SweepResult": "sweep",
-    "run_sweep": "sweep:run",
+    "run_sweep": "sweep",
     # the closed loop
     "Scenario": "sim",
     "SimSpec": "sim",
@@ -147,7 +147,7 @@ if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __geta
     from .sim import make_rollout as make_rollout
     from .specs import ConfigError as ConfigError
     from .sweep import SweepResult as SweepResult
-    from .sweep import run as run_sweep
+    from .sweep import run_sweep as run_sweep
     from .testing import check_scheme as check_scheme
 
 

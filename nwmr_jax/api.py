@@ -28,6 +28,8 @@ import pandas as pd
 from . import config as _config
 from . import sweep_spec as _sweep_spec
 from .batch import batch_axes, batched_scenario
+from .compare import load as load_spec
+from .compare import planned
 from .dtype import float_dtype
 from .params import allowed_range, in_range
 from .plugins import load_entry_points
@@ -36,6 +38,7 @@ from .schemes import SCHEMES, Scheme, get_scheme
 from .sensors import spec_for
 from .sim import Scenario, SimSpec, make_rollout
 from .specs import ConfigError, check_value, merge, suggest
+from .tune import spec as _tune_spec
 
 DEFAULT_SCHEME = _config.DEFAULT_SCHEME
 
@@ -163,7 +166,10 @@ def load_sweep_spec(path_or_table: str | Path | dict, root: str | Path = "."):
     ...
     nwmr_jax.specs.ConfigError: <sweep>: base = 'no_such.toml': no_such.toml: no such file
     """
-    return _load_spec(path_or_table, root, "<sweep>", _sweep_spec)
+    load_entry_points()
+    if isinstance(path_or_table, dict):
+        return planned(_sweep_spec.spec_from_table(path_or_table, "<sweep>", root))
+    return load_spec(path_or_table, root)
 
 
 def load_tune_spec(path_or_table: str | Path | dict, root: str | Path = "."):
@@ -175,8 +181,6 @@ def load_tune_spec(path_or_table: str | Path | dict, root: str | Path = "."):
     ...
     nwmr_jax.specs.ConfigError: <tune>: base = 'no_such.toml': no_such.toml: no such file
     """
-    from .tune import spec as _tune_spec
-
     return _load_spec(path_or_table, root, "<tune>", _tune_spec)
 
 

@@ -431,13 +431,13 @@ def cmd_keys(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from . import summary, sweep_spec
+    from . import compare, summary
     from . import sweep as sw
     from .config import ConfigError
     from .outdir import Lock
 
     sw.init_distributed()
-    spec = sweep_spec.load_spec(args.spec)
+    spec = compare.load(args.spec)
     if args.chunk is not None and not 1 <= args.chunk <= 2**22:
         raise ConfigError(f"--chunk {args.chunk}: out of range; allowed: [1, {2**22}]")
     sw.check_runnable(spec)
@@ -456,7 +456,7 @@ def cmd_sweep(args) -> int:
     with Lock(out, f"nwmr sweep {args.spec}") if first else _nothing():
         if spec.tune is not None:  # a tuned comparison (compare.py)
             return _tuned_comparison(spec, out, args)
-        man = sw.sweep(spec, out, args.chunk, args.resume, not args.no_progress)
+        man = sw.sweep_folder(spec, out, args.chunk, args.resume, not args.no_progress)
         if man is None:
             print(f"process {jax.process_index()}: chunks written to {out}/chunks")
             return 0

@@ -36,7 +36,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from . import tune as T
+from .results import atomic_write, write_csv, write_json
 from .specs import ConfigError, check_keys, merge, set_path
+from .sweep import sweep_folder
+from .sweep_spec import read, spec_from_table, warn_notes
+from .tune import spec_from_table as tune_spec_from_table
+from .tune.cmaes import population_size
+from .tune.output import _short, dumps_toml
 
 TUNE_KEYS = {
     "gains": "per compared scheme, its tuned gains: scheme = [{ key = ..., low, high }, ...]",
@@ -73,8 +80,6 @@ def _where(msg: str, source: str, scheme: str) -> str:
 
 def plan(table: dict, sweep, source: str, root) -> TunePlan:
     """Validate a sweep spec's [tune] table against its parsed sweep (one-line ConfigError)."""
-    from .tune import spec_from_table as tune_spec_from_table
-    from .tune.cmaes import population_size
 
     raw = table.get("tune")
     if not isinstance(raw, dict):
@@ -139,9 +144,25 @@ def plan(table: dict, sweep, source: str, root) -> TunePlan:
     return TunePlan(raw, specs, str(root))
 
 
+def load(obj, root=".", overrides: dict | None = None):
+    """A sweep spec (a SweepSpec, a path or a table) read and validated, a [tune] table
+    included (`planned`), then its notes shown as warnings: what `nwmr sweep` and
+    `nwmr_jax.load_sweep_spec` read specs with."""
+    return warn_notes(planned(read(obj, root, overrides)))
+
+
+def planned(sweep):
+    """`sweep` with its [tune] table validated into a `TunePlan` (`sweep.tune`); a spec
+    without one, or already planned, as it is. Every reader of a sweep spec that may be a
+    tuned comparison (nwmr_jax.load_sweep_spec, `nwmr sweep`) goes through here, so a bad
+    [tune] fails with one line before anything runs."""
+    if not sweep.tuned or sweep.tune is not None:
+        return sweep
+    return dataclasses.replace(sweep, tune=plan(sweep.table, sweep, sweep.source, sweep.root))
+
+
 def tuned_spec(sweep, gains: dict[str, dict[str, float]]):
     """The sweep spec at the tuned gains (scheme_override.<scheme>.gains...), no [tune]."""
-    from .sweep_spec import spec_from_table
 
     t = {k: v for k, v in sweep.table.items() if k != "tune"}
     per = dict(t.get("scheme_override", {}))
@@ -194,10 +215,6 @@ def comparison(default_dir: Path, tuned_dir: Path) -> pd.DataFrame:
 
 def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None) -> dict:
     """Tune every scheme, run the sweep at default and tuned gains, write the comparison."""
-    from . import tune as T
-    from .results import write_csv, write_json
-    from .sweep import sweep as run_sweep
-    from .tune.output import _short, dumps_toml
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -226,7 +243,7 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
         }
     mans = {}
     for kind, s in (("default", default_spec(sweep)), ("tuned", tuned_spec(sweep, gains))):
-        mans[kind] = run_sweep(s, out / kind, chunk, progress=progress)
+        mans[kind] = sweep_folder(s, out / kind, chunk, progress=progress)
         if figures is not None:
             figures(out / kind, s)
     table = comparison(out / "default", out / "tuned")
@@ -234,7 +251,6 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
     text = "# tuned gains of the comparison (scheme_override tables)\n\n" + dumps_toml(
         {"scheme_override": {k: _nest(v) for k, v in gains.items()}}
     )
-    from .results import atomic_write
 
     atomic_write(out / "tuned_gains.toml", lambda tmp: Path(tmp).write_text(text))
     manifest = {

@@ -39,7 +39,16 @@ from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES, Scheme
 from .sensors import SensorParams, spec_for
 from .sim import InitialCondition, Scenario, SimSpec, scheme_estimates
-from .specs import ConfigError, check_keys, check_value, fmt, read_toml, suggest, warn
+from .specs import (
+    ConfigError,
+    check_keys,
+    check_value,
+    fmt,
+    read_toml,
+    suggest,
+    warn,
+    with_settings,
+)
 
 MAX_STEPS = 2**31 - 1  # the scan's step index is an int32
 
@@ -102,11 +111,15 @@ SECTION_TYPES = {
 DEFAULT_SCHEME = "kanayama_pi"
 
 
-def load(path: str | Path) -> RunConfig:
-    """Read and validate a scenario file (an empty file runs every default, with a warning)."""
+def load(path: str | Path, overrides: dict | None = None) -> RunConfig:
+    """Read and validate a scenario file (an empty file runs every default, with a warning);
+    `overrides` ({dotted key: value}, the command line's --set) are set in its table first
+    and validated with it."""
     table = read_toml(path)
-    if not table:
+    if not table and not overrides:
         warn(f"{path}: is empty: every key takes its default (`nwmr keys` lists them)")
+    if overrides:
+        table = with_settings(table, overrides, str(path))
     return from_table(table, str(path))
 
 

@@ -17,16 +17,13 @@ import dataclasses
 import math
 import zlib
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .dtype import float_dtype
-
-if TYPE_CHECKING:
-    from .sweep_spec import SweepSpec
 
 SAMPLE_BLOCK = 1024
 
@@ -120,10 +117,21 @@ def _sampler(draws: tuple[Draw, ...]) -> Callable:
     return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
 
+class Drawn(Protocol):
+    """What a `DrawTable` reads of a sweep spec (`sweep_spec.SweepSpec` is one): the draws,
+    random and grid, the grid's shape, their key paths, and the settings' seed and n_draws."""
+
+    random_draws: tuple[Draw, ...]
+    grid_draws: tuple[Draw, ...]
+    grid_shape: tuple[int, ...]
+    keys: tuple[str, ...]
+    settings: Any
+
+
 class DrawTable:
     """The drawn values of any draw index, computed in blocks aligned to the replicate index."""
 
-    def __init__(self, spec: SweepSpec):
+    def __init__(self, spec: Drawn):
         self.spec = spec
         self._sample = _sampler(spec.random_draws) if spec.random_draws else None
         self._key = jax.random.key(spec.settings.seed)

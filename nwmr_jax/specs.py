@@ -150,3 +150,53 @@ def set_path(table: dict, key: str, value: float) -> dict:
             node = node.setdefault(part, {})
     node[parts[-1]] = value
     return table
+
+
+def parse_setting(text: str, flag: str = "--set") -> tuple[str, Any]:
+    """`KEY=VALUE` of the command line as (dotted key, value): the value is read as a TOML
+    value (`3`, `0.5`, `true`, `[1, 2]`, `"text"`), and a bare word that is not one is a
+    string (`--set scheme=kanayama`). `ConfigError` for a text without `=` or an empty key."""
+    key, eq, raw = text.partition("=")
+    key = key.strip()
+    if not eq or not key or any(not p for p in key.split(".")):
+        raise ConfigError(f"{flag} {text!r}: expected KEY=VALUE with a dotted KEY (a.b.c=1)")
+    raw = raw.strip()
+    try:
+        return key, tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        if raw and all(c.isalnum() or c in "_-./" for c in raw):
+            return key, raw
+        raise ConfigError(
+            f"{flag} {text!r}: {raw!r} is not a TOML value (quote a string: {key}='\"...\"')"
+        ) from None
+
+
+def with_settings(table: dict, settings: dict[str, Any], source: str) -> dict:
+    """A copy of `table` with each dotted key of `settings` set (arrays indexed by number:
+    `draw.0.high`; missing tables created); the validation that follows checks the values as
+    it checks the file's. `ConfigError` for a path through something that is not a table."""
+    import copy
+
+    table = copy.deepcopy(table)
+    for key, value in settings.items():
+        node: Any = table
+        parts = key.split(".")
+        for depth, part in enumerate(parts):
+            here = ".".join(parts[: depth + 1])
+            last = depth == len(parts) - 1
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ConfigError(
+                        f"{source}: --set {key}: {here}: no such array element; allowed: "
+                        f"0 to {len(node) - 1}"
+                    )
+                part = int(part)
+            elif not isinstance(node, dict):
+                raise ConfigError(f"{source}: --set {key}: {here}: its parent is not a table")
+            if last:
+                node[part] = value
+            else:
+                if isinstance(node, dict) and part not in node:
+                    node[part] = {}
+                node = node[part]
+    return table

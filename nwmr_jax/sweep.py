@@ -1,8 +1,9 @@
-"""Running a sweep: in memory (`run`) or into a folder (`sweep`: chunks, resume, processes).
+"""Running a sweep: in memory (`run_sweep`) or into a folder (`sweep_folder`: chunks, resume,
+processes).
 
 Both share the chunk loop (`_Runner`): each chunk of draws goes through every scheme's
-compiled batch and comes back as a table of drawn values and metrics. `run(spec)` keeps the
-chunks in memory and returns a `SweepResult`; `sweep(spec, out)` writes each chunk to
+compiled batch and comes back as a table of drawn values and metrics. `run_sweep(spec)` keeps
+the chunks in memory and returns a `SweepResult`; `sweep_folder(spec, out)` writes each chunk to
 `out/chunks/` as it finishes (so that `--resume` can skip it), merges them and writes the
 same `SweepResult` with `SweepResult.write`: `draws.parquet`, `summary.csv`, `paired.csv`,
 `sensitivity.csv` and `manifest.json`, staged and moved into place at the end, after an
@@ -43,7 +44,7 @@ from .dtype import float_dtype
 from .progress import bar as progress_bar
 from .schemes import SCHEMES
 from .specs import ConfigError, warn
-from .sweep_spec import SweepSpec, describe, noise_keys, noise_values, resolve
+from .sweep_spec import SweepSpec, describe, from_any, noise_keys, noise_values, resolve
 
 DATA_FILES = ("draws.parquet", "summary.csv", "paired.csv", "sensitivity.csv")
 DETECTION_FILES = ("detection.csv", "detection_summary.csv")  # with [detection] only
@@ -199,6 +200,11 @@ class _Runner:
     """The chunk loop's core: chunk i of the spec's draws through every scheme's batch."""
 
     def __init__(self, spec: SweepSpec, chunk: int | None):
+        if spec.tuned:
+            raise ConfigError(
+                f"{spec.source}: has a [tune] table: a tuned comparison runs with `nwmr sweep` "
+                "(or nwmr_jax.compare.run), which tunes every scheme first"
+            )
         self.spec = spec
         self.mesh = local_mesh()
         self.chunk = chunk_size(spec, self.mesh.devices.size, chunk)
@@ -261,22 +267,26 @@ class _Runner:
         }
 
 
-def run(spec: SweepSpec, progress: bool = True, chunk: int | None = None) -> SweepResult:
-    """Run every draw of `spec` in memory (no files); the draws, statistics and manifest.
+def run_sweep(
+    spec: SweepSpec | str | Path | dict, progress: bool = True, chunk: int | None = None
+) -> SweepResult:
+    """Run every draw of `spec` (a SweepSpec, a spec file or its table) in memory (no files);
+    the draws, statistics and manifest.
 
-    >>> from nwmr_jax import sweep_spec
-    >>> spec = sweep_spec.from_any({
+    >>> import nwmr_jax as nw
+    >>> spec = nw.load_sweep_spec({
     ...     "base": "configs/circle_kinematic.toml", "schemes": ["kanayama"], "n_draws": 4,
     ...     "bootstrap": 0,
     ...     "override": {"sim": {"horizon": 0.5}, "metrics": {"t_settle": 0.2}, "faults": []},
     ...     "draw": [{"key": "initial.dy", "dist": "uniform", "low": -0.1, "high": 0.1}],
     ... })
-    >>> res = run(spec, progress=False)
+    >>> res = nw.run_sweep(spec, progress=False)
     >>> len(res.draws), res.manifest["n_total"], bool(res.draws["diverged"].any())
     (4, 4, False)
     """
     import pandas as pd
 
+    spec = from_any(spec)
     check_runnable(spec)
     check_sizes(spec, chunk)
     t0 = time.perf_counter()
@@ -293,10 +303,10 @@ def run(spec: SweepSpec, progress: bool = True, chunk: int | None = None) -> Swe
         if bar is not None:
             bar.close()
     df = sort_draws(spec, pd.concat(frames, ignore_index=True))
-    return finish(spec, df, r.info(r.n_chunks), t0, resumed=False)
+    return result_of(spec, df, r.info(r.n_chunks), t0, resumed=False)
 
 
-def run_sweep(
+def run_chunks(
     spec: SweepSpec,
     out: str | Path,
     chunk: int | None = None,
@@ -308,7 +318,7 @@ def run_sweep(
 
     `stop_after` stops after that many chunks of this call (to simulate an interruption).
     A resumed chunk file that is missing, has no recorded checksum or does not match it is
-    recomputed (with a warning). Merging and statistics are `sweep`'s job.
+    recomputed (with a warning). Merging and statistics are `sweep_folder`'s job.
     """
     from .results import write_json, write_parquet
 
@@ -431,7 +441,7 @@ def _env_int(name: str, default: int) -> int:
         raise ConfigError(f"{name}={raw!r}: must be an integer") from None
 
 
-def sweep(
+def sweep_folder(
     spec: SweepSpec,
     out: str | Path,
     chunk: int | None = None,
@@ -455,7 +465,7 @@ def sweep(
                 check_resume(spec, out, chunk)  # before anything of the old run is removed
             outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
         t0 = time.perf_counter()
-        info = run_sweep(spec, out, chunk, resume, progress, stop_after)
+        info = run_chunks(spec, out, chunk, resume, progress, stop_after)
         if stop_after is not None and info["chunks_run"] < info["n_chunks"]:
             if not all(chunk_path(out, i).exists() for i in range(info["n_chunks"])):
                 return None
@@ -464,12 +474,12 @@ def sweep(
         if info["process_count"] > 1:
             wait_for_chunks(out, info["n_chunks"])
         df = merge_chunks(spec, out, info["n_chunks"])
-        result = finish(spec, df, info, t0, resume)
+        result = result_of(spec, df, info, t0, resume)
         result.write(out)
     return result.manifest
 
 
-def finish(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepResult:
+def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepResult:
     """The statistics and manifest of merged draws `df`."""
     from . import __version__
     from . import stats as st

@@ -50,6 +50,7 @@ from .specs import (
     set_path,
     suggest,
     warn,
+    with_settings,
 )
 
 DIST_KEYS = {
@@ -112,7 +113,9 @@ class SweepSpec:
     settings: SweepSettings
     plot_metrics: tuple[str, ...]
     bins: int
-    tune: Any = None  # compare.TunePlan of a [tune] table
+    tune: Any = None  # compare.TunePlan of a [tune] table (compare.planned sets it)
+    root: str = "."  # the folder `base` and a [tune] table's paths are relative to
+    overrides: dict = dataclasses.field(default_factory=dict)  # --set {key: value}, if any
     notes: tuple[str, ...] = ()  # warnings for the reader to show (`load_spec` shows them)
 
     @property
@@ -139,6 +142,11 @@ class SweepSpec:
     def keys(self) -> tuple[str, ...]:
         return tuple(d.key for d in self.draws)
 
+    @property
+    def tuned(self) -> bool:
+        """A tuned comparison: the spec has a [tune] table (compare.py runs it)."""
+        return "tune" in self.table
+
     def with_overrides(self, **kw) -> SweepSpec:
         return dataclasses.replace(self, settings=dataclasses.replace(self.settings, **kw))
 
@@ -146,29 +154,45 @@ class SweepSpec:
 # --- reading and validating a spec ---------------------------------------------------------
 
 
-def load_spec(path: str | Path) -> SweepSpec:
+def load_spec(path: str | Path, overrides: dict | None = None) -> SweepSpec:
     """Read and validate a sweep spec; raise `ConfigError` (one line) on the first problem.
 
-    What will silently do nothing (a window after the horizon) is shown as a warning."""
-    spec = spec_from_table(read_toml(path), str(path), Path(path).parent)
-    for message in spec.notes:
-        warn(message)
-    return spec
+    `overrides`: {dotted key: value} set in the file's table before it is validated (the
+    command line's --set); what will silently do nothing (a window after the horizon) is shown
+    as a warning."""
+    return warn_notes(read(path, overrides=overrides))
 
 
 def from_any(obj: SweepSpec | str | Path | dict, root: str | Path = ".") -> SweepSpec:
     """A `SweepSpec` from a SweepSpec (returned as is), a spec file's path or a spec table
-    (a dict as TOML would give it; `base` relative to `root`)."""
+    (a dict as TOML would give it; `base` relative to `root`), its notes shown as warnings."""
+    return obj if isinstance(obj, SweepSpec) else warn_notes(read(obj, root))
+
+
+def read(
+    obj: SweepSpec | str | Path | dict, root: str | Path = ".", overrides: dict | None = None
+) -> SweepSpec:
+    """`from_any` without showing the notes (a caller that validates more first shows them
+    with `warn_notes`)."""
     if isinstance(obj, SweepSpec):
         return obj
     if isinstance(obj, (str, Path)):
-        return load_spec(obj)
-    if isinstance(obj, dict):
-        spec = spec_from_table(obj, "<sweep spec>", root)
-        for message in spec.notes:
-            warn(message)
-        return spec
-    raise TypeError(f"a sweep spec is a SweepSpec, a path or a dict, not {type(obj).__name__}")
+        table, source, root = read_toml(obj), str(obj), Path(obj).parent
+    elif isinstance(obj, dict):
+        table, source = obj, "<sweep spec>"
+    else:
+        raise TypeError(f"a sweep spec is a SweepSpec, a path or a dict, not {type(obj).__name__}")
+    if overrides:
+        table = with_settings(table, overrides, source)
+    spec = spec_from_table(table, source, root)
+    return dataclasses.replace(spec, overrides=dict(overrides or {}))
+
+
+def warn_notes(spec: SweepSpec) -> SweepSpec:
+    """Show `spec`'s notes (what will silently do nothing) as warnings; return it."""
+    for message in spec.notes:
+        warn(message)
+    return spec
 
 
 def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSpec:
@@ -242,11 +266,9 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     spec = SweepSpec(
         source, table, base, configs, draws, settings, plot_metrics, bins, notes=tuple(notes)
     )
-    if "tune" in table:  # validated here so that a bad [tune] fails before anything runs
-        from .compare import plan
-
-        spec = dataclasses.replace(spec, tune=plan(table, spec, source, root))
-    return spec
+    # a [tune] table (a tuned comparison) is validated by compare.planned, the layer that
+    # knows tune specs: nwmr_jax.load_sweep_spec and `nwmr sweep` read specs through it
+    return dataclasses.replace(spec, root=str(root))
 
 
 def _override_errors(

@@ -11,9 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from nwmr_jax.api import load_sweep_spec as load_spec
 from nwmr_jax.cli import main
 from nwmr_jax.draws import DrawTable
-from nwmr_jax.sweep_spec import load_spec
 from nwmr_jax.tune.objective import draw_indices, make_batch
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,7 +15,7 @@ from nwmr_jax import config as cfgmod
 from nwmr_jax.reproduce.ch3_3 import OFFSET_PAIR, offset_angle_figure, offset_angle_table
 from nwmr_jax.results import signals_frame
 from nwmr_jax.sim import make_rollout
-from nwmr_jax.sweep import sweep
+from nwmr_jax.sweep import sweep_folder
 from nwmr_jax.sweep_spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +61,7 @@ def draws(tmp_path_factory):
         for k, c in spec.configs.items()
     }
     out = tmp_path_factory.mktemp("offset") / "sweep"
-    sweep(dataclasses.replace(spec, configs=short), out, progress=False)
+    sweep_folder(dataclasses.replace(spec, configs=short), out, progress=False)
     return pd.read_parquet(out / "draws.parquet")
 
 

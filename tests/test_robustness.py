@@ -68,7 +68,7 @@ def spec_file(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def reference(spec_file):
     """The uninterrupted in-memory result of the tiny spec."""
-    return sw.run(load_spec(spec_file), progress=False)
+    return sw.run_sweep(load_spec(spec_file), progress=False)
 
 
 def err_line(capsys) -> str:
@@ -81,7 +81,7 @@ def err_line(capsys) -> str:
 
 
 def test_in_memory_run_equals_the_file_based_sweep(spec_file, reference, tmp_path):
-    man = sw.sweep(load_spec(spec_file), tmp_path / "o", chunk=8, progress=False)
+    man = sw.sweep_folder(load_spec(spec_file), tmp_path / "o", chunk=8, progress=False)
     got = sw.SweepResult.read(tmp_path / "o")
     pd.testing.assert_frame_equal(got.draws, reference.draws, check_exact=True)
     assert len(reference.draws) == 12 and man["n_total"] == 12
@@ -94,7 +94,7 @@ def test_in_memory_run_equals_the_file_based_sweep(spec_file, reference, tmp_pat
 
 def test_run_docstring_example(monkeypatch):
     monkeypatch.chdir(ROOT)
-    res = doctest.testmod(sw, extraglobs={"run": sw.run}, optionflags=doctest.ELLIPSIS)
+    res = doctest.testmod(sw, optionflags=doctest.ELLIPSIS)
     assert res.attempted >= 3 and res.failed == 0
 
 
@@ -120,15 +120,15 @@ def test_busy_folder_exit_2_names_the_pid_and_a_dead_owner_is_detected(spec_file
 
 def test_a_folder_never_mixes_two_runs(spec_file, tmp_path, capsys):
     out = tmp_path / "mixed"
-    sw.sweep(load_spec(spec_file), out, progress=False)
+    sw.sweep_folder(load_spec(spec_file), out, progress=False)
     old = pd.read_parquet(out / "draws.parquet")
     (out / "dist_pos_rmse.png").write_bytes(b"an old figure")
     other = write(tmp_path / "other.toml", spec_text(n_draws=16, seed=9))
-    assert sw.sweep(load_spec(other), out, progress=False, stop_after=1) is None  # "killed"
+    assert sw.sweep_folder(load_spec(other), out, progress=False, stop_after=1) is None  # "killed"
     left = sorted(p.name for p in out.iterdir())
     assert left == ["chunks"], left  # the earlier run's results and figures are gone
     assert main(["plot", str(out)]) == 2 and "has no manifest.json" in err_line(capsys)
-    sw.sweep(load_spec(other), out, progress=False, resume=True)
+    sw.sweep_folder(load_spec(other), out, progress=False, resume=True)
     assert len(pd.read_parquet(out / "draws.parquet")) == 16
     old.to_parquet(out / "draws.parquet")  # one run's draws beside another's manifest
     assert main(["plot", str(out)]) == 2
@@ -137,13 +137,13 @@ def test_a_folder_never_mixes_two_runs(spec_file, tmp_path, capsys):
 
 def test_damaged_chunk_is_recomputed_on_resume(spec_file, reference, tmp_path):
     spec, out = load_spec(spec_file), tmp_path / "damaged"
-    assert sw.sweep(spec, out, progress=False, stop_after=2) is None
+    assert sw.sweep_folder(spec, out, progress=False, stop_after=2) is None
     state = json.loads((out / "chunks" / "sweep.json").read_text())
     assert sorted(state["checksums"]) == ["0", "1"]
     chunk = out / "chunks" / "chunk_000001.parquet"
     chunk.write_bytes(chunk.read_bytes()[:-40] + b"\0" * 40)
     with pytest.warns(NwmrWarning, match="chunk_000001.parquet: does not match its checksum"):
-        man = sw.sweep(spec, out, progress=False, resume=True)
+        man = sw.sweep_folder(spec, out, progress=False, resume=True)
     assert man["chunks_run"] == 2  # the damaged chunk 1 and the missing chunk 2
     pd.testing.assert_frame_equal(
         pd.read_parquet(out / "draws.parquet"), reference.draws, check_exact=True
@@ -152,12 +152,12 @@ def test_damaged_chunk_is_recomputed_on_resume(spec_file, reference, tmp_path):
 
 def test_resume_refusal_names_the_setting_that_differs(spec_file, tmp_path):
     out = tmp_path / "r"
-    sw.sweep(load_spec(spec_file), out, progress=False, stop_after=1)
+    sw.sweep_folder(load_spec(spec_file), out, progress=False, stop_after=1)
     other = write(tmp_path / "seed.toml", spec_text(seed=4))
     with pytest.raises(ConfigError, match=r"spec\.seed: was 3, now 4"):
-        sw.sweep(load_spec(other), out, progress=False, resume=True)
+        sw.sweep_folder(load_spec(other), out, progress=False, resume=True)
     with pytest.raises(ConfigError, match=r"chunk: was 4, now 8"):
-        sw.sweep(load_spec(spec_file), out, chunk=8, progress=False, resume=True)
+        sw.sweep_folder(load_spec(spec_file), out, chunk=8, progress=False, resume=True)
     assert (out / "chunks" / "chunk_000000.parquet").is_file()  # nothing was removed
 
 
@@ -213,10 +213,10 @@ def test_sigint_during_sweep_then_resume_equals_uninterrupted(tmp_path):
     assert not (out / "draws.parquet").exists()
     done = len(list((out / "chunks").glob("chunk_*.parquet")))
     assert 4 <= done < 200
-    man = sw.sweep(load_spec(spec), out, progress=False, resume=True)
+    man = sw.sweep_folder(load_spec(spec), out, progress=False, resume=True)
     # a chunk cut off between its file and its checksum is recomputed too
     assert man["chunks_run"] in (200 - done, 201 - done)
-    want = sw.run(load_spec(spec), progress=False, chunk=2)
+    want = sw.run_sweep(load_spec(spec), progress=False, chunk=2)
     pd.testing.assert_frame_equal(
         pd.read_parquet(out / "draws.parquet"), want.draws, check_exact=True
     )
@@ -396,11 +396,11 @@ def test_override_errors_name_the_spec_and_the_full_key_path():
 
 def test_plot_on_damaged_files_is_one_line(spec_file, tmp_path, capsys):
     out = tmp_path / "p"
-    sw.sweep(load_spec(spec_file), out, progress=False)
+    sw.sweep_folder(load_spec(spec_file), out, progress=False)
     (out / "manifest.json").write_text("{ not json")
     assert main(["plot", str(out)]) == 2
     assert "manifest.json: cannot be read" in err_line(capsys)
-    sw.sweep(load_spec(spec_file), out, progress=False)
+    sw.sweep_folder(load_spec(spec_file), out, progress=False)
     man = json.loads((out / "manifest.json").read_text())
     (out / "draws.parquet").write_bytes(b"PAR1 garbage")
     man["files"]["draws.parquet"] = outdir.sha256(out / "draws.parquet")

@@ -21,7 +21,7 @@ import pytest
 from nwmr_jax import cli
 from nwmr_jax.sim import make_rollout
 from nwmr_jax.specs import ConfigError
-from nwmr_jax.sweep import sweep as run_study
+from nwmr_jax.sweep import sweep_folder as run_study
 from nwmr_jax.sweep_spec import load_spec
 
 BASE = """

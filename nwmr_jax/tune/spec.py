@@ -24,6 +24,7 @@ from ..specs import (
     read_toml,
     suggest,
     warn,
+    with_settings,
 )
 from ..sweep_spec import SweepSpec, resolve
 from ..sweep_spec import spec_from_table as sweep_spec_from_table
@@ -193,9 +194,13 @@ class TuneSpec:
 # --- reading and validating a spec ---------------------------------------------------------
 
 
-def load_spec(path: str | Path) -> TuneSpec:
-    """Read and validate a tune spec; raise `ConfigError` (one line) on the first problem."""
-    spec = spec_from_table(read_toml(path), str(path), Path(path).parent)
+def load_spec(path: str | Path, overrides: dict | None = None) -> TuneSpec:
+    """Read and validate a tune spec; raise `ConfigError` (one line) on the first problem.
+    `overrides` ({dotted key: value}, the command line's --set) are set in its table first."""
+    table = read_toml(path)
+    if overrides:
+        table = with_settings(table, overrides, str(path))
+    spec = spec_from_table(table, str(path), Path(path).parent)
     for message in spec.sweep.notes:  # what will silently do nothing, e.g. a late window
         warn(message)
     return spec
