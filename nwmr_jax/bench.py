@@ -411,8 +411,8 @@ def main(args) -> int:
         return tune_main(args)
 
     sizes = tuple(args.sizes or DEFAULT_SIZES)
-    if any(s < 1 for s in sizes) or not 1 <= args.steps <= MAX_STEPS:
-        raise ConfigError(f"--sizes must be >= 1 and --steps in [1, {MAX_STEPS}]")
+    if any(s < 1 for s in sizes) or not 1 <= args.n_steps <= MAX_STEPS:
+        raise ConfigError(f"--sizes must be >= 1 and --n-steps in [1, {MAX_STEPS}]")
     schemes = args.schemes or list(SCHEMES)
     for s in schemes:
         if s not in SCHEMES:
@@ -422,8 +422,8 @@ def main(args) -> int:
         from .outdir import prepare
 
         out = prepare(args.out)
-    check_sizes(sizes, args.steps, schemes, args.quick)
-    rows, info = run(sizes, args.steps, schemes, args.quick)
+    check_sizes(sizes, args.n_steps, schemes, args.quick)
+    rows, info = run(sizes, args.n_steps, schemes, args.quick)
     table = markdown(rows, info)
     print("\n" + table)
     if out is not None:

@@ -20,62 +20,26 @@ the current folder); `--check` writes nothing and exits with status 1 when a par
 from __future__ import annotations
 
 import argparse
+import ast
 import re
 import sys
 from pathlib import Path
 
+from .blocks import block_names, markers, replace_block
+from .cli.registry import commands as cli_commands
+from .config import key_reference
+from .results import atomic_write
+from .schemes import SCHEMES
 from .specs import ConfigError, read_text
 
 KEYS_FILE = Path("docs/keys.md")
 COMMANDS_FILE = Path("docs/commands.md")
 SCHEMES_FILE = Path("docs/sections.md")
+ARCHITECTURE = Path("docs/architecture.md")
 API_DIR = Path("docs/api")
 API_MORE = API_DIR / "more.md"
 _DIRECTIVE = re.compile(r"^::: (nwmr_jax(?:\.\w+)*)\s*$", re.M)
 README = Path("README.md")
-_BLOCK = re.compile(r"<!-- ([\w:.-]+):begin -->")
-
-
-def markers(name: str) -> tuple[str, str]:
-    """The begin and end markers of block `name`."""
-    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-
-
-def block_names(text: str) -> list[str]:
-    """The names of the generated blocks in `text`, in order."""
-    return _BLOCK.findall(text)
-
-
-def replace_block(text: str, name: str, content: str, source: str) -> str:
-    """`text` with the block `name` holding `content`; `source` names the file in errors."""
-    begin, end = markers(name)
-    if text.count(begin) != 1 or text.count(end) != 1:
-        raise ConfigError(f"{source}: needs exactly one {begin} ... {end} block")
-    head, rest = text.split(begin)
-    body, tail = rest.split(end)
-    if _BLOCK.search(body):
-        raise ConfigError(f"{source}: a block starts inside {begin} ... {end}")
-    return f"{head}{begin}\n{content}\n{end}{tail}"
-
-
-def write_block(path: str | Path, name: str, content: str) -> bool:
-    """Rewrite block `name` of file `path` (atomically); True when the file changed."""
-    from .results import atomic_write
-
-    path = Path(path)
-    text = _read(path)
-    new = replace_block(text, name, content, str(path))
-    if new != text:
-        atomic_write(path, lambda tmp: Path(tmp).write_text(new, encoding="utf-8"))
-    return new != text
-
-
-def _commands(parser: argparse.ArgumentParser) -> dict[str, tuple[str, argparse.ArgumentParser]]:
-    """name -> (one-line help, subparser) for every subcommand, in the parser's order."""
-    # argparse has no public way to list subcommands; its _SubParsersAction is the one place
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    helps = {a.dest: a.help or "" for a in sub._choices_actions}
-    return {name: (helps.get(name, ""), p) for name, p in sub.choices.items()}
 
 
 def _arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
@@ -116,10 +80,10 @@ def _sentence(text: str) -> str:
     return text[:1].upper() + text[1:] + ("" if text.endswith(".") else ".")
 
 
-def command_reference(parser: argparse.ArgumentParser) -> dict[str, str]:
+def command_reference(commands: dict[str, tuple[str, argparse.ArgumentParser]]) -> dict[str, str]:
     """Per command: a Markdown block of its usage and a table of every argument."""
     out = {}
-    for name, (doc, p) in _commands(parser).items():
+    for name, (doc, p) in commands.items():
         lines = [_sentence(doc), ""] if doc else []
         lines += ["```text", _usage(name, p), "```"]
         args = _arguments(p)
@@ -139,10 +103,10 @@ def command_reference(parser: argparse.ArgumentParser) -> dict[str, str]:
     return out
 
 
-def command_table(parser: argparse.ArgumentParser) -> str:
+def command_table(commands: dict[str, tuple[str, argparse.ArgumentParser]]) -> str:
     """The README's table: one row per command, linked to its section, with its help."""
     lines = ["| command | what it does |", "| --- | --- |"]
-    for name, (doc, p) in _commands(parser).items():
+    for name, (doc, p) in commands.items():
         pos = " ".join(_metavar(a) for a in _arguments(p) if not a.option_strings)
         usage = f"nwmr {name}{' ' + pos if pos else ''}"
         lines.append(f"| [`{usage}`]({COMMANDS_FILE}#nwmr-{name}) | {_cell(doc)} |")
@@ -151,8 +115,6 @@ def command_table(parser: argparse.ArgumentParser) -> str:
 
 def scheme_table() -> str:
     """Every registered scheme: name, plant, one-line description."""
-    from .schemes import SCHEMES
-
     lines = ["| scheme | plant | what |", "| --- | --- | --- |"]
     lines += [f"| `{n}` | {s.plant} | {_cell(s.doc)} |" for n, s in SCHEMES.items()]
     return "\n".join(lines)
@@ -169,6 +131,21 @@ def modules(root: str | Path = ".") -> list[str]:
         if not any(p.startswith("_") for p in parts):
             names.append(".".join(parts))
     return names
+
+
+def module_table(root: str | Path = ".") -> str:
+    """Every module of the package in the checkout at `root` (its private ones too) with the
+    first sentence of its docstring, read from the source (nothing is imported)."""
+    pkg = Path(root) / "nwmr_jax"
+    lines = ["| module | what |", "| --- | --- |"]
+    for f in sorted(pkg.rglob("*.py")):
+        parts = f.relative_to(pkg.parent).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        doc = ast.get_docstring(ast.parse(_read(f, "Python"))) or ""
+        first = " ".join(doc.split("\n\n")[0].split())
+        first = first.split(". ")[0].rstrip(".")
+        lines.append(f"| `{name}` | {_cell(first)} |")
+    return "\n".join(lines)
 
 
 def api_directives(root: str | Path = ".") -> dict[Path, list[str]]:
@@ -191,18 +168,15 @@ def api_more(root: str | Path = ".") -> str:
 
 def generated(root: str | Path = ".") -> dict[Path, str]:
     """The new text of every file that has generated parts, from the checkout at `root`."""
-    from .cli import _parser
-    from .config import key_reference
-
     root = Path(root)
-    parser = _parser()
+    commands = cli_commands()
     files = {}
     path = root / KEYS_FILE
     files[path] = replace_block(_read(path), "keys", key_reference(), str(path))
 
     path = root / COMMANDS_FILE
     text = _read(path)
-    ref = command_reference(parser)
+    ref = command_reference(commands)
     blocks = {n.split(":", 1)[1] for n in block_names(text) if n.startswith("options:")}
     if stale := sorted(blocks - set(ref)):
         raise ConfigError(f"{path}: has an options block for unknown command(s) {stale}")
@@ -217,17 +191,20 @@ def generated(root: str | Path = ".") -> dict[Path, str]:
     path = root / SCHEMES_FILE
     files[path] = replace_block(_read(path), "schemes", scheme_table(), str(path))
 
+    path = root / ARCHITECTURE
+    files[path] = replace_block(_read(path), "modules", module_table(root), str(path))
+
     path = root / API_MORE
     files[path] = replace_block(_read(path), "api:more", api_more(root), str(path))
 
     path = root / README
-    files[path] = replace_block(_read(path), "commands", command_table(parser), str(path))
+    files[path] = replace_block(_read(path), "commands", command_table(commands), str(path))
     return files
 
 
-def _read(path: Path) -> str:
-    """The text of a Markdown file, or a one-line ConfigError saying why it cannot be read."""
-    return read_text(path, "Markdown")
+def _read(path: Path, kind: str = "Markdown") -> str:
+    """The text of a file, or a one-line ConfigError saying why it cannot be read."""
+    return read_text(path, kind)
 
 
 def stale(root: str | Path = ".") -> list[Path]:
@@ -248,8 +225,6 @@ def main(argv: list[str] | None = None) -> int:
             for p in old:
                 print(f"stale: {p} (run: python -m nwmr_jax.docgen)", file=sys.stderr)
             return 1 if old else 0
-        from .results import atomic_write
-
         for path, text in generated(args.root).items():
             if _read(path) != text:
                 atomic_write(path, lambda tmp, text=text: Path(tmp).write_text(text, "utf-8"))

@@ -95,3 +95,15 @@ def gain_table(gains: list[dict]) -> str:
     """The tuned gains (`manifest.json`'s "gains"): key, start, tuned value, unit."""
     rows = [[g["key"], f"{g['initial']:.6g}", f"{g['final']:.6g}", g["unit"]] for g in gains]
     return text_table(["gain", "start", "tuned", "unit"], rows, "lrrl", indent="  ")
+
+
+def study_summary(out: Path, metrics) -> str:
+    """What `nwmr sweep` prints at the end: the summary table, the detection operating points
+    (with [detection]) and, with two or more schemes, the paired comparison."""
+    man = json.loads((out / "manifest.json").read_text())
+    parts = [sweep_table(out, metrics)]
+    if man.get("detection"):
+        parts.append(detection_lines(out, man["detection"]))
+    if len(man["schemes"]) >= 2:
+        parts.append("\n" + paired_table(out, metrics))
+    return "\n".join(parts)

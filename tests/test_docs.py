@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from nwmr_jax import cli, config, docgen
+from nwmr_jax.cli import registry as cli_registry
 from nwmr_jax.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,14 +33,14 @@ def _sections(text: str) -> dict[str, str]:
 
 def test_every_command_and_flag_is_on_the_commands_page():
     """Read from argparse's own help text, not from docgen's walk of the parser."""
-    parser = cli._parser()
+    parser = cli.parser()
     names = re.findall(r"^    (\w+)\b", parser.format_help(), flags=re.M)
     assert len(names) >= 8 and "run" in names and "reproduce" in names
     sections = _sections((ROOT / "docs/commands.md").read_text())
     assert sorted(sections) == sorted(names), FIX
     readme = (ROOT / "README.md").read_text()
     for name in names:
-        helptext = docgen._commands(parser)[name][1].format_help()
+        helptext = cli_registry.commands()[name][1].format_help()
         # the option column of argparse's help ("  --out DIR   help"), not the help texts
         cols = re.findall(r"^  (-\S.*?)(?:\s{2,}|$)", helptext, flags=re.M)
         flags = {f for c in cols for f in re.findall(r"--[\w-]+", c)} - {"--help"}
@@ -126,7 +127,7 @@ def test_nwmr_keys_write_rewrites_any_file_with_markers(tmp_path, capsys):
     text = page.read_text()
     assert text.startswith("# Keys\n\n<!-- keys:begin -->\n| key | default |")
     assert text.endswith(f"{config.key_reference()}\n<!-- keys:end -->\n\nafter\n")
-    assert cli.main(["keys", "--readme", str(page)]) == 0  # the old spelling
+    assert cli.main(["keys", "--write", str(page)]) == 0
     assert page.read_text() == text and "unchanged" in capsys.readouterr().out
 
     plain = tmp_path / "plain.md"

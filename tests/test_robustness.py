@@ -413,7 +413,7 @@ def test_keys_readme_on_bad_files(tmp_path, capsys):
     (tmp_path / "bin.md").write_bytes(b"\xff\xfe\x00binary")
     for arg, msg in (("missing.md", "no such file"), (".", "is a directory"),
                      ("bin.md", "not valid Markdown (not UTF-8 text)")):  # fmt: skip
-        assert main(["keys", "--readme", str(tmp_path / arg)]) == 2
+        assert main(["keys", "--write", str(tmp_path / arg)]) == 2
         assert msg in err_line(capsys)
 
 

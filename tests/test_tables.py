@@ -4,7 +4,8 @@ import doctest
 
 import pytest
 
-from nwmr_jax import bench, cli, metrics, summary, tables
+from nwmr_jax import bench, metrics, summary, tables
+from nwmr_jax.cli import listing
 
 LONG = "fuzzy_ifo_smc_eso"
 LONGER = "my_user_scheme_with_a_much_longer_name"
@@ -40,7 +41,7 @@ def test_list_columns_fit_the_longest_scheme(monkeypatch):
     from nwmr_jax.schemes import SCHEMES
 
     monkeypatch.setitem(SCHEMES, LONGER, SCHEMES["kanayama"])
-    text = cli._list_text()
+    text = listing.list_text()
     section = text.split("schemes:\n", 1)[1].split("\nreferences", 1)[0].splitlines()
     assert len(section) == len(SCHEMES)
     assert {line.index("[") for line in section} == {2 + len(LONGER) + 1}

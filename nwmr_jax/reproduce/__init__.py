@@ -1,10 +1,10 @@
 """`nwmr reproduce NAME`: the dissertation's figures and tables from committed configs.
 
 One module per section of the dissertation (`ch2`, `ch3_1`, `ch3_2`, `ch3_3`, `ch4`), each with
-a `run(out, horizon)` that writes that section's tables (CSV, beside the printed values where
-the summary prints any) and figures (PNG); `common` holds the recorded run of a committed
-config and the figure helpers they share. Every file is written atomically; arguments are
-checked before anything runs.
+a `run(out, horizon, plot)` that writes that section's tables (CSV, beside the printed values
+where the summary prints any) and figures (PNG, unless `plot` is false); `common` holds the
+recorded run of a committed config and the figure helpers they share. Every file is written
+atomically; arguments are checked before anything runs.
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from pathlib import Path
 from ..shipped import config_dir
 
 # name -> (module:function, the configs/ stems it runs, a line for `nwmr reproduce --help`);
-# a function takes (out: Path, horizon: float | None) and returns the paths it wrote
+# a function takes (out: Path, horizon: float | None, plot: bool) and returns the paths it
+# wrote (figures only when plot is true)
 TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "ch2": (
         "nwmr_jax.reproduce.ch2:run",
@@ -56,13 +57,14 @@ def check(name: str, horizon: float | None) -> None:
             raise ConfigError(f"{config_dir() / stem}.toml: missing; reproduce needs it")
 
 
-def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
-    """Check `name`'s arguments and configs, then run it; returns the files written."""
+def run(name: str, out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
+    """Check `name`'s arguments and configs, then run it (its figures only when `plot`);
+    returns the files written."""
     import importlib
 
     from .printed import explain
 
     check(name, horizon)
     module, func = TARGETS[name][0].split(":")
-    written = getattr(importlib.import_module(module), func)(out, horizon)
+    written = getattr(importlib.import_module(module), func)(out, horizon, plot)
     return written + explain(name, TARGETS[name][1], config_dir(), Path(out))

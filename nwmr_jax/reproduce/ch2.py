@@ -32,7 +32,7 @@ CH2_RUNS = (  # label, config, the estimates of that observer
 )
 
 
-def run(out: Path, horizon: float | None = None) -> list[Path]:
+def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     """Run the four chapter-2 configs and write the figures and `ch2_observers.csv`."""
     from .. import metrics as met
     from ..results import write_csv
@@ -71,7 +71,7 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
     )
     written = [
         save_figure(estimate_figure(runs[label], names, title), out / name)
-        for label, names, name, title in figures
+        for label, names, name, title in (figures if plot else ())
     ]
     written.append(write_csv(pd.DataFrame(rows), out / "ch2_observers.csv"))
     return written

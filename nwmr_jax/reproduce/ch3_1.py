@@ -62,7 +62,7 @@ def metrics_row(case: str, stem: str, scheme: str, cfg, m: dict) -> dict:
     return row
 
 
-def run(out: Path, horizon: float | None = None) -> list[Path]:
+def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     from ..results import save_figure, write_csv
 
     rows, traj, onset = [], {}, {}
@@ -74,6 +74,8 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
             faults = cfg.scenario.faults if has_fault(cfg.scenario) else ()
             onset[case] = min((f.t_on for f in faults), default=None)
     written = [write_csv(pd.DataFrame(rows), out / "ch3_1_metrics.csv")]
+    if not plot:
+        return written
     for case, fig_e, fig_p, n_e, n_p in (
         ("case 1", "fig3_4_case1_errors.png", "fig3_5_case1_paths.png", "3.4", "3.5"),
         ("case 2", "fig3_6_case2_errors.png", "fig3_9_case2_paths.png", "3.6", "3.9"),

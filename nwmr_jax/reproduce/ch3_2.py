@@ -66,7 +66,7 @@ def table_rows(
     return rows
 
 
-def run(out: Path, horizon: float | None = None) -> list[Path]:
+def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
     from ..results import save_figure, write_csv
     from . import check
@@ -84,8 +84,10 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
                 cfg, runs[scheme] = c, (label, traj)
             rows += table_rows(label, scheme, metrics, spec.horizon, printed, reading)
     windows = _windows(cfg.scenario)
-    return [
-        write_csv(orderings(pd.DataFrame(rows)), out / "table3_5_3_6.csv"),
+    written = [write_csv(orderings(pd.DataFrame(rows)), out / "table3_5_3_6.csv")]
+    if not plot:
+        return written
+    return written + [
         save_figure(_errors_figure(runs, windows), out / "fig3_11_tracking_errors.png"),
         save_figure(_torque_figure(runs, windows), out / "fig3_12_torques.png"),
         save_figure(_velocity_figure(runs, windows), out / "fig3_13_velocities.png"),

@@ -33,7 +33,7 @@ CASES = (("case 1", "ch3_3_case1"), ("case 2", "ch3_3_case2"))
 METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 
-def run(out: Path, horizon: float | None = None) -> list[Path]:
+def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     from ..results import save_figure, write_csv
 
     rows, traj, onset = [], {}, {}
@@ -49,6 +49,8 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
             row["diverged"] = bool(m["diverged"])
             rows.append(row)
     written = [write_csv(pd.DataFrame(rows), out / "ch3_3_metrics.csv")]
+    if not plot:
+        return written
     for case, fig_e, fig_p in (
         ("case 1", "fig3_19_case1_errors.png", "fig3_22_case1_paths.png"),
         ("case 2", "fig3_24_case2_errors.png", "fig3_26_case2_paths.png"),

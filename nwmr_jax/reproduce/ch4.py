@@ -73,7 +73,7 @@ def _alarm_delay(cfg, traj: pd.DataFrame) -> float:
     return float(up[0] - onset) if up.size else float("inf")
 
 
-def run(out: Path, horizon: float | None = None) -> list[Path]:
+def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     from ..results import write_csv
 
     out = Path(out)
@@ -101,8 +101,10 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
             rows.append(row)
     runs = {s: traj[s] for _, s in SCHEMES}
     onset = min((float(f.t_on) for f in cfg.scenario.faults), default=None)
-    return [
-        write_csv(ranks(pd.DataFrame(rows)), out / "table4_3.csv"),
+    written = [write_csv(ranks(pd.DataFrame(rows)), out / "table4_3.csv")]
+    if not plot:
+        return written
+    return written + [
         _save(errors_figure(runs, "Fig. 4.3: tracking errors", onset), out / "fig4_3_errors.png"),
         _save(_ido_gain_figure(traj), out / "fig4_4_ido_gain.png"),
         _save(_ido_estimate_figure(traj["gismc"]), out / "fig4_5_ido_estimate.png"),

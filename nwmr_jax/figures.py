@@ -1,0 +1,40 @@
+"""The figures of a finished sweep, as (file name, Figure) pairs and as PNG files in its folder.
+
+Built from a sweep result's verified tables (`sweep.SweepResult`, read with its checksums
+checked), so that `nwmr sweep`, `nwmr plot` and a notebook draw the same figures.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import plots
+from .results import save_figure
+from .study import study_from_manifest
+
+
+def sweep_figure_set(res, metrics=None, bins: int | None = None) -> list[tuple[str, object]]:
+    """Every figure of sweep result `res` (a `SweepResult`): per metric (default: the spec's
+    plot metrics) its distribution, drawn-value, paired and forest figures, then with
+    [detection] the ROC and delay figures of each watched estimate."""
+    man = res.manifest
+    metrics = list(metrics or man["plots"]["metrics"])
+    bins = bins or man["plots"]["bins"]
+    study = study_from_manifest(man)
+    figs = list(plots.sweep_figures(res.draws, res.paired, res.sensitivity, study, metrics, bins))
+    det = man.get("detection")
+    if det and res.detection is not None:
+        by = det["by"]
+        for est in dict.fromkeys(e for es in det["estimates"].values() for e in es):
+            figs.append(
+                (f"roc_{est}.png", plots.roc_figure(res.detection, res.detection_summary, est, by))
+            )
+            fig = plots.delay_figure(res.draws, res.detection, res.detection_summary, est, by)
+            figs.append((f"delay_{est}.png", fig))
+    return figs
+
+
+def write_sweep_figures(res, out: str | Path, metrics=None, bins: int | None = None) -> list:
+    """Write `sweep_figure_set(res, ...)` into folder `out` (each PNG atomically); the paths."""
+    out = Path(out)
+    return [save_figure(fig, out / name) for name, fig in sweep_figure_set(res, metrics, bins)]
