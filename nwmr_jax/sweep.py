@@ -42,6 +42,7 @@ from .chunks import (
 from .draws import DrawTable
 from .dtype import float_dtype
 from .progress import bar as progress_bar
+from .requirements import describe as describe_requirements
 from .schemes import SCHEMES
 from .specs import ConfigError, warn
 from .sweep_spec import SweepSpec, describe, from_any, noise_keys, noise_values, resolve
@@ -524,6 +525,8 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
         "drawn_units": {k: resolve(cfg0.scenario, k, k, spec.source)["unit"] for k in keys},
         "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
         "detection": None,
+        "requirements": describe_requirements(spec.requirements),
+        "overrides": spec.overrides,
     }
     det, det_summary, manifest["detection"] = detection_tables(spec, df)
     result = SweepResult(

@@ -36,6 +36,7 @@ from . import metrics as _metrics
 from .config import RunConfig
 from .draws import Draw
 from .params import allowed_range, in_range, leaf
+from .requirements import from_tables as requirements_from_tables
 from .robot import PLANTS
 from .schemes import SCHEMES, get_scheme
 from .sim import Scenario, has_com
@@ -96,6 +97,7 @@ SPEC_KEYS = {
     "draw": "array of draws ([[draw]]): key, dist and its parameters",
     "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
     "tune": "tune every scheme first, then compare at default and tuned gains (compare.py)",
+    "requirement": "array of requirements ([[requirement]]): metric, max or min, p (probability)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
 }
 PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
@@ -114,6 +116,7 @@ class SweepSpec:
     plot_metrics: tuple[str, ...]
     bins: int
     tune: Any = None  # compare.TunePlan of a [tune] table (compare.planned sets it)
+    requirements: tuple = ()  # requirements.Requirement of each [[requirement]]
     root: str = "."  # the folder `base` and a [tune] table's paths are relative to
     overrides: dict = dataclasses.field(default_factory=dict)  # --set {key: value}, if any
     notes: tuple[str, ...] = ()  # warnings for the reader to show (`load_spec` shows them)
@@ -263,8 +266,18 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     configs = {n: with_noise(c, keys, settings.seed) for n, c in configs.items()}
     com = all(has_com(PLANTS[get_scheme(c.spec.scheme).plant]) for c in configs.values())
     plot_metrics, bins = _plots(table.get("plots", {}), source, configs, com)
+    reqs = _requirements(table.get("requirement"), source, configs, com)
     spec = SweepSpec(
-        source, table, base, configs, draws, settings, plot_metrics, bins, notes=tuple(notes)
+        source,
+        table,
+        base,
+        configs,
+        draws,
+        settings,
+        plot_metrics,
+        bins,
+        requirements=reqs,
+        notes=tuple(notes),
     )
     # a [tune] table (a tuned comparison) is validated by compare.planned, the layer that
     # knows tune specs: nwmr_jax.load_sweep_spec and `nwmr sweep` read specs through it
@@ -549,6 +562,18 @@ def _plots(
     if isinstance(bins, bool) or not isinstance(bins, int) or not 1 <= bins <= 1000:
         raise ConfigError(f"{source}: plots.bins = {bins!r}: must be an integer in [1, 1000]")
     return tuple(ms), bins
+
+
+def _requirements(raw: Any, source: str, configs: dict, com: bool) -> tuple:
+    """The [[requirement]] tables; the observer metrics are traced only when one names a
+    metric that is not a tracking metric."""
+    if raw is None:
+        return ()
+    names = _metrics.names(com)
+    asked = [r.get("metric") for r in raw if isinstance(r, dict)] if isinstance(raw, list) else []
+    if any(isinstance(m, str) and m not in names for m in asked):
+        names = names + _estimation_metrics(configs)
+    return requirements_from_tables(raw, names, source)
 
 
 def _estimation_metrics(configs: dict) -> list[str]:

@@ -87,9 +87,7 @@ def layer_of(mods, layers) -> dict[str, int]:
     for i, (_, patterns) in enumerate(layers):
         for pat in patterns:
             for m in out:
-                if m == pat.removesuffix(".*") or (
-                    pat.endswith(".*") and m.startswith(pat[:-1])
-                ):
+                if m == pat.removesuffix(".*") or (pat.endswith(".*") and m.startswith(pat[:-1])):
                     out[m].append(i)
     bad = {m: v for m, v in out.items() if len(v) != 1}
     assert not bad, f"modules in no layer or in several (docs/architecture.md, Layers): {bad}"

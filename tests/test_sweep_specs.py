@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nwmr_jax.cli import main
+from nwmr_jax.specs import ConfigError
 from nwmr_jax.sweep_spec import load_spec as load_sweep_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -150,3 +153,107 @@ def test_shipped_sweep_specs_load(path):
             assert cfg.spec.sensors.noise and cfg.spec.detection is not None
             assert cfg.spec.detection.target_pfa == 0.01
         assert "sensors.std_scale" in [d.key for d in spec.grid_draws]
+
+
+# --- [[requirement]] tables and --set overrides ------------------------------------------------
+
+REQ_SPEC = """
+base = "{base}"
+schemes = ["kanayama"]
+n_draws = 4
+[override.sim]
+horizon = 0.5
+[[draw]]
+key = "initial.dy"
+dist = "uniform"
+low = -0.1
+high = 0.1
+"""
+
+
+def _req_spec(tmp_path, extra: str) -> Path:
+    base = Path(__file__).resolve().parent.parent / "configs" / "circle_kinematic.toml"
+    path = tmp_path / "req.toml"
+    text = REQ_SPEC.format(base=base)
+    path.write_text(text + extra if extra.startswith("[[") else extra + text)
+    return path
+
+
+def test_requirement_tables_are_parsed_and_evaluated(tmp_path):
+    spec = load_sweep_spec(
+        _req_spec(
+            tmp_path,
+            '[[requirement]]\nmetric = "pos_max"\nmax = 0.1\n'
+            '[[requirement]]\nmetric = "effort"\nmin = 0.5\np = 0.8\nname = "busy"\n',
+        )
+    )
+    upper, lower = spec.requirements
+    assert (upper.metric, upper.bound, upper.upper, upper.p) == ("pos_max", 0.1, True, 0.95)
+    assert upper.label == "pos_max <= 0.1" and lower.label == "busy" and not lower.upper
+    vals = np.array([0.05, 0.1, 0.2, np.nan, 0.01])
+    div = np.array([False, False, False, False, True])
+    np.testing.assert_array_equal(upper.passes(vals, div), [True, True, False, False, False])
+    np.testing.assert_allclose(upper.margin(vals, div), [0.05, 0.0, -0.1, -np.inf, -np.inf])
+    np.testing.assert_allclose(lower.margin(np.array([0.4, 0.7])), [-0.1, 0.2])
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (
+            '[[requirement]]\nmetric = "pos_mx"\nmax = 1\n',
+            "requirement.0.metric = 'pos_mx': unknown metric (did you mean 'pos_max'?)",
+        ),
+        ('[[requirement]]\nmetric = "pos_max"\n', "requirement.0: give exactly one of max or min"),
+        (
+            '[[requirement]]\nmetric = "pos_max"\nmax = 1\np = 1.5\n',
+            "requirement.0.p = 1.5: out of range; allowed: (0, 1]",
+        ),
+        (
+            '[[requirement]]\nmetric = "pos_max"\nmax = 1\nbound = 2\n',
+            "requirement.0.bound: unknown key",
+        ),
+        ("requirement = 3\n", "requirement = 3: must be an array of tables"),
+    ],
+)
+def test_bad_requirement_tables_get_one_line(tmp_path, extra, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        load_sweep_spec(_req_spec(tmp_path, extra))
+
+
+def test_set_overrides_are_validated_like_the_file(tmp_path):
+    path = _req_spec(tmp_path, "")
+    spec = load_sweep_spec(path, {"n_draws": 7, "draw.0.high": 0.2, "override.sim.horizon": 0.3})
+    assert spec.settings.n_draws == 7 and spec.draws[0].support() == (-0.1, 0.2)
+    assert spec.configs["kanayama"].spec.n_steps == round(0.3 / spec.configs["kanayama"].spec.dt)
+    assert spec.overrides["n_draws"] == 7
+    with pytest.raises(ConfigError, match=r"n_draws = 0: out of range"):
+        load_sweep_spec(path, {"n_draws": 0})
+    with pytest.raises(ConfigError, match=r"draw\.5: no such array element; allowed: 0 to 0"):
+        load_sweep_spec(path, {"draw.5.high": 0.2})
+    with pytest.raises(ConfigError, match=r"n_drawz: unknown key \(did you mean 'n_draws'\?\)"):
+        load_sweep_spec(path, {"n_drawz": 3})
+
+
+@pytest.mark.parametrize(
+    "text, want",
+    [
+        ("n_draws=5", ("n_draws", 5)),
+        ("schemes=['a', 'b']", ("schemes", ["a", "b"])),
+        ("scheme=kanayama", ("scheme", "kanayama")),
+        ("override.sim.horizon = 2.5", ("override.sim.horizon", 2.5)),
+        ("x=true", ("x", True)),
+    ],
+)
+def test_parse_setting(text, want):
+    from nwmr_jax.specs import parse_setting
+
+    assert parse_setting(text) == want
+
+
+@pytest.mark.parametrize("text", ["n_draws", "=3", "a..b=1", "x=[1,"])
+def test_parse_setting_refuses_a_bad_pair(text):
+    from nwmr_jax.specs import parse_setting
+
+    with pytest.raises(ConfigError, match="--set"):
+        parse_setting(text)
