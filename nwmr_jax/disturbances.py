@@ -4,8 +4,8 @@ Additive disturbances D_v, D_omega of (2.30) are sums of windowed sinusoids with
 which covers (3.78), D = [6 sin(5t + pi/2), 5 cos(4t + pi)], and chapter 3.2's
 [3 sin t, 2 cos t] on [10, 35) s (cos x = sin(x + pi/2)). A window can also carry chapter 4's
 wheel slip (`slip_velocity`), which takes velocity from the pose instead of acceleration from
-the drive; its longitudinal force delta_sl (notes 13: a force and 0.2 delta_sl of yaw moment)
-is the window's v_/w_ terms divided by the mass and the inertia.
+the drive; its longitudinal force delta_sl (docs/equations.md §13: a force and 0.2 delta_sl of yaw
+moment) is the window's v_/w_ terms divided by the mass and the inertia.
 
 `Uncertainty` moves the true plant away from the controllers' nominal model: chapter 3.2's
 m = 69.263 + 7 eta, I = 4.729 + 0.5 eta, and relative errors such as chapter 4's 10 %.
@@ -66,7 +66,8 @@ def slip_velocity(
     h: Array,
     on: tuple[Array, ...] | None = None,
 ) -> tuple[Array, Array]:
-    """Body velocities lost to wheel slip, chapter 4's Stage II (notes 13, Wang & Low 2008).
+    """Body velocities lost to wheel slip, chapter 4's Stage II (docs/equations.md §13, Wang & Low
+    2008).
 
     The slip constraints A(q) q' = Delta_S give v = (r/2)(phi_R' + phi_L' - varpi_R -
     varpi_L) and omega = (r/2h)(phi_R' - phi_L' - varpi_R + varpi_L): the pose moves with the

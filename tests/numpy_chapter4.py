@@ -1,8 +1,8 @@
 """An independent NumPy implementation of chapter 4's GISMC closed loop (and its baselines),
-written from the summary and the implementation notes 10-13 (not from the package's code):
-torque plant with CoM offset, slip and velocity faults; IDO (4.14) with the notes' signs,
-forward Euler; prescribed performance (4.28)-(4.31) with Phi from the hand-derived r';
-the global integral sliding mode (4.33)-(4.36) on the centre of mass."""
+written from the summary and the implementation docs/equations.md §10-13 (not from the package's
+code): torque plant with CoM offset, slip and velocity faults; IDO (4.14) with the signs of
+docs/equations.md §10, forward Euler; prescribed performance (4.28)-(4.31) with Phi from the
+hand-derived r'; the global integral sliding mode (4.33)-(4.36) on the centre of mass."""
 
 from __future__ import annotations
 

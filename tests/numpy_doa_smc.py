@@ -1,7 +1,7 @@
 """An independent NumPy implementation of chapter 3.2's closed loops (DOA-SMC, HiGO-SMC,
 B-SMC) on the torque plant, written from the summary's (3.15), (3.16), (3.25), (2.35) and the
-implementation notes 2c, 3, 5 and 7 (not from the package's code). The kinematic law's time
-derivative is written out by hand here (the package gets it from jax.jvp).
+implementation docs/equations.md §2(c), 3, 5 and 7 (not from the package's code). The kinematic
+law's time derivative is written out by hand here (the package gets it from jax.jvp).
 
 Used by tests/test_doa_smc.py as the reference the JAX closed loop must match step by step.
 """
@@ -35,7 +35,7 @@ def clip(a, lim):
 
 def torque_rhs(s, t, tau, mdl, faults, dists, ts):
     """Axle-centre kinematics with realised velocities, and the Fierro-Lewis reduced dynamics
-    M_bar theta' + V_bar theta = B_bar tau_f + M_bar D (notes 2c)."""
+    M_bar theta' + V_bar theta = B_bar tau_f + M_bar D (docs/equations.md §2(c))."""
     x, y, th, v, w = s
     dv, dw = fault_terms(faults, t, v, w, mdl["h"], ts)
     tr, tl = input_fault(faults, tau[0], tau[1], ts)
@@ -160,7 +160,7 @@ def closed_loop(
         vals = (x, y, th, v, w, tr, tl, vc, wc, xe, ye, the, v_e, w_e, Dv, Dw, fv, fw, dv_t, dw_t)
         for key, val in zip(NAMES, (*vals, rhs[3] - bv, rhs[4] - bw), strict=True):
             rec[key].append(val)
-        if observers:  # extended HGO (notes 5), Euler, with the applied torques
+        if observers:  # extended HGO (docs/equations.md §5), Euler, with the applied torques
             ex, ey, eth = x - xh, y - yh, wrap(th - thh)
             el = c * ex + sn * ey
             xh, yh, thh, vh, wh, Dvh, Dwh = (

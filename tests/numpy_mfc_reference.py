@@ -1,9 +1,9 @@
 """An independent NumPy loop of chapter 3.1's MFC-iPID scheme, written from the summary and
-the implementation notes (not from the package's code):
+docs/equations.md (not from the package's code):
 
 - the offset point (3.1) of robot and reference, the law (3.5), and its time derivative by
   hand (the package takes it by jax.jvp);
-- the IFO (2.37)-(2.39) in the corrected form of notes 3;
+- the IFO (2.37)-(2.39) in the corrected form of docs/equations.md §3;
 - the ultra-local estimator as a least-squares slope: for a held input, y_k - alpha dt
   sum_{j<k} u_j = y_0 + F k dt when F is constant, so F_hat is the slope of that sequence
   over each window of T/dt + 1 samples (np.polyfit); the package codes the same estimator

@@ -1,5 +1,5 @@
 """An independent NumPy implementation of the foundation's equations, written from the
-dissertation summary and the implementation notes (not from the package's code).
+dissertation summary and docs/equations.md (not from the package's code).
 
 Used by the tests as the reference the JAX closed loop must match step by step.
 """

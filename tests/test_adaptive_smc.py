@@ -1,4 +1,4 @@
-"""The adaptive SMC of notes 7 on a synthetic (3.15) channel plant z2' = B tau + D(t).
+"""The adaptive SMC of docs/equations.md §7 on a synthetic (3.15) channel plant z2' = B tau + D(t).
 
 With an oracle D_hat, the exact velocities and B_hat = B, the sliding variable obeys
 delta' = -lambda delta - lambda_hat tanh(delta / phi) up to the zero-order hold: with

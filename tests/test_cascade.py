@@ -148,9 +148,9 @@ def test_observer_protocol_jit_vmap_and_names(name):
 
 def test_observer_updates_feed_their_equations():
     """One update of ESO, HiGO and IDO equals the module's step with the input its equations
-    name, computed here from the model's coefficients: a = k1 u1 + k2 v (ESO, notes 4),
+    name, computed here from the model's coefficients: a = k1 u1 + k2 v (ESO, docs/equations.md §4),
     b = B_hat tau (HiGO, 3.16), u = N tau + Q with N = J B_hat on the centre of mass (IDO,
-    4.10, notes 12); the fault observers get the commanded velocities."""
+    4.10, docs/equations.md §12); the fault observers get the commanded velocities."""
     meas, cmd = _signals(0.1)
     m, c = jax.tree.map(lambda a: a[7], meas), jax.tree.map(lambda a: a[7], cmd)
     tk = jnp.asarray(T[7])

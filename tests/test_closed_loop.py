@@ -118,7 +118,7 @@ def test_running_metrics_equal_metrics_of_recorded_trajectory(recorded, metrics_
                 )
     u1, u2 = np.asarray(sig["u1"]), np.asarray(sig["u2"])
     np.testing.assert_allclose(float(m_run["effort"]), np.sum(u1**2 + u2**2) * DT, rtol=1e-9)
-    # Euclidean MSE is the sum of the axis MSEs (notes 14)
+    # Euclidean MSE is the sum of the axis MSEs (docs/equations.md §14)
     np.testing.assert_allclose(
         float(m_run["pos_mse"]), float(m_run["x_e_mse"] + m_run["y_e_mse"]), rtol=1e-12
     )

@@ -1,5 +1,5 @@
-"""Mamdani gain scheduling (Tables 3.7-3.9, notes 9) against a dense NumPy Mamdani, and the
-FB-IFO-SMC-ESO closed loop (section 3.3)."""
+"""Mamdani gain scheduling (Tables 3.7-3.9, docs/equations.md §9) against a dense NumPy Mamdani, and
+the FB-IFO-SMC-ESO closed loop (section 3.3)."""
 
 import dataclasses
 
@@ -55,7 +55,7 @@ def test_exact_centroid_matches_dense_numpy_mamdani(gain, samples):
         want = numpy_mamdani(table, e_n, de_n, 200_001)
         assert got == pytest.approx(want, abs=1e-8), (gain, e_n, de_n)
         assert float(fast(e_n, de_n)) == pytest.approx(got, abs=1e-14), (gain, e_n, de_n)
-        # the notes' 201-point centroid is an approximation of the same value
+        # the 201-point centroid of docs/equations.md §9 is an approximation of the same value
         assert abs(numpy_mamdani(table, e_n, de_n, 201) - got) < 1e-2
 
 

@@ -1,5 +1,5 @@
-"""Kanayama (2.6) on the kinematic plant: the Lyapunov function of notes 1 never increases,
-and the error converges, from 20 random initial errors."""
+"""Kanayama (2.6) on the kinematic plant: the Lyapunov function of docs/equations.md §1 never
+increases, and the error converges, from 20 random initial errors."""
 
 import dataclasses
 

@@ -51,7 +51,7 @@ def test_algebraic_window_exact_for_constant_F(offset):
 
 
 def test_algebraic_window_tends_to_the_continuous_kernel():
-    """w_k -> -(6/T^3)(T - 2 s) dt as n grows (notes 6's continuous estimator)."""
+    """w_k -> -(6/T^3)(T - 2 s) dt as n grows (docs/equations.md §6's continuous estimator)."""
     for n in (20, 200, 2000):
         dt = 0.02 / n
         b = 12.0 / (dt * n * (n + 1.0) * (n + 2.0))

@@ -1,5 +1,5 @@
 """FO, IFO and ESO under jax.vmap over their gains equal the loop of single runs, and the FO
-step equals a NumPy transcription of Chen's observer (2.35) with p, L of notes 3."""
+step equals a NumPy transcription of Chen's observer (2.35) with p, L of docs/equations.md §3."""
 
 import dataclasses
 

@@ -1,5 +1,5 @@
 """Plant + RK4 against scipy's solve_ivp, the measured convergence order, the reference
-derivatives against jax.jacfwd, and the k1..k4 of the implementation notes."""
+derivatives against jax.jacfwd, and the k1..k4 of docs/equations.md §2."""
 
 import jax
 import jax.numpy as jnp
@@ -98,7 +98,7 @@ def test_rk4_convergence_order_is_four(scipy_reference):
     assert 3.7 <= slope <= 4.3, (slope, errs)
 
 
-def test_dc_servo_and_pioneer_coefficients_match_the_notes():
+def test_dc_servo_and_pioneer_coefficients_match_docs_equations():
     """Notes 2: k = (0.289, -5.78, 1.269, -7.61) (DC servo) and (3.840, -3.827, 3.986, -4.292)."""
     np.testing.assert_allclose(DCServo().coefficients(), (0.2888, -5.776, 1.269, -7.612), rtol=2e-3)
     np.testing.assert_allclose(Pioneer().coefficients(), (3.840, -3.827, 3.986, -4.292), rtol=1e-3)

@@ -127,8 +127,8 @@ def test_kinematic_plant_logs_the_command_the_pose_moves_with(runs):
 
 def test_fault_observer_estimates_the_lumped_fault(runs):
     """The FO fed the commands estimates v_c - v_real (the fault plus the PI loop's error), not
-    the fault alone. Its heading channel decouples (notes 3: e_2' = -l2 e_2 + F_2'), so in
-    discrete time F_hat_k+1 = (1 - l2 dt) F_hat_k + l2 int_step F dt / dt with F the lumped
+    the fault alone. Its heading channel decouples (docs/equations.md §3: e_2' = -l2 e_2 + F_2'), so
+    in discrete time F_hat_k+1 = (1 - l2 dt) F_hat_k + l2 int_step F dt / dt with F the lumped
     omega_c - omega_real; the trapezoid of the recorded lumped truth predicts each step of the
     recorded estimate, the fault alone does not."""
     cfg, _, tr = runs["velocity"]

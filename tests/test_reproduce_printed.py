@@ -34,8 +34,8 @@ def test_implications_equal_a_hand_computation():
         e0, tau = got.e0_if_exponential, got.tau_if_exponential
         assert e0 * tau == pytest.approx(iae, rel=1e-12)
         assert e0 * e0 * tau / 2 == pytest.approx(ise, rel=1e-12)
-        # every printed row is consistent (notes 14): RMSE^2 = MSE to the printed digits,
-        # and both ratios give the 45 s horizon
+        # every printed row is consistent (docs/equations.md §14): RMSE^2 = MSE to the printed
+        # digits, and both ratios give the 45 s horizon
         assert got.rmse2_over_mse == pytest.approx(1.0, abs=4e-3)
         assert got.T_from_iae == pytest.approx(45.0, abs=0.1)
         assert got.T_from_ise == pytest.approx(45.0, abs=0.11)

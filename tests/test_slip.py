@@ -1,6 +1,6 @@
-"""Wheel slip (notes 13): the pose loses (r/2)(varpi_R + varpi_L) of v and (r/2h)(varpi_R -
-varpi_L) of omega while a slip window is on. Checked on the kinematic plant, where the
-heading has a closed form, and on the torque plant against SciPy."""
+"""Wheel slip (docs/equations.md §13): the pose loses (r/2)(varpi_R + varpi_L) of v and
+(r/2h)(varpi_R - varpi_L) of omega while a slip window is on. Checked on the kinematic plant, where
+the heading has a closed form, and on the torque plant against SciPy."""
 
 import jax
 import jax.numpy as jnp

@@ -1,6 +1,6 @@
-"""The torque plant's reduced model (Fierro-Lewis, notes 2c) integrated by RK4 against SciPy's
-solve_ivp of the full constrained Lagrangian, written here: three generalized coordinates
-q = (x, y, theta) of the wheel-axle centre, the CoM a distance d ahead, the nonholonomic
+"""The torque plant's reduced model (Fierro-Lewis, docs/equations.md §2(c)) integrated by RK4
+against SciPy's solve_ivp of the full constrained Lagrangian, written here: three generalized
+coordinates q = (x, y, theta) of the wheel-axle centre, the CoM a distance d ahead, the nonholonomic
 constraint -x' sin(theta) + y' cos(theta) = 0 with a Lagrange multiplier, held torques."""
 
 import dataclasses
@@ -128,8 +128,9 @@ def test_rk4_order_four_against_the_lagrangian():
 
 
 def test_input_matrix_inverse_limits_and_parameter_error():
-    """B of (3.15) at d = 0 is the notes' [[0.144, 0.144], [0.634, -0.634]]; torques_for is
-    its inverse; each wheel saturates on its own; eta moves m and I as chapter 3.2 says."""
+    """B of (3.15) at d = 0 is docs/equations.md §2(c)'s [[0.144, 0.144], [0.634, -0.634]];
+    torques_for is its inverse; each wheel saturates on its own; eta moves m and I as chapter 3.2
+    says."""
     m0 = dataclasses.replace(TorqueDrive(), d=0.0)
     b = np.array([m0.input_accel(1.0, 0.0), m0.input_accel(0.0, 1.0)]).T
     np.testing.assert_allclose(b, [[0.1444, 0.1444], [0.6344, -0.6344]], atol=1e-4)

@@ -27,9 +27,10 @@ saturation where it has one; `estimates` a dict of named signals of its own (or 
 | `pid.PID`                   | conventional PID (chapter 3.1)    | -                  | no    |
 | `ipid.IPID`                 | iPID (3.10), saturated            | -                  | yes   |
 | `pi_smc.PI_SMC`             | PI-surface SMC (3.54), saturated  | Dv, Dw (else 0)    | yes   |
-| `adaptive_smc.ADAPTIVE_SMC` | adaptive SMC (notes 7), saturated | v, w, Dv, Dw       | yes   |
+| `adaptive_smc.ADAPTIVE_SMC` | adaptive SMC (3.31) as corrected  | v, w, Dv, Dw       | yes   |
 | `adaptive_smc.FIXED_SMC`    | B-SMC, fixed switching gain       | -                  | yes   |
 
+The adaptive SMC is the stable replacement of (3.31) of docs/equations.md §7, saturated.
 Chapter 4's GISMC (`ppc.gismc_step`) is not an inner loop of this kind: it acts on the
 centre-of-mass error with a funnel, not on a velocity command (see `schemes/ch4.py`).
 """

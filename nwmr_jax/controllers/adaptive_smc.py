@@ -5,7 +5,7 @@ theta_c = (v_c, omega_c) of the kinematic law (3.25) and the sliding variable
 
     delta = z2_hat - theta_c                          (one per channel, (3.27))
 
-the law (notes 7, the stable replacement of (3.31)) is
+the law (docs/equations.md §7, the stable replacement of (3.31)) is
 
     tau = B_hat^-1 (theta_c' - D_hat - lambda delta - lambda_hat tanh(delta / phi)),
 
@@ -15,9 +15,9 @@ lambda_hat tanh(delta / phi): with an exact D_hat, |delta| decays at least as
 
 (3.31) as printed cannot be used: its adaptation is multiplicative (lambda_hat' proportional
 to lambda_hat, so lambda_hat(0) = 0 stays 0 and any lambda_hat > 0 grows without bound) and
-atan2(xi, delta) is asymmetric in delta (notes 7). Replacement, after Huang, Kuo & Chang (IEEE
-TSMC-B 2008) with leakage and projection against over-estimation (Plestan et al. 2010; Roy et
-al. 2019), one switching gain per channel:
+atan2(xi, delta) is asymmetric in delta (docs/equations.md §7). Replacement, after Huang, Kuo &
+Chang (IEEE TSMC-B 2008) with leakage and projection against over-estimation (Plestan et al. 2010;
+Roy et al. 2019), one switching gain per channel:
 
     lambda_hat' = gamma |delta| (1 + (2 / (pi e_lambda)) arctan(|delta| / xi)) [|delta| >= dz]
                   - sigma (lambda_hat - lambda_min),
@@ -25,8 +25,8 @@ al. 2019), one switching gain per channel:
 
 Inside the dead zone |delta| < dz only the leakage acts, so lambda_hat returns to lambda_min
 as lambda_min + (lambda_hat - lambda_min)(1 - sigma dt)^k once the sliding variable is small.
-One gain per channel (the summary's lambda_sw / lambda_kw are one variable, notes 7) because
-the v and omega channels see disturbances of different size.
+One gain per channel (the summary's lambda_sw / lambda_kw are one variable, docs/equations.md §7)
+because the v and omega channels see disturbances of different size.
 
 `fixed_smc` is the B-SMC baseline's law: the same structure without D_hat and with a fixed
 switching gain per channel.
@@ -45,7 +45,7 @@ from . import InnerLoop
 
 @pytree_dataclass
 class AdaptiveSMCGains:
-    """Adaptive SMC of notes 7; defaults of the notes."""
+    """Adaptive SMC of docs/equations.md §7, with its defaults."""
 
     lam: float = leaf(5.0, "linear gain lambda of the sliding variable delta", ge=0, unit="1/s")
     gamma: float = leaf(5.0, "adaptation rate gamma_lambda of the switching gain", ge=0, unit="1/s")

@@ -1,18 +1,19 @@
-"""Mamdani gain scheduling of the Kanayama gains (section 3.3.2, Tables 3.7-3.9, notes 9).
+"""Mamdani gain scheduling of the Kanayama gains (section 3.3.2, Tables 3.7-3.9, docs/equations.md
+§9).
 
 Each gain k in (k_x, k_y, k_theta) has a 9 x 9 rule table (rows: the error's rate de, columns:
 the error e, both NL, NB, NM, NS, Z, PS, PM, PB, PL); k_x is scheduled from (x_e, x_e'), k_y
 from (y_e, y_e'), k_theta from (theta_e, theta_e'), the rates from the error dynamics (2.8).
-Table 3.9's header reads "k_x"; it is k_theta's table (notes 9).
+Table 3.9's header reads "k_x"; it is k_theta's table (docs/equations.md §9).
 
-Inference (notes 9):
+Inference (docs/equations.md §9):
 - inputs normalised e_n = sat(e / e_scale), de_n = sat(de / de_scale) to [-1, 1];
 - 9 triangles centred at -1, -0.75, ..., 1 with half-width 0.25 on inputs and output (the end
   ones are shoulders on the inputs; on the output universe [-1, 1] they are half triangles);
 - min for AND and for implication, max aggregation, centroid defuzzification.
 
 The centroid is computed exactly, in closed form, for the continuous aggregate instead of on
-201 sample points (notes 9): between two adjacent output centres only two triangles are
+201 sample points (docs/equations.md §9): between two adjacent output centres only two triangles are
 non-zero, so on each of the 8 segments the aggregate is max(min(a, 1 - s), min(b, s)) in the
 segment's coordinate s in [0, 1], with a, b the two labels' clip levels; it follows the first
 term up to the crossing s* and the second after, and both integrals are polynomials. This is
@@ -20,7 +21,7 @@ what a 201-point centroid approximates (tests/test_fuzzy.py checks both against 
 integration of the aggregate), at a fraction of the cost of sampling.
 
 The output u in [-1, 1] maps to a gain that stays positive, k_target = k0 (1 + spread u)
-(notes 9: spread 0.5, k in [0.5 k0, 1.5 k0]), and the applied gain follows it through a
+(docs/equations.md §9: spread 0.5, k in [0.5 k0, 1.5 k0]), and the applied gain follows it through a
 first-order lag of time constant tau (exact for a held target), since V holds 1/k_y.
 """
 
@@ -198,7 +199,7 @@ def infer(gain: str, e: Array, de: Array, e_scale: Array, de_scale: Array) -> Ar
 
 @pytree_dataclass
 class FuzzyParams:
-    """Scheduling of the Kanayama gains around the nominal k0 (notes 9's defaults)."""
+    """Scheduling of the Kanayama gains around the nominal k0 (docs/equations.md §9's defaults)."""
 
     e_scale: float = leaf(0.5, "error that saturates the fuzzy input, e_n = sat(e/e_scale)", gt=0)
     de_scale: float = leaf(1.0, "error rate that saturates the rate input", gt=0, unit="1/s")

@@ -1,4 +1,4 @@
-"""MIMO intelligent PID (3.10) of model-free control (Fliess & Join 2013, notes 6).
+"""MIMO intelligent PID (3.10) of model-free control (Fliess & Join 2013, docs/equations.md §6).
 
 Per channel of theta = (v, omega), on the ultra-local model (3.9) theta' = F + alpha u:
 
@@ -12,8 +12,8 @@ makes it model-free). Substituting the law into (3.9) gives, with E = int e,
 
 so F_hat = F gives the second-order response of Theorem 3.1 and a bounded F_hat - F a bounded
 error; K_P = 2 omega_c, K_I = omega_c^2 (omega_c = 10 rad/s), K_D = 0 place a double pole at
--omega_c (notes 6). Discretisation: the integral by forward Euler and e' as the backward
-difference (e_k - e_{k-1})/dt (zero at the first sample). e' depends on u itself through
+-omega_c (docs/equations.md §6). Discretisation: the integral by forward Euler and e' as the
+backward difference (e_k - e_{k-1})/dt (zero at the first sample). e' depends on u itself through
 (3.9), and the backward difference breaks that algebraic loop with a one-sample delay, which
 adds a parasitic discrete mode z = -K_D: the loop is stable only for K_D < 1, hence the range
 of the leaves (with K_D = 0, the default, there is no such mode). F_hat_k is the estimate of
@@ -36,7 +36,8 @@ from . import InnerLoop
 
 @pytree_dataclass
 class IPIDGains:
-    """Ultra-local model, estimator window and iPID gains per channel; defaults of notes 6."""
+    """Ultra-local model, estimator window and iPID gains per channel; defaults of docs/equations.md
+    §6."""
 
     alpha_v: float = leaf(
         0.289, "input gain alpha of the v channel of (3.9) (nominal k1)", gt=0, unit="m/s^2/V"

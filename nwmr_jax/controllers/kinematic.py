@@ -11,7 +11,7 @@ from ..trig import cos_sin
 
 @pytree_dataclass
 class KanayamaGains:
-    """Gains of the Kanayama law (2.6); defaults of implementation notes 1."""
+    """Gains of the Kanayama law (2.6); defaults of implementation docs/equations.md §1."""
 
     k_x: float = leaf(2.0, "longitudinal gain k_x", gt=0, unit="1/s")
     k_y: float = leaf(10.0, "lateral gain k_y", gt=0, unit="1/m^2")
@@ -26,7 +26,7 @@ def kanayama(
     v_c = v_d cos(theta_e) + k_x x_e,  omega_c = omega_d + k_y v_d y_e + k_theta sin(theta_e).
     As in the summary, k_theta is not multiplied by v_d (Kanayama's original has v_r k_theta);
     V = (x_e^2 + y_e^2)/2 + (1 - cos theta_e)/k_y still gives
-    V' = -k_x x_e^2 - (k_theta/k_y) sin^2(theta_e) on the kinematic plant (notes 1).
+    V' = -k_x x_e^2 - (k_theta/k_y) sin^2(theta_e) on the kinematic plant (docs/equations.md §1).
     """
     c, s = cos_sin(theta_e)
     return (

@@ -5,15 +5,15 @@ The point P1 sits at a distance Delta_l ahead of the wheel-axle centre (3.1):
     p1 = (x + Delta_l cos theta, y + Delta_l sin theta),
     p1' = [[cos theta, -Delta_l sin theta], [sin theta, Delta_l cos theta]] (v, omega),
 
-and the matrix has determinant Delta_l != 0, so (3.5) inverts it (notes 1):
+and the matrix has determinant Delta_l != 0, so (3.5) inverts it (docs/equations.md §1):
 
     (v, omega) = J(theta)^-1 (p1d' + K e1),   e1 = p1d - p1,   K = diag(k31, k32),
 
 which on the kinematic model (2.3) gives e1' = -K e1 exactly (continuous time). Resolution of
 the summary's notation: p1d is the *offset point of the reference*, p1d = (x_d + Delta_l cos
-theta_d, y_d + Delta_l sin theta_d) (notes 1), so e1 = 0 means the robot's pose coincides with
-the reference pose; its derivatives come from the reference's closed-form path derivatives,
-with cos theta_d = x_d'/v_d and sin theta_d = y_d'/v_d (no trigonometry):
+theta_d, y_d + Delta_l sin theta_d) (docs/equations.md §1), so e1 = 0 means the robot's pose
+coincides with the reference pose; its derivatives come from the reference's closed-form path
+derivatives, with cos theta_d = x_d'/v_d and sin theta_d = y_d'/v_d (no trigonometry):
 
     p1d'  = (x_d' - Delta_l sin theta_d omega_d,  y_d' + Delta_l cos theta_d omega_d),
     p1d'' = (x_d'' - Delta_l (cos theta_d omega_d^2 + sin theta_d omega_d'),
@@ -35,7 +35,8 @@ from ..trig import cos_sin
 
 @pytree_dataclass
 class OffsetPointGains:
-    """Offset distance and gains of (3.1), (3.5); defaults of notes 1 (AuRoRA Pioneer a = 0.15)."""
+    """Offset distance and gains of (3.1), (3.5); defaults of docs/equations.md §1 (AuRoRA Pioneer a
+    = 0.15)."""
 
     dl: float = leaf(
         0.15, "offset Delta_l of the control point P1 ahead of the axle", gt=0, unit="m"

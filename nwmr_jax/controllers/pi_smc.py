@@ -13,7 +13,7 @@ from . import InnerLoop
 
 @pytree_dataclass
 class PISMCGains:
-    """Gains of (3.54); defaults of notes 8 for the DC-servo k's."""
+    """Gains of (3.54); defaults of docs/equations.md §8 for the DC-servo k's."""
 
     k_v: float = leaf(
         10.0, "integral weight k_v of the PI surface sigma_1 (3.48)", gt=0, unit="1/s"
@@ -48,8 +48,8 @@ def pi_smc_step(
     """The law (3.54) with sigma of (3.48); ref = (v_ref, omega_ref, v_ref', omega_ref').
 
     u1 = (k_v e_v + v_ref' - k2 v - D_v_hat) / k1 + k_sw1 tanh(sigma_1 / phi), likewise u2,
-    which gives sigma' = -(D - D_hat) - k1 k_sw tanh(sigma / phi) (notes 8: e_v is the tracking
-    error v_ref - v, not the ESO's error). Integral by forward Euler.
+    which gives sigma' = -(D - D_hat) - k1 k_sw tanh(sigma / phi) (docs/equations.md §8: e_v is the
+    tracking error v_ref - v, not the ESO's error). Integral by forward Euler.
     """
     k1, k2, k3, k4 = k
     v_r, w_r, dv_r, dw_r = ref

@@ -14,7 +14,7 @@ from . import InnerLoop
 class PIGains:
     """PI gains per channel.
 
-    The defaults place both closed-loop poles of the DC-servo channel (notes 2b:
+    The defaults place both closed-loop poles of the DC-servo channel (docs/equations.md §2(b):
     v' = 0.289 u1 - 5.78 v) near -20 rad/s: kp = (40 - 5.78)/0.289, ki = 400/0.289, and
     likewise for omega with k3 = 1.269, k4 = -7.61.
     """
@@ -50,9 +50,9 @@ def pi_step(
 class PIDGains:
     """Conventional PID gains per channel: the baseline of chapter 3.1's iPID.
 
-    The defaults give the nominal DC-servo channel (notes 2b, v' = k1 u1 + k2 v) the iPID's
-    closed-loop poles, a double pole at -omega_c = -10 rad/s, with a derivative term that adds
-    10 % to the channel's inertia: (1 + k1 kd) s^2 + (k1 kp - k2) s + k1 ki = 1.1 (s + 10)^2,
+    The defaults give the nominal DC-servo channel (docs/equations.md §2(b), v' = k1 u1 + k2 v) the
+    iPID's closed-loop poles, a double pole at -omega_c = -10 rad/s, with a derivative term that
+    adds 10 % to the channel's inertia: (1 + k1 kd) s^2 + (k1 kp - k2) s + k1 ki = 1.1 (s + 10)^2,
     so kd = 0.1/k1, kp = (22 + k2)/k1, ki = 110/k1 with k1 = 0.2888, k2 = -5.775 (and k3 =
     1.2688, k4 = -7.613 for omega). What separates it from the iPID is what it lacks: no F_hat,
     no alpha^-1 scaling, no theta_d' feedforward. As for the iPID, the backward-difference

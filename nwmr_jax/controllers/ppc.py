@@ -1,16 +1,16 @@
 """Prescribed performance (4.28)-(4.31) and the global integral sliding-mode law (4.33)-(4.36)
-of chapter 4, per output channel (notes 11 and 12).
+of chapter 4, per output channel (docs/equations.md §11 and §12).
 
 Prescribed performance (Bechlioulis & Rovithakis 2008): the funnel
 rho(t) = (rho_0 - rho_inf) exp(-c t) + rho_inf (4.28) and the constraint
 -sd rho < e < su rho (4.29). The transformation e = rho H(z*) with
 H(z) = (su e^z - sd e^-z) / (e^z + e^-z) (4.30)-(4.31) has the inverse
     z* = 1/2 ln((lam + sd) / (su - lam)),   lam = e / rho,
-with lam clamped to (-sd, su) shrunk by `clamp` (notes 11: 1e-3) against the log singularity,
-and the derivative z*' = r (e' - rho' e / rho), r = (1/(2 rho)) [1/(lam + sd) + 1/(su - lam)].
-A bounded z* keeps e strictly inside the funnel.
+with lam clamped to (-sd, su) shrunk by `clamp` (docs/equations.md §11: 1e-3) against the log
+singularity, and the derivative z*' = r (e' - rho' e / rho), r = (1/(2 rho)) [1/(lam + sd) + 1/(su -
+lam)]. A bounded z* keeps e strictly inside the funnel.
 
-GISMC (notes 12, after Choi et al. 2001 for the global term): the surface is
+GISMC (docs/equations.md §12, after Choi et al. 2001 for the global term): the surface is
     delta = z*' + 2 k0 z* + k0^2 int z* dt - p(t),   p(t) = delta_0(0) exp(-lam_p t),
 with delta_0(0) = z*'(0) + 2 k0 z*(0), so that delta(0) = 0 (no reaching phase). With
 z*'' = r e'' + Phi, the law that makes delta' = -k2 delta - k1 tanh(delta / phi) asks for the
@@ -19,15 +19,16 @@ error acceleration
     Phi = r' (e' - rho' e / rho) - r (rho'/rho) e' - r ((rho'' rho - rho'^2) / rho^2) e,
 with r' the total derivative of r(e, t) (a `jax.jvp`). With e = z1 - z1_d this is
 z1'' = z1_d'' + e'', and the plant's N tau + Q + z3 = z1'' gives the torque (the scheme solves
-the 2 x 2 system, notes 12: z1 = the centre of mass, N = J M^-1 B invertible).
+the 2 x 2 system, docs/equations.md §12: z1 = the centre of mass, N = J M^-1 B invertible).
 (4.33) writes z2_hat for z*' and (4.36) leaves out z1_d'' and the PPC Jacobian: corrected
-as the notes say.
+as docs/equations.md §11-12 says.
 
 What the funnel asks of the disturbance estimate: an error z3_tilde enters delta' as
 r z3_tilde, and r ~ 1/rho grows to 1/rho_inf = 200 m^-1 at the defaults. On the double
 integrator of tests/test_ppc.py (kappa defaults) an estimate error of 0.05 sin 2t keeps the
 error inside the funnel; 0.5 sin 2t drove lam into the clamp, where the law loses its grip,
-and the error ended at 19 mm against a 5.7 mm funnel. Hence the IDO with xi = 100 (notes 10).
+and the error ended at 19 mm against a 5.7 mm funnel. Hence the IDO with xi = 100 (docs/equations.md
+§10).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from ..params import leaf, pytree_dataclass
 
 @pytree_dataclass
 class PPCParams:
-    """Funnel (4.28)-(4.29) and transformation (4.30); defaults of notes 11."""
+    """Funnel (4.28)-(4.29) and transformation (4.30); defaults of docs/equations.md §11."""
 
     rho0: float = leaf(2.0, "funnel width rho_0 at t = 0; must exceed |e(0)|", gt=0, unit="m")
     rho_inf: float = leaf(0.005, "steady funnel width rho_inf", gt=0, unit="m")
@@ -55,7 +56,8 @@ class PPCParams:
 
 @pytree_dataclass
 class GISMCParams:
-    """Global integral sliding surface (4.33) and reaching law (4.36); notes 12 defaults."""
+    """Global integral sliding surface (4.33) and reaching law (4.36); the defaults of
+    docs/equations.md §12."""
 
     kappa0: float = leaf(2.0, "surface gain kappa_0 (double pole of the error dynamics)", gt=0)
     kappa1: float = leaf(1.0, "switching gain kappa_1 of tanh(delta/phi)", ge=0)
@@ -99,7 +101,7 @@ class Transformed(NamedTuple):
 
 
 def transformed(p: PPCParams, t: Array, e: Array, de: Array) -> Transformed:
-    """z*, z*' = r (e' - rho' e/rho), r and Phi (notes 11-12) at (t, e, e')."""
+    """z*, z*' = r (e' - rho' e/rho), r and Phi (docs/equations.md §11-12) at (t, e, e')."""
     rho, drho, ddrho = funnel(p, t)
 
     def r_of(e_, t_):

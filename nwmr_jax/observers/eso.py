@@ -3,14 +3,14 @@
     v_hat'  = a_v + D_v_hat - rho1 fal(e_v),   D_v_hat' = -rho2 fal(e_v),   e_v = v_hat - v
 
 and likewise for omega, where a_v = k1 u1 + k2 v is the nominal model's known part, computed
-by the caller with the *applied* (saturated) input and the *measured* velocity (notes 4: then
-e_v' = e_D - rho1 fal(e_v), e_D' = -rho2 fal(e_v) - D', independent of k2). The summary's
+by the caller with the *applied* (saturated) input and the *measured* velocity (docs/equations.md
+§4: then e_v' = e_D - rho1 fal(e_v), e_D' = -rho2 fal(e_v) - D', independent of k2). The summary's
 gamma is Han's delta, and Han's correction -beta fal(z1 - y) fixes the sign e = v_hat - v.
 
     fal(e) = e / delta^(1 - alpha)        for |e| <= delta
              |e|^alpha sign(e)            otherwise                           (2.51)
 
-Bandwidth parameterisation (notes 4, Gao 2003): inside |e| < delta fal has slope
+Bandwidth parameterisation (docs/equations.md §4, Gao 2003): inside |e| < delta fal has slope
 delta^(alpha - 1), so rho1 = 2 omega_o delta^(1 - alpha), rho2 = omega_o^2 delta^(1 - alpha)
 put both poles of the linearised error at -omega_o. The leaves are omega_o per channel,
 alpha and delta; rho1, rho2 follow (`rhos`).
@@ -32,7 +32,8 @@ from . import Observer
 
 @pytree_dataclass
 class ESOParams:
-    """fal-ESO gains in bandwidth form; defaults of notes 4 (rho1 = 20, rho2 = 1000)."""
+    """fal-ESO gains in bandwidth form; defaults of docs/equations.md §4 (rho1 = 20, rho2 =
+    1000)."""
 
     omega_v: float = leaf(100.0, "ESO bandwidth omega_o of the v channel", gt=0, unit="rad/s")
     omega_w: float = leaf(100.0, "ESO bandwidth omega_o of the omega channel", gt=0, unit="rad/s")
@@ -102,7 +103,8 @@ def _obs_estimate(params: ESOParams, state: ESOState, ctx) -> dict[str, Array]:
 
 
 def _obs_update(params: ESOParams, state: ESOState, ctx, cmd) -> ESOState:
-    """The known part a = (k1 u1 + k2 v, k3 u2 + k4 omega) with the applied inputs (notes 4)."""
+    """The known part a = (k1 u1 + k2 v, k3 u2 + k4 omega) with the applied inputs
+    (docs/equations.md §4)."""
     k, meas = ctx.model.coefficients(), ctx.meas
     a = (k[0] * cmd.u1 + k[1] * meas.v, k[2] * cmd.u2 + k[3] * meas.w)
     return step(params, state, VelocityMeas(meas.v, meas.w), a, ctx.dt)

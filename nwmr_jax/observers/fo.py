@@ -2,10 +2,10 @@
 
 The tracking-error model (2.34) is z' = f(z) + g(z) u + g(z) F with z = (x_e, y_e, theta_e),
 F = (Delta_v, Delta_omega) and u built from the *commanded* velocities (v_c, omega_c) the
-drive is asked to deliver. Why the commands (notes 3, restated): z moves with the velocities
-the pose really moves with (`robot.realised_velocity`, recorded as `v_real`, `omega_real`);
-fed those, F_hat would be identically zero, but no sensor here gives them: a drive-side
-measurement is the velocity *before* the fault, which would hide the fault just as well.
+drive is asked to deliver. Why the commands (docs/equations.md §3, restated): z moves with the
+velocities the pose really moves with (`robot.realised_velocity`, recorded as `v_real`,
+`omega_real`); fed those, F_hat would be identically zero, but no sensor here gives them: a
+drive-side measurement is the velocity *before* the fault, which would hide the fault just as well.
 Fed the commands, F_hat estimates F = (v_c - v_real, omega_c - omega_real): the fault
 Delta plus the inner loop's tracking error v_c - v (and any wheel slip). Only on the
 kinematic plant is that the fault alone; the recording holds it as `dv_lumped_true`,
@@ -19,11 +19,11 @@ start-up). In Chen's form (Li et al. 2014, eq. 7.15), with the observer state ca
     p(z) = (l1 x_e, l2 theta_e),   L = dp/dz = [[l1, 0, 0], [0, 0, l2]].
 
 Then e_f = F - F_hat obeys e_f' = -L g e_f + F' with L g = [[l1, -l1 y_e], [0, l2]]:
-triangular, eigenvalues l1 and l2 for every z (notes 3). The bracket is exactly the error
-dynamics (2.8) evaluated with the estimated fault, so `robot.error_dynamics` is reused.
+triangular, eigenvalues l1 and l2 for every z (docs/equations.md §3). The bracket is exactly the
+error dynamics (2.8) evaluated with the estimated fault, so `robot.error_dynamics` is reused.
 
 Initialisation: zeta(0) = -c p(z(0)) with the leaf c = `init_blend`; c = 1 gives
-F_hat(0) = 0 (notes 3, first-second peak ~2 -> ~1e-3), c = 0 is the naive zeta(0) = 0.
+F_hat(0) = 0 (docs/equations.md §3, first-second peak ~2 -> ~1e-3), c = 0 is the naive zeta(0) = 0.
 
 Discretisation: forward Euler on zeta with z and u held over the control period. The loop
 gain is l dt = 0.02 at the defaults, so Euler is stable and its decay rate
@@ -44,7 +44,7 @@ from . import Observer
 
 @pytree_dataclass
 class FOParams:
-    """Gains of the fault observer (2.35); defaults of notes 3."""
+    """Gains of the fault observer (2.35); defaults of docs/equations.md §3."""
 
     l1: float = leaf(
         20.0, "FO gain l1 of p(z) = (l1 x_e, l2 theta_e): Delta_v rate", gt=0, unit="1/s"

@@ -2,8 +2,8 @@
 
 Plant (3.15): z1 = (x, y, theta) measured, z2 = (v, omega), z1' = S(theta) z2,
 z2' = B tau + D, S = [[cos, 0], [sin, 0], [0, 1]]. The summary's (3.16) leaves out B tau and
-the extended state, so it gives no D_hat (notes 5). Resolution, after Freidovich & Khalil
-(IEEE TAC 2008) and Khalil & Praly (IJRNC 2014), with S^+ = S^T (orthonormal columns):
+the extended state, so it gives no D_hat (docs/equations.md §5). Resolution, after Freidovich &
+Khalil (IEEE TAC 2008) and Khalil & Praly (IJRNC 2014), with S^+ = S^T (orthonormal columns):
 
     z1_hat' = S(theta) z2_hat + (a1/eps) (z1 - z1_hat)
     z2_hat' = b + z3_hat + (a2/eps^2) S^T (z1 - z1_hat)
@@ -36,7 +36,8 @@ from . import Observer
 
 @pytree_dataclass
 class HiGOParams:
-    """Extended HGO gains and the saturation levels of its estimates; defaults of notes 5."""
+    """Extended HGO gains and the saturation levels of its estimates; defaults of docs/equations.md
+    §5."""
 
     a1: float = leaf(3.0, "HGO gain alpha1 (position error)", gt=0)
     a2: float = leaf(3.0, "HGO gain alpha2 (velocity channel)", gt=0)

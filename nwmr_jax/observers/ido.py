@@ -2,9 +2,9 @@
 
 Model (4.10): z1' = z2, z2' = N tau + Q + z3, z3' = Delta_d, with z1 measured and z3 the
 lumped fault / slip / disturbance / uncertainty. Written per output channel; two channels
-(a, b), which for chapter 4 are the centre-of-mass coordinates (x_c, y_c) (notes 12).
+(a, b), which for chapter 4 are the centre-of-mass coordinates (x_c, y_c) (docs/equations.md §12).
 
-Resolutions (notes 10):
+Resolutions (docs/equations.md §10):
 
 - Sign: with e1 = z1_hat - z1 the summary's "+" gains are unstable (e1' = e2 + 4 xi e1). Used:
       z1_hat' = z2_hat - 4 xi e1
@@ -43,7 +43,7 @@ from . import Observer
 
 @pytree_dataclass
 class IDOParams:
-    """IDO gains (notes 10 defaults) and the fault alarm (4.22)."""
+    """IDO gains (docs/equations.md §10 defaults) and the fault alarm (4.22)."""
 
     xi: float = leaf(100.0, "observer gain xi_1 of (4.14)", gt=0, unit="rad/s")
     alpha1: float = leaf(50.0, "adaptation gain alpha_1 of beta_hat (4.19)", ge=0)
@@ -134,7 +134,8 @@ def step(
     return IDOState(*x[:6], beta, fa, fb, t_over, alarm, state.age + dt)
 
 
-# --- the closed loop's output map (chapter 4, notes 12) and the Observer object -------------
+# --- the closed loop's output map (chapter 4, docs/equations.md §12) and the Observer object
+# -------------
 
 
 class CoMOutput(NamedTuple):
@@ -200,5 +201,6 @@ IDO = Observer(
     IDOParams,
     ("z2a", "z2b", "z3a", "z3b", "beta", "alarm"),
 )
-"""The IDO (4.14) on the centre of mass of the torque plant (4.10) (chapter 4, notes 12),
-started at z2_hat = J theta_v: estimates `z2a`, `z2b`, `z3a`, `z3b`, `beta`, `alarm`."""
+"""The IDO (4.14) on the centre of mass of the torque plant (4.10) (chapter 4,
+docs/equations.md §12), started at z2_hat = J theta_v: estimates `z2a`, `z2b`, `z3a`, `z3b`,
+`beta`, `alarm`."""

@@ -1,10 +1,10 @@
-"""Improved actuator fault observer (2.37)-(2.39), in the corrected form of notes 3.
+"""Improved actuator fault observer (2.37)-(2.39), in the corrected form of docs/equations.md §3.
 
 The summary's (2.37) cannot be used as written: with a time-varying gain L(t) the observer
 function must be p = L(t) z, and the term dp/dt = L'(t) z it produces is left uncompensated;
 K(t) also scales only part of the model term, so the cancellation that makes F_hat unbiased
 fails while K < 1 (the literal version gave spurious first-second peaks of (0.63, 1.9)).
-Resolution (notes 3):
+Resolution (docs/equations.md §3):
 
     zeta' = -L(t) [f(z) + g(z) (u + F_hat)] - L'(t) z,   F_hat = zeta + L(t) z,
     L(t) = (1 - exp(-t/tau_L)) L0                    soft start (2.38)
@@ -51,8 +51,8 @@ __all__ = [
 class IFOParams:
     """Gains and schedules of the improved fault observer.
 
-    tau_L, T_init, tau_f are the defaults of notes 3; L0 = 40 s^-1 (notes: 20) because the LPF
-    adds its own lag: a fault ramp F' leaves an error of about F' (1/l + tau_f), which is
+    tau_L, T_init, tau_f are the defaults of docs/equations.md §3; L0 = 40 s^-1 (notes: 20) because
+    the LPF adds its own lag: a fault ramp F' leaves an error of about F' (1/l + tau_f), which is
     0.045 F' at l = 40, below the plain FO's F'/20 = 0.05 F', so the smoothed estimate is no
     slower than the FO (at l = 20 it missed the 5 % band on chapter 3.1's fault, 5.8 %).
     """

@@ -1,8 +1,8 @@
 """Estimator of F in the ultra-local model (3.9) of model-free control (Fliess & Join 2013).
 
 Ultra-local model per channel: theta' = F + alpha u, here for theta = (v, omega) with
-alpha = (alpha_v, alpha_w) the nominal input gains (notes 6: alpha = diag(k1, k3)). Two
-variants (notes 6):
+alpha = (alpha_v, alpha_w) the nominal input gains (docs/equations.md §6: alpha = diag(k1, k3)). Two
+variants (docs/equations.md §6):
 
 - Algebraic window. Continuous form F_hat = -(6/T^3) int_0^T [(T - 2s) y(s) + alpha s (T - s)
   u(s)] ds, exact for constant F and blind to constant offsets. Coded as its discrete
@@ -34,7 +34,8 @@ from . import Observer
 
 @pytree_dataclass
 class UltraLocalParams:
-    """Ultra-local model gains and estimator settings; defaults of notes 6 (DC-servo k1, k3)."""
+    """Ultra-local model gains and estimator settings; defaults of docs/equations.md §6 (DC-servo
+    k1, k3)."""
 
     alpha_v: float = leaf(0.289, "input gain alpha of the v channel (nominal k1)")
     alpha_w: float = leaf(1.269, "input gain alpha of the omega channel (nominal k3)")

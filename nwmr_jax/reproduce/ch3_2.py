@@ -18,7 +18,7 @@ is replaced, everything else is shared; one compilation per scheme) and writes
 
 Fault and disturbance windows are shaded. Every file is written atomically; the horizon is
 checked before anything runs. MSE = ISE / T and MAE = IAE / T with T the run's horizon, so a
-shortened run's numbers are not comparable with the printed ones (T = 45 s, notes 14).
+shortened run's numbers are not comparable with the printed ones (T = 45 s, docs/equations.md §14).
 """
 
 from __future__ import annotations

@@ -8,9 +8,9 @@ Stage III velocity faults from 25 s) for `gismc`, `asmc` and `smc_ido` at their 
   tracking error beside the values printed in Table 4.3
   (`nwmr_jax/data/dissertation_tables.csv`), which does not say which point it scores: the
   `point` column says which this row compares, "axle centre" (the `pos_*` metrics: the pose
-  against the reference, notes 14) or "centre of mass" (the `com_*` metrics: the CoM against
-  the reference's point d ahead, the point the schemes control, notes 12), with each
-  scheme's rank among the three at that point (`<I>_rank`, printed: `<I>_rank_printed`); and
+  against the reference, docs/equations.md §14) or "centre of mass" (the `com_*` metrics: the CoM
+  against the reference's point d ahead, the point the schemes control, docs/equations.md §12), with
+  each scheme's rank among the three at that point (`<I>_rank`, printed: `<I>_rank_printed`); and
   the CoM error's largest excess over the funnel (negative: inside it all along) for the
   prescribed-performance scheme;
 - `fig4_3_errors.png`: x_e, y_e, theta_e of the three;
@@ -33,8 +33,8 @@ from .ch3_2 import printed_tables
 from .common import errors_figure, paths_figure, run_config
 
 STEMS = ("ch4",)
-# the fault alarm (4.22) tied to the scenario (notes 10): 1.5 x the largest ||LPF(z3_hat)||
-# of Stage II (0.120 for gismc, measured), armed after the start-up transient
+# the fault alarm (4.22) tied to the scenario (docs/equations.md §10): 1.5 x the largest
+# ||LPF(z3_hat)|| of Stage II (0.120 for gismc, measured), armed after the start-up transient
 IDO_ALARM = {"ido": {"alarm_threshold": 0.18, "alarm_after": 2.0}}
 SCHEMES = (("GISMC", "gismc"), ("ASMC", "asmc"), ("SMC-IDO", "smc_ido"))
 INDICES = ("MSE", "MAE", "RMSE", "IAE", "ISE")

@@ -1,7 +1,7 @@
 """What the dissertation's printed tables imply, and what the summary leaves open per target.
 
 `implications(printed)`: per row of Tables 3.5-3.6 / 4.3 (`data/dissertation_tables.csv`),
-from the printed numbers alone (notes 14):
+from the printed numbers alone (docs/equations.md §14):
 
 - `rmse2_over_mse` = RMSE^2 / MSE (1 when the row is consistent; rounding to 4 digits
   moves it by about 1e-3);
@@ -25,7 +25,7 @@ import pandas as pd
 
 # target -> (choice, config key or "" for a fixed resolution, why it is open / where from)
 _COMMON = (
-    ("sampling period", "sim.dt", "not given; notes: dt <= 1 ms"),
+    ("sampling period", "sim.dt", "not given; docs/equations.md: dt <= 1 ms"),
     ("reference trajectory", "reference", "shape named, size and speed not given"),
     ("initial pose offset", "initial", "not given"),
     (
@@ -38,7 +38,7 @@ OPEN: dict[str, tuple[tuple[str, str, str], ...]] = {
     "ch2": (
         *_COMMON,
         ("horizon", "sim.horizon", "not given"),
-        ("plant parameters", "model", "notes 2b: the DC-servo reading of (2.26)"),
+        ("plant parameters", "model", "docs/equations.md §2(b): the DC-servo reading of (2.26)"),
         ("model error", "uncertainty", "not given"),
         ("fault windows", "faults", "chapter 3.1's fault forms; onset and size not given"),
     ),
@@ -50,7 +50,11 @@ OPEN: dict[str, tuple[tuple[str, str, str], ...]] = {
     ),
     "ch3_2": (
         *_COMMON,
-        ("horizon", "sim.horizon", "not given; the printed rows imply T = 45 s (notes 14)"),
+        (
+            "horizon",
+            "sim.horizon",
+            "not given; the printed rows imply T = 45 s (docs/equations.md §14)",
+        ),
         ("CoM offset d of the torque plant (3.15)", "model.d", "not given"),
         ("eta of m + 7 eta, I + 0.5 eta", "uncertainty.eta", "0 < eta < 1; the middle taken"),
         ("fault windows", "faults", "forms and windows as listed in section 3.2.3"),
@@ -63,18 +67,22 @@ OPEN: dict[str, tuple[tuple[str, str, str], ...]] = {
             "reading of Tables 3.7-3.9",
             "",
             "rows de, columns e, as printed; k = k0 (1 + 0.5 u), inputs sat(e/0.5), "
-            "sat(de/1) (notes 9)",
+            "sat(de/1) (docs/equations.md §9)",
         ),
         ("disturbances", "disturbances", "forms given ((3.78)); windows not given"),
         ("fault windows", "faults", "case 2: forms given; onsets not given"),
     ),
     "ch4": (
         *_COMMON,
-        ("CoM offset d", "model.d", "not given; notes 2c"),
+        ("CoM offset d", "model.d", "not given; docs/equations.md §2(c)"),
         ("model error", "uncertainty", "10 % of M and N: mass_rel = inertia_rel = 0.1"),
         ("slip amplitude beta", "disturbances.0.slip_beta", "0 < beta < 0.2"),
         ("fault size epsilon", "faults.0.v_a", "0.25 < epsilon < 0.35"),
-        ("Stage III end", "faults.0.t_off", "printed 25-35 s; the metrics imply 45 s (notes 13)"),
+        (
+            "Stage III end",
+            "faults.0.t_off",
+            "printed 25-35 s; the metrics imply 45 s (docs/equations.md §13)",
+        ),
         (
             "fault alarm (4.22)",
             "",

@@ -16,12 +16,12 @@ A plant kind is a pair of pure functions over `PlantState` (named scalar leaves)
 `kinematic`: the velocity commands are applied directly (v, omega = u); faults of (2.7)/(4.1)
 act on the realised velocities. `velocity`: the velocity dynamics (2.30) driven by motor
 inputs, with input faults (2.27) and disturbances; known part k1 u1 + k2 v, k3 u2 + k4 omega.
-`torque`: the Fierro-Lewis reduced dynamics with centre-of-mass offset d (`torque.py`, notes
-2c) driven by the wheel torques (u1, u2) = (tau_R, tau_L), with the same fault windows (input
-faults (2.27) on the torques, velocity deviations (2.7), wheel loss (4.1)) and the external
-disturbances entering v', omega'; the pose is the wheel-axle centre, (3.15)'s z1, and the
+`torque`: the Fierro-Lewis reduced dynamics with centre-of-mass offset d (`torque.py`,
+docs/equations.md §2(c)) driven by the wheel torques (u1, u2) = (tau_R, tau_L), with the same fault
+windows (input faults (2.27) on the torques, velocity deviations (2.7), wheel loss (4.1)) and the
+external disturbances entering v', omega'; the pose is the wheel-axle centre, (3.15)'s z1, and the
 known part is (3.15)'s B tau. On every plant the pose moves with the drive velocities less
-the velocity faults and the wheel slip (notes 13): `realised_velocity`.
+the velocity faults and the wheel slip (docs/equations.md §13): `realised_velocity`.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ class PlantKind(NamedTuple):
 
 def realised_velocity(model, faults, dists, t, s: PlantState, on=None) -> tuple[Array, Array]:
     """(v, omega) the pose moves with: the drive velocities less the velocity faults
-    (2.7)/(4.1) and the wheel slip of the disturbance windows (notes 13).
+    (2.7)/(4.1) and the wheel slip of the disturbance windows (docs/equations.md §13).
 
     `s` is the state of the hold period (`hold(state, u1, u2)`): on the kinematic plant its
     drive velocities are the command being applied, not the previous one. The simulator

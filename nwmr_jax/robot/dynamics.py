@@ -3,11 +3,11 @@
     v'     = k1 u1 + k2 v     + D_v
     omega' = k3 u2 + k4 omega + D_omega
 
-`DCServo` derives k1..k4 from physical parameters (implementation notes 2b): tau_i =
+`DCServo` derives k1..k4 from physical parameters (implementation docs/equations.md §2(b)): tau_i =
 (N k_a / R_a)(u_i - N k_b phi_i'), u1 = u_R + u_L, u2 = u_R - u_L [V], so mass and inertia
 variations act physically. `Pioneer` is the identified Pioneer 3-DX velocity-input model of
-Martins et al. (notes 2a); its small theta3/theta5 cross terms are kept in the plant (the
-nominal k-model folds them into D). The torque-level model of chapter 3.2 (`TorqueDrive`,
+Martins et al. (docs/equations.md §2(a)); its small theta3/theta5 cross terms are kept in the plant
+(the nominal k-model folds them into D). The torque-level model of chapter 3.2 (`TorqueDrive`,
 model kind "torque") lives in `torque.py`.
 """
 
@@ -37,7 +37,7 @@ class DCServo:
     u_max: float = leaf(24.0, "per-motor voltage limit |u_R|, |u_L| <= u_max", gt=0, unit="V")
 
     def coefficients(self) -> tuple[Array, Array, Array, Array]:
-        """k1..k4 of (2.26) (notes 2b)."""
+        """k1..k4 of (2.26) (docs/equations.md §2(b))."""
         g = self.N * self.k_a / self.R_a
         k1 = g / (self.r * self.m)
         k2 = -2.0 * g * self.N * self.k_b / (self.r**2 * self.m)
@@ -80,7 +80,8 @@ class Pioneer:
     u2_max: float = leaf(2.5, "limit of the angular-velocity reference |u2|", gt=0, unit="rad/s")
 
     def coefficients(self) -> tuple[Array, Array, Array, Array]:
-        """k1..k4 of (2.26): 1/theta1, -theta4/theta1, 1/theta2, -theta6/theta2 (notes 2a)."""
+        """k1..k4 of (2.26): 1/theta1, -theta4/theta1, 1/theta2, -theta6/theta2 (docs/equations.md
+        §2(a))."""
         return (
             1.0 / self.theta1,
             -self.theta4 / self.theta1,

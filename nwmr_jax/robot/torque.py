@@ -1,4 +1,5 @@
-"""Torque-level dynamics of a differential drive with centre-of-mass offset (notes 2c).
+"""Torque-level dynamics of a differential drive with centre-of-mass offset (docs/equations.md
+§2(c)).
 
 Fierro & Lewis (J. Robot. Syst. 14(3), 1997): generalized coordinates q = (x, y, theta) of
 the wheel-axle centre P0, the centre of mass C a signed distance d ahead of P0 on the body
@@ -19,7 +20,7 @@ B = M_bar^-1 B_bar is what the controllers and the HiGO know; the Coriolis terms
 faults and external disturbances are the lumped D. The reduced dynamics of (v, omega) do not
 depend on which body point the pose names; the pose here is P0, so the kinematics are (2.3)
 and chapter 4's CoM output is (x + d cos(theta), y + d sin(theta)). d = 0 puts C on the axle
-and gives the B of notes 2c, [[0.144, 0.144], [0.634, -0.634]].
+and gives the B of docs/equations.md §2(c), [[0.144, 0.144], [0.634, -0.634]].
 """
 
 from __future__ import annotations
