@@ -12,8 +12,7 @@ The names are imported on first use (PEP 562), so `import nwmr_jax` loads neithe
 matplotlib: the command line sets XLA's device count before JAX starts, and a notebook keeps
 its own matplotlib backend.
 
-Two public functions share their name with a module of the package: `nwmr_jax.batch` is the
-module `batch.py`, and calling it calls `api.batch`; `nwmr_jax.tune` is the tuning
+One public function shares its name with a subpackage: `nwmr_jax.tune` is the tuning
 subpackage, and calling it calls `tune.tune`. So `from nwmr_jax import tune as T` still gives
 the subpackage (`T.load_spec`), and `nwmr_jax.tune(spec)` runs a tune.
 """
@@ -31,6 +30,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     # scenarios, runs and batches (api.py)
     "Result": "api",
+    "batch": "api",
     "get_leaf": "api",
     "load_config": "api",
     "load_sweep_spec": "api",
@@ -73,7 +73,7 @@ _EXPORTS = {
 }
 
 # public functions named like a module of the package: the module, callable as the function
-_CALLABLE_MODULES = {"batch": ("api", "batch"), "tune": ("tune", "tune")}
+_CALLABLE_MODULES = {"tune": ("tune", "tune")}
 
 __all__ = [
     "Command",
@@ -114,9 +114,9 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __getattr__ below
-    from . import batch as batch  # callable: api.batch
     from . import tune as tune  # callable: tune.tune
     from .api import Result as Result
+    from .api import batch as batch
     from .api import get_leaf as get_leaf
     from .api import load_config as load_config
     from .api import load_sweep_spec as load_sweep_spec
@@ -187,7 +187,6 @@ def _callable_module(name: str) -> property:
 
 
 class _Package(types.ModuleType):
-    batch = _callable_module("batch")
     tune = _callable_module("tune")
 
 

@@ -27,7 +27,7 @@ import pandas as pd
 
 from . import config as _config
 from . import sweep_spec as _sweep_spec
-from .batch import batch_axes, batched_scenario
+from .batching import batch_axes, batched_scenario
 from .compare import load as load_spec
 from .compare import planned
 from .dtype import float_dtype

@@ -103,7 +103,7 @@ def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> di
     import jax
 
     from . import config
-    from .batch import batched_scenario, make_batch
+    from .batching import batched_rollout, batched_scenario
     from .dtype import float_dtype
     from .sweep_spec import NOISE_DRAW
 
@@ -122,7 +122,7 @@ def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> di
     vals = {k: jax.device_put(v, row) for k, v in values.items()}
     p = batched_scenario(cfg.scenario, vals)
     t0 = time.perf_counter()
-    compiled = make_batch(cfg, keys, mesh).lower(p).compile()
+    compiled = batched_rollout(cfg, keys, mesh).lower(p).compile()
     compile_s = time.perf_counter() - t0
     run_s = best_time(lambda: jax.block_until_ready(compiled(p)))
     mem = compiled.memory_analysis()

@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from . import budget, metrics, outdir
-from .batch import batched_scenario, compile_batch, local_mesh, metric_order
+from .batching import batched_scenario, compile_batch, local_mesh, metric_order
 from .chunks import (
     chunk_path,
     chunk_size,

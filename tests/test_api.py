@@ -63,11 +63,11 @@ def test_import_loads_no_jax_and_every_public_name_resolves():
     assert out.stdout.split() == ["False", "False"]
     for name in nw.__all__:
         assert getattr(nw, name) is not None, name
-    # the two functions named like a module: the module, callable as the function
+    # the function named like the tuning subpackage: the subpackage, callable as the function
     from nwmr_jax import tune as T
 
     assert T is nw.tune and callable(nw.tune) and hasattr(T, "load_spec")
-    assert nw.batch.batch_axes is not None and callable(nw.batch)
+    assert callable(nw.batch) and nw.batch is nw.api.batch
 
 
 # --- scenarios: the same as the TOML path ---------------------------------------------------
@@ -266,7 +266,7 @@ def test_scheme_objects_and_reregistered_names_run_their_own_step(clean_registry
     """A Scheme object runs as its registered name does; re-registering a name with another
     step changes what the name runs (no stale compiled program in simulate or the sweeps'
     compile cache)."""
-    from nwmr_jax.batch import compile_batch, local_mesh
+    from nwmr_jax.batching import compile_batch, local_mesh
 
     p = nw.scenario("kanayama", {"initial.dy": 0.2})
     by_name = nw.simulate(p, "kanayama", horizon=HORIZON).metrics

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 
 from nwmr_jax import bench, config
-from nwmr_jax.batch import batched_scenario, make_batch
+from nwmr_jax.batching import batched_rollout, batched_scenario
 
 
 def test_numpy_peer_equals_jax_rollout():
@@ -18,7 +18,7 @@ def test_numpy_peer_equals_jax_rollout():
     vals = bench.draws(n, np.float64)
     want = bench.numpy_kanayama_pi(cfg, vals, steps)
     mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:1]), ("batch",))
-    got = make_batch(cfg, bench.DRAWN, mesh)(batched_scenario(cfg.scenario, vals))
+    got = batched_rollout(cfg, bench.DRAWN, mesh)(batched_scenario(cfg.scenario, vals))
     assert not np.asarray(got["diverged"]).any()
     for name, value in want.items():
         np.testing.assert_allclose(np.asarray(got[name]), value, rtol=1e-9, err_msg=name)

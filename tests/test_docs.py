@@ -104,6 +104,9 @@ def test_a_new_module_lands_on_the_more_modules_page(tmp_path):
     assert docgen.api_more(root) == "::: nwmr_jax.brand_new"
     text = docgen.generated(root)[root / docgen.API_MORE]
     assert "<!-- api:more:begin -->\n::: nwmr_jax.brand_new\n<!-- api:more:end -->" in text
+    # and on the architecture page's module table, with its docstring's first line
+    arch = docgen.generated(root)[root / docgen.ARCHITECTURE]
+    assert "| `nwmr_jax.brand_new` | A module |" in arch
 
 
 def test_replace_block_keeps_the_text_around_it_and_refuses_bad_markers():
@@ -158,7 +161,13 @@ def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why
 
 
 def _copy_docs(tmp_path):
-    files = ["README.md", "docs/keys.md", "docs/commands.md", "docs/sections.md"]
+    files = [
+        "README.md",
+        "docs/keys.md",
+        "docs/commands.md",
+        "docs/sections.md",
+        "docs/architecture.md",
+    ]
     for f in files + [str(p.relative_to(ROOT)) for p in (ROOT / "docs/api").glob("*.md")]:
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / f, tmp_path / f)

@@ -117,7 +117,7 @@ def test_gradient_matches_central_differences(spec, compiled):
 def test_objective_is_the_weighted_mean_of_rollout_metrics(spec, compiled):
     """J from the batched objective equals the weighted mean of per-draw rollouts run one by
     one (no vmap, no masks) with the same drawn values (draws.DrawTable)."""
-    from nwmr_jax.batch import batched_scenario
+    from nwmr_jax.batching import batched_scenario
     from nwmr_jax.draws import DrawTable
     from nwmr_jax.sim import make_rollout
 

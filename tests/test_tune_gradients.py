@@ -195,7 +195,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, numpy as np
 from nwmr_jax import tune as T
-from nwmr_jax.batch import local_mesh
+from nwmr_jax.batching import local_mesh
 from nwmr_jax.tune.gradients import make_value_and_grad
 d = Path(tempfile.mkdtemp()); (d / "k.toml").write_text(sys.argv[1])
 spec = T.load_spec(d / "k.toml")

@@ -12,7 +12,7 @@ import pytest
 
 from nwmr_jax import tune as T
 from nwmr_jax.api import with_leaf
-from nwmr_jax.batch import local_mesh
+from nwmr_jax.batching import local_mesh
 from nwmr_jax.draws import DrawTable
 from nwmr_jax.sim import make_rollout
 from nwmr_jax.tune.heldout import heldout_sweep, per_draw

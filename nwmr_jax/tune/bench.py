@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ..batch import local_mesh
+from ..batching import local_mesh
 from ..metrics import MetricParams
 from ..specs import ConfigError, read_toml
 from .cmaes import population_size

@@ -53,7 +53,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ..batch import local_mesh
+from ..batching import local_mesh
 from .objective import Batch, finish, make_sums
 from .spec import TuneSpec
 

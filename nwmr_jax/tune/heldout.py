@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .. import stats
-from ..batch import batched_scenario, compile_batch, local_mesh
+from ..batching import batched_scenario, compile_batch, local_mesh
 from ..draws import DrawTable
 from ..sweep_spec import noise_keys, noise_values, with_noise
 from .param import set_gains

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..batch import local_mesh
+from ..batching import local_mesh
 from ..config import RunConfig
 from ..dtype import float_dtype
 from ..progress import bar as progress_bar

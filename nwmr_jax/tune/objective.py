@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..batch import batch_axes, batched_scenario, local_mesh
+from ..batching import batch_axes, batched_scenario, local_mesh
 from ..draws import DrawTable
 from ..sim import make_rollout
 from ..sweep_spec import noise_keys, noise_values

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..batch import path_str
+from ..batching import path_str
 from ..dtype import float_dtype
 from .spec import Gain
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import jax
 
-from ..batch import metric_order
+from ..batching import metric_order
 from ..config import RunConfig
 from ..params import allowed_range, in_range, leaf
 from ..schemes import SCHEMES

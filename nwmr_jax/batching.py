@@ -47,7 +47,7 @@ def local_mesh() -> jax.sharding.Mesh:
     return jax.sharding.Mesh(np.array(jax.local_devices()), ("batch",))
 
 
-def make_batch(cfg: RunConfig, keys, mesh: jax.sharding.Mesh) -> Callable:
+def batched_rollout(cfg: RunConfig, keys, mesh: jax.sharding.Mesh) -> Callable:
     """`jit(vmap(rollout))` of `cfg`'s scheme in metrics-only mode, batch axis sharded."""
     axes = batch_axes(cfg.scenario, keys)
     rollout = make_rollout(cfg.spec, record=False)
@@ -62,7 +62,7 @@ _COMPILED: dict = {}
 
 
 def compile_batch(cfg: RunConfig, keys, mesh: jax.sharding.Mesh, p: Scenario) -> Callable:
-    """`make_batch(...)` lowered and compiled for the shapes of `p`, cached per process.
+    """`batched_rollout(...)` lowered and compiled for the shapes of `p`, cached per process.
 
     The cache key is everything the executable depends on: the static spec, the scheme
     object, the scenario's tree structure, the drawn keys, the leaf shapes/dtypes and the
@@ -75,7 +75,7 @@ def compile_batch(cfg: RunConfig, keys, mesh: jax.sharding.Mesh, p: Scenario) ->
     scheme = get_scheme(cfg.spec.scheme)
     key = (cfg.spec, scheme, treedef, tuple(keys), sig, tuple(d.id for d in mesh.devices.flat))
     if key not in _COMPILED:
-        _COMPILED[key] = make_batch(cfg, keys, mesh).lower(p).compile()
+        _COMPILED[key] = batched_rollout(cfg, keys, mesh).lower(p).compile()
     return _COMPILED[key]
 
 
