@@ -42,6 +42,11 @@ _EXPORTS = {
     # sweeps in memory (sweep.py): the draws, statistics and manifest; .write(out) for files
     "SweepResult": "sweep",
     "run_sweep": "sweep",
+    # robustness beyond a sweep (robust/): the worst case in the drawn box, Sobol indices
+    "WorstResult": "robust.worst",
+    "worst_case": "robust.worst",
+    "SobolResult": "robust.sobol",
+    "sobol": "robust.sobol",
     # the closed loop
     "Scenario": "sim",
     "SimSpec": "sim",
@@ -85,7 +90,9 @@ __all__ = [
     "Scenario",
     "Scheme",
     "SimSpec",
+    "SobolResult",
     "SweepResult",
+    "WorstResult",
     "batch",
     "cascade",
     "check_scheme",
@@ -106,11 +113,13 @@ __all__ = [
     "scenario",
     "sim_spec",
     "simulate",
+    "sobol",
     "sweep_figures",
     "tracking_error",
     "tune",
     "unregister",
     "with_leaf",
+    "worst_case",
 ]
 
 if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __getattr__ below
@@ -136,6 +145,10 @@ if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __geta
     from .plugins import load_plugin as load_plugin
     from .plugins import load_plugins as load_plugins
     from .robot import tracking_error as tracking_error
+    from .robust.sobol import SobolResult as SobolResult
+    from .robust.sobol import sobol as sobol
+    from .robust.worst import WorstResult as WorstResult
+    from .robust.worst import worst_case as worst_case
     from .schemes import Command as Command
     from .schemes import Scheme as Scheme
     from .schemes import get_scheme as get_scheme

@@ -24,6 +24,9 @@ from typing import Any
 
 import pandas as pd
 
+from .robust.output import kind as robust_kind
+from .robust.output import report_sections as robust_sections
+
 NAME = "report.html"
 MAX_ROWS = 2000  # a longer CSV shows its first rows and says how many it has
 
@@ -72,7 +75,12 @@ def build(out: Path) -> str:
     name = Path(str(man.get("spec", out.name))).stem if man else out.name
     body: list[str] = []
     used: set[str] = set()
-    if kind == "sweep":
+    # a worst-case search or a Sobol study: its sections are built by robust/output.py
+    robust = robust_sections(out, man, used, _table)
+    if robust:
+        kind = robust_kind(man)
+        body += robust
+    elif kind == "sweep":
         body += _sweep(out, man, used)
     elif kind == "tune":
         body += _tune(out, man, used)

@@ -7,6 +7,7 @@ so the command line, a notebook and the report print the same numbers with the s
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pandas as pd
@@ -107,3 +108,77 @@ def study_summary(out: Path, metrics) -> str:
     if len(man["schemes"]) >= 2:
         parts.append("\n" + paired_table(out, metrics))
     return "\n".join(parts)
+
+
+# --- worst-case search and Sobol indices (robust/) -------------------------------------------
+
+
+def _value(x: float, unit: str) -> str:
+    if x != x:
+        return "nan"
+    if x in (math.inf, -math.inf):
+        return "diverged"
+    return f"{x:.4g} {unit}".rstrip()
+
+
+def worst_lines(out: Path) -> str:
+    """What `nwmr worst` prints: per scheme the worst objective found, where, and what
+    random sampling of the box found with as many simulations (worst.csv)."""
+    man = json.loads((out / "manifest.json").read_text())
+    t = pd.read_csv(out / "worst.csv")
+    study = study_from_manifest({**man, "n_total": 0})
+    o, s = man["objective"], man["settings"]
+    what = f"margin of {o['label']}" if o["requirement"] else o["metric"]
+    worse = "lower" if o["requirement"] else "higher"
+    rows = [
+        f"worst case of {what} ({worse} is worse) in the box of {len(man['drawn'])} drawn "
+        f"keys, {s['budget']} simulations per scheme for the search and for random sampling "
+        "(worst.csv):"
+    ]
+    width = max(len(x) for x in t.scheme) + 2
+    for r in t.to_dict("records"):
+        unit = study.unit(o["metric"], r["scheme"]) or ""
+        found = "diverged" if r["diverged"] else _value(r["worst"], unit)
+        rand = "diverged" if r["random_diverged"] else _value(r["random_worst"], unit)
+        if r["diverged"] and r["random_diverged"]:
+            verdict = "a tie: both found a diverged draw"
+        elif r["search_wins"]:
+            verdict = f"search worse by {_value(r['worse_than_random_by'], unit)}"
+        else:
+            verdict = "random sampling found a case as bad or worse"
+        point = ", ".join(f"{k}={r[k]:.4g}" for k in man["drawn"])
+        rows.append(
+            f"  {r['scheme']:<{width}}{found}  (random {rand}: {verdict}; {r['found_by']}, "
+            f"{int(r['evaluations'])} runs)"
+        )
+        rows.append(f"  {'':<{width}}at {point}  -> worst_{r['scheme']}.toml")
+    return "\n".join(rows)
+
+
+def sobol_lines(out: Path) -> str:
+    """What a Sobol sweep prints: per scheme and metric the drawn keys by total index, each
+    with its total and first-order index and their intervals (sobol.csv)."""
+    man = json.loads((out / "manifest.json").read_text())
+    t = pd.read_csv(out / "sobol.csv")
+    s = man["sobol"]
+    rows = [
+        f"Sobol indices (sobol.csv): base sample {s['n_base']}, {s['runs_per_scheme']} runs per "
+        f"scheme, {100 * s['confidence']:g} % intervals; keys by total index ST (S1: alone)"
+    ]
+    for (scheme, metric), d in t.groupby(["scheme", "metric"], sort=False):
+        if d["ST"].isna().all():
+            why = (
+                f"{int(d.n_diverged.iloc[0])} rows diverged"
+                if d.n_diverged.iloc[0]
+                else ("no spread")
+            )
+            rows.append(f"  {scheme} {metric}: undefined ({why})")
+            continue
+        d = d.sort_values("ST", ascending=False)
+        parts = [
+            f"{r.key} ST {r.ST:.2f} [{r.ST_low:.2f}, {r.ST_high:.2f}] S1 {r.S1:.2f} "
+            f"[{r.S1_low:.2f}, {r.S1_high:.2f}]"
+            for r in d.itertuples()
+        ]
+        rows.append(f"  {scheme} {metric}: " + "; ".join(parts))
+    return "\n".join(rows)

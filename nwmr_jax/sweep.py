@@ -58,6 +58,12 @@ FIGURE_PATTERNS = (
     "roc_*.png",
     "delay_*.png",
     "report.html",
+    # what a Sobol study or a worst-case search wrote into the folder (robust/): never mixed
+    "sobol.csv",
+    "sobol_*.png",
+    "worst*.csv",
+    "worst_*.toml",
+    "worst_*.png",
 )
 
 

@@ -38,6 +38,7 @@ from .draws import Draw
 from .params import allowed_range, in_range, leaf
 from .requirements import from_tables as requirements_from_tables
 from .robot import PLANTS
+from .robust.settings import sensitivity_from_table, worst_from_table
 from .schemes import SCHEMES, get_scheme
 from .sim import Scenario, has_com
 from .specs import (
@@ -98,6 +99,8 @@ SPEC_KEYS = {
     "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
     "tune": "tune every scheme first, then compare at default and tuned gains (compare.py)",
     "requirement": "array of requirements ([[requirement]]): metric, max or min, p (probability)",
+    "worst": "the worst-case search of `nwmr worst`: metric or requirement, budget, ...",
+    "sensitivity": "method = rank (rank correlations) or sobol (Sobol indices: n_base, metrics)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
 }
 PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
@@ -117,6 +120,8 @@ class SweepSpec:
     bins: int
     tune: Any = None  # compare.TunePlan of a [tune] table (compare.planned sets it)
     requirements: tuple = ()  # requirements.Requirement of each [[requirement]]
+    worst: Any = None  # robust.settings.WorstSettings of a [worst] table
+    sobol: Any = None  # robust.settings.SobolSettings of [sensitivity] method = "sobol"
     root: str = "."  # the folder `base` and a [tune] table's paths are relative to
     overrides: dict = dataclasses.field(default_factory=dict)  # --set {key: value}, if any
     notes: tuple[str, ...] = ()  # warnings for the reader to show (`load_spec` shows them)
@@ -267,6 +272,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     com = all(has_com(PLANTS[get_scheme(c.spec.scheme).plant]) for c in configs.values())
     plot_metrics, bins = _plots(table.get("plots", {}), source, configs, com)
     reqs = _requirements(table.get("requirement"), source, configs, com)
+    worst, sobol = _robust(table, source, configs, com, reqs, plot_metrics)
     spec = SweepSpec(
         source,
         table,
@@ -277,6 +283,8 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
         plot_metrics,
         bins,
         requirements=reqs,
+        worst=worst,
+        sobol=sobol,
         notes=tuple(notes),
     )
     # a [tune] table (a tuned comparison) is validated by compare.planned, the layer that
@@ -574,6 +582,22 @@ def _requirements(raw: Any, source: str, configs: dict, com: bool) -> tuple:
     if any(isinstance(m, str) and m not in names for m in asked):
         names = names + _estimation_metrics(configs)
     return requirements_from_tables(raw, names, source)
+
+
+def _robust(table: dict, source: str, configs: dict, com: bool, reqs: tuple, plot_metrics):
+    """The [worst] and [sensitivity] tables (robust.settings); observer metrics are traced
+    only when one of them names a metric that is not a tracking metric."""
+    names = _metrics.names(com)
+    worst, sens = table.get("worst"), table.get("sensitivity")
+    asked = [worst.get("metric")] if isinstance(worst, dict) else []
+    if isinstance(sens, dict) and isinstance(sens.get("metrics"), list):
+        asked += sens["metrics"]
+    if any(isinstance(m, str) and m not in names for m in asked):
+        names = names + _estimation_metrics(configs)
+    return (
+        worst_from_table(worst, names, reqs, plot_metrics, source),
+        sensitivity_from_table(sens, names, plot_metrics, source),
+    )
 
 
 def _estimation_metrics(configs: dict) -> list[str]:

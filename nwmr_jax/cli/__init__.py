@@ -9,6 +9,7 @@
     nwmr tune SPEC         tune gains (tunes/)                       (cli/tune.py)
     nwmr bench             robot-steps/s of every scheme             (cli/bench.py)
     nwmr reproduce NAME    the dissertation's figures and tables     (cli/reproduce.py)
+    nwmr worst SPEC        the worst case in a spec's drawn box      (cli/worst.py)
 
 A command module has NAME, HELP, `add_arguments(parser)` and `execute(args) -> exit status`;
 `registry.COMMANDS` lists them. The flags several commands share (--out, --plugin, --devices,

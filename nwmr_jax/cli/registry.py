@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 
 from .. import __version__
-from . import bench, keys, listing, plot, report, reproduce, run, sweep, tune
+from . import bench, keys, listing, plot, report, reproduce, run, sweep, tune, worst
 
 # the commands in the order `nwmr --help` lists them
-COMMANDS = (run, listing, keys, sweep, plot, report, tune, bench, reproduce)
+COMMANDS = (run, listing, keys, sweep, plot, report, tune, bench, reproduce, worst)
 
 
 class Parser(argparse.ArgumentParser):

@@ -51,6 +51,8 @@ def execute(args) -> int:
     spec = compare.load(args.spec, overrides=overrides(args) or None)
     if args.chunk is not None and not 1 <= args.chunk <= 2**22:
         raise ConfigError(f"--chunk {args.chunk}: out of range; allowed: [1, {2**22}]")
+    if spec.sobol is not None:  # [sensitivity] method = "sobol": a Sobol study instead
+        return _sobol_study(spec, args)
     sw.check_runnable(spec)
     print(sw.plan(spec, args.chunk), flush=True)
     sw.check_sizes(spec, args.chunk)
@@ -141,4 +143,48 @@ def _tuned_comparison(spec, out, args) -> int:
         for kind in ("default", "tuned"):
             common.write_report(out / kind)
         common.write_report(out)
+    return 0
+
+
+def _sobol_study(spec, args) -> int:
+    """A spec with [sensitivity] method = "sobol": the Saltelli sample through every scheme,
+    the Sobol indices (robust/sobol.py); one process, no --resume, no --n-draws."""
+    import jax
+
+    from ..robust.sobol import check_sizes, require_salib, sobol
+    from ..summary import sobol_lines
+
+    for flag, bad in (("--resume", args.resume), ("--n-draws", args.n_draws is not None)):
+        if bad:
+            raise ConfigError(
+                f"{spec.source}: [sensitivity] method = 'sobol': {flag} does not apply (the "
+                "sample size is sensitivity.n_base: --set sensitivity.n_base=N)"
+            )
+    if jax.process_count() > 1:
+        raise ConfigError(f"{spec.source}: a Sobol study runs in one process")
+    require_salib(spec.source)
+    check_sizes(spec, args.chunk)
+    s = spec.sobol
+    rows = s.n_base * (len(spec.draws) + 2)
+    steps = spec.configs[spec.schemes[0]].spec.n_steps
+    print(
+        f"{spec.source}: Sobol study of {len(spec.draws)} drawn key(s): base sample {s.n_base}, "
+        f"{rows} runs x {len(spec.schemes)} scheme(s) x {steps} steps = "
+        f"{rows * len(spec.schemes) * steps:.3g} robot-steps",
+        flush=True,
+    )
+    out = common.out_dir(args.out, args.spec)
+    with common.lock(out, f"nwmr sweep {args.spec}"):
+        common.on_interrupt(f"nothing was written to {out} (a Sobol study writes at the end)")
+        res = sobol(spec, chunk=args.chunk, progress=not args.no_progress)
+        res.write(out, figures=not args.no_plot)
+        common.on_interrupt(f"the results are in {out}; write the report with: nwmr report {out}")
+        if not args.no_report:
+            common.write_report(out)
+    print(sobol_lines(out))
+    man = res.manifest
+    print(
+        f"\n{rows} runs x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s (compile "
+        f"{sum(man['compile_s'].values()):.1f} s); wrote {out}/"
+    )
     return 0
