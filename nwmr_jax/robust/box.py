@@ -56,7 +56,7 @@ class Axis:
         if self.discrete:
             n = len(self.values)
             return np.asarray(self.values)[np.minimum((u * n).astype(np.int64), n - 1)]
-        return self.low + u * (self.high - self.low)
+        return np.where(u >= 1.0, self.high, self.low + u * (self.high - self.low))
 
     def unit(self, v: np.ndarray) -> np.ndarray:
         """The unit coordinates of values `v` (a discrete value: the middle of its share)."""

@@ -14,12 +14,13 @@ Per scheme, with a budget of B simulations (the same for every scheme):
    the search and the baseline share them, and the budget counts them once for each);
 3. CMA-ES (`cmaes.CMA`, ask/tell on the host, each generation of `population` candidates one
    compiled batch) from the initial batch's worst point with step `sigma` (a fraction of
-   each side), in coordinates z that the triangle wave u = 1 - |(z mod 2) - 1| folds onto the
-   box: every candidate is inside the box, and a worst point on a face or a corner of the box
-   (a metric monotone in the fault size) is a smooth optimum of z that CMA-ES converges to,
-   where clipping would leave a plateau and resampling would never reach the face. When
-   CMA-ES stops (`should_stop`: converged or degenerate) it restarts from the next-worst
-   point of the initial batch;
+   each side), over coordinates z in [-MARGIN, 1 + MARGIN] per side (CMA-ES resamples a
+   candidate outside) that run at u = clip(z, 0, 1): every run is inside the box, and a
+   candidate beyond a face runs on the face itself, so a worst point on a face or a corner
+   of the box (a metric monotone in the fault size) is found exactly, where a search inside
+   the box only approaches it (measured on `tests/probe_scheme.py`: folding z back into the
+   box ended 0.03 short of the face after 320 runs). When CMA-ES stops (`should_stop`:
+   converged or degenerate) it restarts from the next-worst point of the initial batch;
 4. optionally `gradient_steps` steps of forward-mode gradient ascent from the best point
    (`jax.jvp` with one tangent per continuous side, one pass), each a normalised step in u
    projected onto the box, accepted when it is worse and halving the step otherwise; each
@@ -64,7 +65,7 @@ from ..tune.output import dumps_toml
 from .box import Box, Evaluator, from_spec
 from .settings import WorstSettings
 
-FILES = ("worst.csv", "worst_history.csv", "manifest.json")
+FILES = ("worst.csv", "worst_history.csv", "worst_runs.parquet", "manifest.json")
 PATTERNS = ("worst_*.toml", "worst_*.png", "report.html")
 
 
@@ -171,9 +172,13 @@ def check_out(out: Path) -> None:
         )
 
 
-def fold(z: np.ndarray) -> np.ndarray:
-    """The triangle wave that folds CMA-ES's coordinates onto [0, 1] (period 2)."""
-    return 1.0 - np.abs(np.mod(z, 2.0) - 1.0)
+MARGIN = 0.1  # how far beyond each face (a fraction of the side) CMA-ES's coordinates reach
+
+
+def to_box(z: np.ndarray) -> np.ndarray:
+    """CMA-ES's coordinates (in [-MARGIN, 1 + MARGIN]) as the point that runs: clipped onto
+    the box, so that a candidate beyond a face runs on the face."""
+    return np.clip(z, 0.0, 1.0)
 
 
 # --- the search --------------------------------------------------------------------------
@@ -190,6 +195,7 @@ class WorstResult:
     history: Any
     scenarios: dict[str, dict]
     manifest: dict
+    runs: Any = None  # every simulation: scheme, method, draw, drawn values, objective
     replays: dict = dataclasses.field(default_factory=dict)  # scheme -> (metrics, signals)
 
     def replay(self) -> dict:
@@ -221,10 +227,11 @@ class WorstResult:
         return figs
 
     def write(self, out: str | Path, figures: bool = True) -> Path:
-        """worst.csv, worst_history.csv, worst_<scheme>.toml, the figures (with `figures`)
-        and manifest.json into `out`, staged and moved into place, manifest last; an
-        earlier search's files are removed first."""
-        from ..results import save_figure, write_csv, write_json
+        """worst.csv, worst_history.csv, worst_runs.parquet (every simulation),
+        worst_<scheme>.toml, the figures (with `figures`) and manifest.json into `out`,
+        staged and moved into place, manifest last; an earlier search's files are removed
+        first."""
+        from ..results import save_figure, write_csv, write_json, write_parquet
 
         out = outdir.prepare(out)
         check_out(out)
@@ -236,6 +243,9 @@ class WorstResult:
                 write_csv(self.table, stage / "worst.csv")
                 write_csv(self.history, stage / "worst_history.csv")
                 names = ["worst.csv", "worst_history.csv"]
+                if self.runs is not None:
+                    write_parquet(self.runs, stage / "worst_runs.parquet")
+                    names.append("worst_runs.parquet")
                 for scheme, table in self.scenarios.items():
                     name = f"worst_{scheme}.toml"
                     (stage / name).write_text(self._toml(scheme, table))
@@ -303,7 +313,7 @@ def worst_case(
     seed = spec.settings.seed
     rng = np.random.default_rng(seed)
     u_random = rng.random((s.budget, box.d))
-    rows, history, scenarios = [], [], {}
+    rows, history, scenarios, runs = [], [], {}, []
     total = len(spec.schemes) * (2 * s.budget - s.initial)
     bar = progress_bar(progress, total, "worst", "run")
     try:
@@ -311,30 +321,45 @@ def worst_case(
             found = _search(spec, ev, box, obj, s, scheme, u_random, bar)
             rows.append(found["row"])
             history += found["history"]
+            runs.append(found["runs"])
             scenarios[scheme] = scenario_table(spec, scheme, found["values"], found["index"])
     finally:
         if bar is not None:
             bar.close()
     table = pd.DataFrame(rows)
     manifest = _manifest(spec, s, obj, box, ev, time.perf_counter() - t0)
-    return WorstResult(table, pd.DataFrame(history), scenarios, manifest)
+    return WorstResult(
+        table, pd.DataFrame(history), scenarios, manifest, pd.concat(runs, ignore_index=True)
+    )
 
 
 def _search(spec, ev, box: Box, obj: Objective, s: WorstSettings, scheme: str, u_random, bar):
-    """The random baseline and the search of one scheme: its worst.csv row and history."""
+    """The random baseline and the search of one scheme: its worst.csv row, history and
+    every run."""
+    import pandas as pd
     from cmaes import CMA
 
     B, P, n0 = s.budget, ev.size, s.initial
     hist: list[dict] = []
 
-    def run(u, index):
+    runs: list = []
+
+    def record(method, u, index, m, b):
+        vals = box.values(u)
+        runs.append(pd.DataFrame({"scheme": scheme, "method": method, "draw": index, **vals,
+                                  "objective": obj.shown(b), obj.metric: m[obj.metric],
+                                  "diverged": m["diverged"]}))  # fmt: skip
+
+    def run(u, index, method):
         m = ev(scheme, box.values(u), index)
         if bar is not None:
             bar.update(len(index))
-        return m, obj.badness(m)
+        b = obj.badness(m)
+        record(method, u, index, m, b)
+        return m, b
 
     # 1. the random baseline (its first n0 points are the search's initial batch)
-    m_rand, b_rand = run(u_random, np.arange(B))
+    m_rand, b_rand = run(u_random, np.arange(B), "random")
     for n in range(P, B + P, P):
         n = min(n, B)
         hist.append({"scheme": scheme, "method": "random", "evaluations": n,
@@ -358,13 +383,14 @@ def _search(spec, ev, box: Box, obj: Objective, s: WorstSettings, scheme: str, u
             if opt is not None:
                 restarts += 1
             start = u_random[order[restarts % n0]]
-            opt = CMA(mean=start.astype(np.float64), sigma=s.sigma, population_size=P,
-                      seed=spec.settings.seed + restarts)  # fmt: skip
+            bounds = np.tile([-MARGIN, 1 + MARGIN], (box.d, 1))
+            opt = CMA(mean=start.astype(np.float64), sigma=s.sigma, bounds=bounds,
+                      population_size=P, seed=spec.settings.seed + restarts)  # fmt: skip
         z = np.stack([opt.ask() for _ in range(P)])
-        u = fold(z)
+        u = to_box(z)
         index = np.arange(next_index, next_index + P)
         next_index += P
-        m, b = run(u, index)
+        m, b = run(u, index, "cmaes")
         evals += P
         gens += 1
         i = int(np.argmax(b))
@@ -378,7 +404,9 @@ def _search(spec, ev, box: Box, obj: Objective, s: WorstSettings, scheme: str, u
         opt.tell([(zi, -float(bi)) for zi, bi in zip(z, b, strict=True)])
     # 4. forward-mode gradient ascent from the best point
     if s.gradient_steps and d_c and math.isfinite(best["b"]):
-        best, used = _ascend(spec, box, obj, s, scheme, best)
+        best, used, trials = _ascend(spec, box, obj, s, scheme, best)
+        for u, b, m in trials:
+            record("gradient", u[None], np.array([best["index"]]), m, np.array([b]))
         evals += used
         hist.append({"scheme": scheme, "method": "search", "evaluations": evals,
                      "best": obj.shown(best["b"])})  # fmt: skip
@@ -411,7 +439,8 @@ def _search(spec, ev, box: Box, obj: Objective, s: WorstSettings, scheme: str, u
         **values,
         **{f"random.{k}": v for k, v in r_vals.items()},
     }
-    return {"row": row, "history": hist, "values": values, "index": best["index"]}
+    runs = pd.concat(runs, ignore_index=True)
+    return {"row": row, "history": hist, "values": values, "index": best["index"], "runs": runs}
 
 
 def _gain(b_search: float, b_random: float) -> float:
@@ -454,6 +483,7 @@ def _ascend(spec, box: Box, obj: Objective, s: WorstSettings, scheme: str, best:
     val, g, div, m = vg(jnp.asarray(uc, dtype))
     used, eta = len(cont) + 1, s.sigma / 2
     here = float(val)
+    trials = [(u.copy(), here, {k: np.asarray(v)[None] for k, v in m.items()})]
     for _ in range(s.gradient_steps - 1):
         g = np.asarray(g, np.float64)
         norm = float(np.linalg.norm(g))
@@ -463,6 +493,9 @@ def _ascend(spec, box: Box, obj: Objective, s: WorstSettings, scheme: str, best:
         v2, g2, div2, m2 = vg(jnp.asarray(trial, dtype))
         used += len(cont) + 1
         b2 = math.inf if bool(div2) or not math.isfinite(float(v2)) else float(v2)
+        tried = u.copy()
+        tried[cont] = trial
+        trials.append((tried, b2, {k: np.asarray(v)[None] for k, v in m2.items()}))
         if b2 > here:
             uc, here, g, eta = trial, b2, g2, eta * 1.5
             u[cont] = uc
@@ -473,7 +506,7 @@ def _ascend(spec, box: Box, obj: Objective, s: WorstSettings, scheme: str, best:
                 break
         else:
             eta *= 0.5
-    return best, used
+    return best, used, trials
 
 
 def scenario_table(spec: SweepSpec, scheme: str, values: dict, index: int) -> dict:
@@ -551,6 +584,11 @@ def read(out: str | Path) -> WorstResult:
         raise ConfigError(f"{out}: is not the --out folder of `nwmr worst`")
     outdir.verify(out, man)
     scen = {s: read_toml(out / f"worst_{s}.toml") for s in man["schemes"]}
+    runs = out / "worst_runs.parquet"
     return WorstResult(
-        pd.read_csv(out / "worst.csv"), pd.read_csv(out / "worst_history.csv"), scen, man
+        pd.read_csv(out / "worst.csv"),
+        pd.read_csv(out / "worst_history.csv"),
+        scen,
+        man,
+        pd.read_parquet(runs) if runs.is_file() else None,
     )
