@@ -29,7 +29,7 @@ def add_arguments(p) -> None:
     p.add_argument(
         "--budget", type=int, metavar="N", help="simulations per scheme (overrides worst.budget)"
     )
-    common.add_seed(p, "the random points and CMA-ES (overrides the spec's seed)")
+    common.add_seed(p, "the random points and CMA-ES")
     common.add_schemes(p, "schemes to search (overrides the spec's schemes)")
     common.add_set(p, "sweep spec")
     common.add_devices(p)

@@ -52,12 +52,12 @@ def worst_figure(table: pd.DataFrame, history: pd.DataFrame, man: dict):
 
     schemes = list(table.scheme)
     colors = style.scheme_colors(man["schemes"])
-    cols = min(4, len(schemes))
+    cols = min(2, len(schemes))
     rows = math.ceil(len(schemes) / cols)
     margin = bool(man["objective"]["requirement"])
     init = int(man["settings"]["initial"])
     with style.context():
-        fig, ax = style.figure(rows, cols, height=3.2 * rows)
+        fig, ax = style.figure(rows, cols, height=3.4 * rows + 0.4)
         for a in ax.flat[len(schemes) :]:
             a.set_visible(False)
         for a, s in zip(ax.flat, schemes, strict=False):
@@ -70,16 +70,16 @@ def worst_figure(table: pd.DataFrame, history: pd.DataFrame, man: dict):
                        label=lab)  # fmt: skip
             a.axvline(init, color="#999999", lw=0.8, ls=":", label=f"initial batch ({init})")
             better = "lower" if margin else "higher"
-            title = f"{s}: worst {r['worst']:.4g} vs random {r['random_worst']:.4g}"
+            title = f"{s}: worst {r['worst']:.4g}, random sampling {r['random_worst']:.4g}"
             a.set(xlabel="simulations", ylabel=objective_label(man, s), title=title)
             for flag, x in (("diverged", "search"), ("random_diverged", "random")):
                 if bool(r[flag]):
                     a.annotate(f"{x}: a diverged draw", (0.02, 0.9), xycoords="axes fraction")
             a.legend(loc="best", title=f"worse = {better}")
         fig.suptitle(
-            f"worst case of {man['objective']['label']} in the drawn box "
+            f"worst case of {man['objective']['label']} in the drawn box\n"
             f"({Path(str(man['spec'])).stem}: {man['settings']['budget']} simulations per "
-            "scheme for each method)"
+            "scheme for the search and for random sampling alike)"
         )
     return fig
 
@@ -111,9 +111,10 @@ def sobol_figure(indices: pd.DataFrame, man: dict, metric: str):
             a.legend(loc="best")
         s = man["sobol"]
         fig.suptitle(
-            f"Sobol indices of {metric} ({Path(str(man['spec'])).stem}: base sample "
-            f"{s['n_base']}, {s['runs_per_scheme']} runs per scheme; bars: "
-            f"{100 * s['confidence']:g} % bootstrap intervals, {s['resamples']} resamples)"
+            f"Sobol indices of {metric} ({Path(str(man['spec'])).stem})\nbase sample "
+            f"{s['n_base']}, {s['runs_per_scheme']} runs per scheme, each key from its "
+            f"distribution; bars: {100 * s['confidence']:g} % bootstrap intervals "
+            f"({s['resamples']} resamples)"
         )
     return fig
 
