@@ -122,8 +122,8 @@ def _value(x: float, unit: str) -> str:
 
 
 def worst_lines(out: Path) -> str:
-    """What `nwmr worst` prints: per scheme the worst objective found, where, and what
-    random sampling of the box found with as many simulations (worst.csv)."""
+    """What `nwmr worst` prints: a line per scheme with the worst objective found, what random
+    sampling of the box found with as many simulations, and where (worst.csv)."""
     man = json.loads((out / "manifest.json").read_text())
     t = pd.read_csv(out / "worst.csv")
     study = study_from_manifest({**man, "n_total": 0})
@@ -148,16 +148,16 @@ def worst_lines(out: Path) -> str:
             verdict = "random sampling found a case as bad or worse"
         point = ", ".join(f"{k}={r[k]:.4g}" for k in man["drawn"])
         rows.append(
-            f"  {r['scheme']:<{width}}{found}  (random {rand}: {verdict}; {r['found_by']}, "
-            f"{int(r['evaluations'])} runs)"
+            f"  {r['scheme']:<{width}}{found} (random {rand}: {verdict}; {r['found_by']}, "
+            f"{int(r['evaluations'])} runs) at {point}: worst_{r['scheme']}.toml"
         )
-        rows.append(f"  {'':<{width}}at {point}  -> worst_{r['scheme']}.toml")
     return "\n".join(rows)
 
 
 def sobol_lines(out: Path) -> str:
     """What a Sobol sweep prints: per scheme and metric the drawn keys by total index, each
-    with its total and first-order index and their intervals (sobol.csv)."""
+    with its total and first-order index and their intervals, then the keys whose total
+    index's interval holds 0, as "no effect resolved" (sobol.csv)."""
     man = json.loads((out / "manifest.json").read_text())
     t = pd.read_csv(out / "sobol.csv")
     s = man["sobol"]
@@ -176,9 +176,13 @@ def sobol_lines(out: Path) -> str:
             continue
         d = d.sort_values("ST", ascending=False)
         parts = [
-            f"{r.key} ST {r.ST:.2f} [{r.ST_low:.2f}, {r.ST_high:.2f}] S1 {r.S1:.2f} "
-            f"[{r.S1_low:.2f}, {r.S1_high:.2f}]"
+            f"{r.key} ST {r.ST:.3g} [{r.ST_low:.3g}, {r.ST_high:.3g}] S1 {r.S1:.3g} "
+            f"[{r.S1_low:.3g}, {r.S1_high:.3g}]"
             for r in d.itertuples()
+            if r.ST_low > 0
         ]
+        none = [r.key for r in d.itertuples() if not r.ST_low > 0]
+        if none:  # a total index whose interval holds 0: no effect is resolved
+            parts.append(f"no effect resolved: {', '.join(none)}")
         rows.append(f"  {scheme} {metric}: " + "; ".join(parts))
     return "\n".join(rows)

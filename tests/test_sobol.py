@@ -119,6 +119,7 @@ def test_a_sobol_sweep_writes_its_files_and_an_ordinary_sweep_removes_them(tmp_p
     assert cli.main(["sweep", str(path), "--out", str(out), "--no-progress", "--x64"]) == 0
     printed = capsys.readouterr().out
     assert "Sobol indices (sobol.csv)" in printed and "gains.x2 ST 0.4" in printed
+    assert "no effect resolved: gains.x4" in printed
     names = {p.name for p in out.iterdir()}
     assert {"draws.parquet", "sobol.csv", "sobol_effort.png", "manifest.json",
             "report.html"} <= names and "summary.csv" not in names  # fmt: skip

@@ -196,7 +196,7 @@ class WorstResult:
     scenarios: dict[str, dict]
     manifest: dict
     runs: Any = None  # every simulation: scheme, method, draw, drawn values, objective
-    replays: dict = dataclasses.field(default_factory=dict)  # scheme -> (metrics, signals)
+    replays: dict = dataclasses.field(default_factory=dict)  # scheme -> (metrics, signals, cfg)
 
     def replay(self) -> dict:
         """Run each worst scenario once, recorded, as `nwmr run` would (its file's table);
