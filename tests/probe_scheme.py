@@ -11,11 +11,14 @@ known function of four drawn keys, through the same batches, draws and files as 
 - `peak`: f = -sum_i w_i (x_i - a_i)^2 with its maximum f = 0 at x = a = PEAK (inside a box
   of [-1, 1]^4), c = 20: the worst case of effort (its largest value) is at a.
 
-Usable as a plugin file: `nwmr run --plugin tests/probe_scheme.py ...`.
+Importing this module registers nothing (the registry is global: a scheme registered while
+pytest collects would show in every other test's key reference); `registered()` adds them
+for the tests that use them and removes them after.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import jax.numpy as jnp
@@ -70,5 +73,15 @@ SCHEMES = (
     _scheme("probe_ishigami", ishigami, 11.0, "test only: effort = horizon (11 + Ishigami(x))"),
     _scheme("probe_peak", peak, 20.0, "test only: effort = horizon (20 - |x - a|_w^2)"),
 )
-for _s in SCHEMES:
-    nw.register(_s, overwrite=True)
+
+
+@contextlib.contextmanager
+def registered():
+    """The probe schemes registered inside the block, removed after it."""
+    for s in SCHEMES:
+        nw.register(s, overwrite=True)
+    try:
+        yield
+    finally:
+        for s in SCHEMES:
+            nw.unregister(s.name)

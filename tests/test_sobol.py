@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from probe_scheme import ishigami_indices  # importing it registers the probe schemes
+from probe_scheme import ishigami_indices, registered
 
 import nwmr_jax as nw
 from nwmr_jax import cli
@@ -23,6 +23,15 @@ from nwmr_jax.robust.sobol import blocks, quantile
 from nwmr_jax.specs import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module", autouse=True)
+def probes():
+    """The test-only schemes, registered for this module's tests only."""
+    with registered():
+        yield
+
+
 N_BASE = 1024
 
 
@@ -39,7 +48,7 @@ def ishigami_spec(tmp_path: Path, **sens) -> dict:
 
 
 @pytest.fixture(scope="module")
-def ishigami(tmp_path_factory):
+def ishigami(probes, tmp_path_factory):
     return nw.sobol(ishigami_spec(tmp_path_factory.mktemp("sobol")))
 
 

@@ -8,14 +8,13 @@ is horizon (20 - sum_i w_i (x_i - a_i)^2) over four drawn gains, largest at a = 
 from __future__ import annotations
 
 import json
-import math
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from probe_scheme import PEAK, WEIGHTS  # importing it registers the probe schemes
+from probe_scheme import PEAK, WEIGHTS, registered
 
 import nwmr_jax as nw
 from nwmr_jax import cli
@@ -24,6 +23,15 @@ from nwmr_jax.robust.worst import to_box
 from nwmr_jax.specs import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module", autouse=True)
+def probes():
+    """The test-only schemes, registered for this module's tests only."""
+    with registered():
+        yield
+
+
 HORIZON, DT = 0.02, 0.01
 
 
@@ -236,9 +244,8 @@ def test_bad_flags_stop_before_anything_is_written(tmp_path, capsys):
     assert sorted(p.name for p in sweep_out.iterdir()) == ["draws.parquet"]
 
 
-def test_worst_case_refuses_a_tuned_spec_and_a_spec_without_draws(tmp_path):
+def test_worst_case_refuses_a_spec_without_draws(tmp_path):
     spec = probe_spec(tmp_path)
     spec.pop("draw")
     with pytest.raises(ConfigError, match="has no \\[\\[draw\\]\\]"):
         nw.worst_case(spec)
-    assert math.isfinite(effort(PEAK))
