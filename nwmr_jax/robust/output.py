@@ -21,8 +21,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..study import study_from_manifest, with_unit
-
 KINDS = ("worst", "sobol")
 
 
@@ -33,10 +31,14 @@ def kind(man: dict | None) -> str | None:
 
 
 def _unit(man: dict, metric: str, scheme: str) -> str | None:
+    from ..study import study_from_manifest  # deferred: the report imports this module
+
     return study_from_manifest({**man, "n_total": 0}).unit(metric, scheme)
 
 
 def objective_label(man: dict, scheme: str) -> str:
+    from ..study import with_unit
+
     o = man["objective"]
     unit = _unit(man, o["metric"], scheme)
     name = f"margin of {o['label']}" if o["requirement"] else o["metric"]
