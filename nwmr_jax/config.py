@@ -189,7 +189,8 @@ def from_table(
 def advisories(cfg: RunConfig, skip=()) -> list[str]:
     """What will silently do nothing or was adapted, one line each: a fault or disturbance
     window that starts at or after the horizon (unless its t_on is in `skip`, e.g. drawn),
-    and a default `metrics.t_settle` moved below a short horizon (`_settle`)."""
+    an alarm armed (detection.NAME.t_start) at or after the last sample, and a default
+    `metrics.t_settle` moved below a short horizon (`_settle`)."""
     out = []
     h = cfg.spec.horizon
     mt = cfg.table.get("metrics", {})
@@ -206,6 +207,15 @@ def advisories(cfg: RunConfig, skip=()) -> list[str]:
                     f"{cfg.source}: {name}.{i}.t_on = {fmt(w.t_on)}: not before sim.horizon = "
                     f"{fmt(h)}, so this window never acts"
                 )
+    last = (cfg.spec.n_steps - 1) * cfg.spec.dt  # the last control sample
+    det = cfg.spec.detection
+    for name, dp in zip(det.estimates if det else (), cfg.scenario.detection, strict=False):
+        if float(dp.t_start) >= last and f"detection.{name}.t_start" not in skip:
+            out.append(
+                f"{cfg.source}: detection.{name}.t_start = {fmt(float(dp.t_start))}: not before "
+                f"the last sample (t = {fmt(last)} s), so the alarm is never armed and p_fa, p_d "
+                "count no alarm"
+            )
     return out
 
 

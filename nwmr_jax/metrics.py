@@ -377,13 +377,15 @@ def detection_finalize(
 ) -> dict[str, Array]:
     """Per estimate at its threshold: the first alarm time (inf: none), false_alarm (an alarm
     before the onset; every alarm of a draw without fault), detected (an alarm at or after the
-    onset, at most `window` later), delay (inf unless detected); per grid threshold j the
-    first alarm before (roc_<n>_tb_<j>) and at or after (roc_<n>_ta_<j>) the onset."""
+    onset, at most `window` later, and none before it), delay (inf unless detected); per grid
+    threshold j the first alarm before (roc_<n>_tb_<j>) and at or after (roc_<n>_ta_<j>) the
+    onset."""
     out = {"det_onset": onset}
     for n, grid, dp in zip(spec.estimates, spec.grids, params, strict=True):
         tb, ta = acc[f"det_{n}_tb"], acc[f"det_{n}_ta"]
         delay = ta[..., 0] - onset
-        hit = jnp.isfinite(ta[..., 0]) & (delay <= dp.window)
+        # a draw that alarmed before the onset has a false alarm, not a detection
+        hit = jnp.isfinite(ta[..., 0]) & jnp.isinf(tb[..., 0]) & (delay <= dp.window)
         out[f"det_{n}_t_alarm"] = jnp.minimum(tb[..., 0], ta[..., 0])
         out[f"det_{n}_false_alarm"] = jnp.where(jnp.isfinite(tb[..., 0]), 1.0, 0.0)
         out[f"det_{n}_detected"] = jnp.where(hit, 1.0, 0.0)

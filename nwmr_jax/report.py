@@ -72,7 +72,9 @@ def build(out: Path) -> str:
     name = Path(str(man.get("spec", out.name))).stem if man else out.name
     body: list[str] = []
     used: set[str] = set()
+    shown: set[str] = set()  # figures already placed (with the robustness analysis)
     if kind == "sweep":
+        body += _robustness(out, used, shown)
         body += _sweep(out, man, used)
     elif kind == "tune":
         body += _tune(out, man, used)
@@ -84,7 +86,7 @@ def build(out: Path) -> str:
         body.append("<h2>Tables</h2>" if kind == "reproduce" else "<h2>Other tables</h2>")
         for p in rest:
             body.append(_csv_section(p, open_=kind == "reproduce"))
-    body += _figures(out, kind)
+    body += _figures(out, kind, shown)
     if man is not None:
         body += _facts(man)
     return _page(f"nwmr {kind}: {name}", body)
@@ -122,7 +124,8 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
     s = pd.read_csv(out / "summary.csv")
     used.add("summary.csv")
     s.insert(2, "unit", [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()])
-    cols = ["scheme", "metric", "unit", "n_draws", "n_diverged", "failure_rate", "mean",
+    cells = [c for c in (*(man.get("grid_keys") or []), "pooled") if c in s]  # per grid cell
+    cols = ["scheme", *cells, "metric", "unit", "n_draws", "n_diverged", "failure_rate", "mean",
             "mean_ci_low", "mean_ci_high", "std", "p5", "p50", "p95", "p99", "cvar95"]  # fmt: skip
     s = s[[c for c in cols if c in s]]
     plot = list((man.get("plots") or {}).get("metrics") or [])
@@ -246,8 +249,9 @@ def _spec_and_base(man: dict) -> list[str]:
     return parts
 
 
-def _figures(out: Path, kind: str) -> list[str]:
+def _figures(out: Path, kind: str, skip=()) -> list[str]:
     pngs = sorted(out.glob("*.png"), key=lambda p: (_figure_rank(p.name), p.name))
+    pngs = [p for p in pngs if p.name not in skip]
     if not pngs:
         return []
     parts = ["<h2>Figures</h2>"]
@@ -265,6 +269,38 @@ def _figure_rank(name: str) -> int:
         if name.startswith(prefix):
             return i
     return 99
+
+
+# --- the robustness analysis (robust/report.py gives what is shown): the report's top ------
+
+
+def _robustness(out: Path, used: set[str], shown: set[str]) -> list[str]:
+    """The headline sentences and the tolerance margins first, then the margin and curve
+    figures with their captions."""
+    from .robust import report as rr
+
+    parts = []
+    lines = rr.headline(out)
+    if lines:
+        items = "".join(f"<li>{_e(x)}</li>" for x in lines)
+        parts += ["<h2>Headline</h2>", f'<ul class="headline">{items}</ul>']
+    rows = rr.margin_rows(out)
+    if rows is not None:
+        used.add("margins.csv")
+        parts.append("<h3>Tolerance margins (margins.csv)</h3>")
+        parts.append(_table(rows.astype(object), "margins"))
+    figs = rr.figures(out)
+    if figs:
+        parts.append("<h2>Degradation curves and tolerance margins</h2>")
+    for name, caption in figs:
+        shown.add(name)
+        data = base64.b64encode((out / name).read_bytes()).decode("ascii")
+        parts.append(
+            f'<figure id="fig-{_e(Path(name).stem)}"><img alt="{_e(name)}" '
+            f'src="data:image/png;base64,{data}"><figcaption><b>{_e(name)}</b>: '
+            f"{_e(caption)}</figcaption></figure>"
+        )
+    return parts
 
 
 def _facts(man: dict) -> list[str]:

@@ -19,6 +19,11 @@ never detected) is counted in `n_nonfinite` and left out of that metric's statis
   a resample's median is its inverted-empirical-CDF median, as in the summary).
 - sensitivity: Spearman rank correlation (average ranks) of each drawn parameter with each
   metric, per scheme, over surviving draws; 0 where either column is constant.
+- per grid cell (`by_cell`): with grid axes, the pooled rows (every draw; `pooled` True and
+  the grid columns empty) and then one group of rows per cell of the grid axes (the grid
+  values as columns), each computed as the pooled rows of a sweep of that cell alone would be
+  (the same bootstrap streams), so a cell's rows equal those of a one-cell sweep with the
+  same draws.
 """
 
 from __future__ import annotations
@@ -112,10 +117,12 @@ def wilson(k: int, n: int, level: float) -> tuple[float, float]:
     return (0.0 if k == 0 else max(0.0, mid - half)), (1.0 if k == n else min(1.0, mid + half))
 
 
-def metric_columns(df: pd.DataFrame, drawn: list[str]) -> list[str]:
+def metric_columns(df: pd.DataFrame, drawn: list[str], only=None) -> list[str]:
+    """The metric columns of draws `df` (`only`: those of them, in `only`'s order)."""
     skip = {"draw", "scheme", "diverged", *drawn}
     # detection outputs (alarm times per threshold) have their own statistics: `detection`
-    return [c for c in df.columns if c not in skip and not c.startswith(("det_", "roc_"))]
+    out = [c for c in df.columns if c not in skip and not c.startswith(("det_", "roc_"))]
+    return out if only is None else [m for m in only if m in out]
 
 
 def summary(
@@ -125,16 +132,19 @@ def summary(
     n_boot: int = 200,
     level: float = 0.95,
     seed: int = 0,
+    metrics=None,
+    stream: tuple[int, ...] = (),
 ) -> pd.DataFrame:
-    """One row per scheme and metric (module docstring)."""
+    """One row per scheme and metric (module docstring); `metrics`: only these; `stream`:
+    extra words of the bootstrap's seed (a bin of a curve has its own resamples)."""
     rows = []
-    metrics = metric_columns(df, drawn)
+    metrics = metric_columns(df, drawn, metrics)
     for j, name in enumerate(schemes):
         d = df[df["scheme"] == name]
         n = len(d)
         fails = int(d["diverged"].sum())
         ok = d[~d["diverged"].astype(bool)]
-        rng = np.random.default_rng([seed, j])
+        rng = np.random.default_rng([seed, *stream, j])
         nb_all = n_boot_for(len(ok), n_boot)
         shared = _resample_counts(rng, len(ok), nb_all) if nb_all else None
         f_lo, f_hi = wilson(fails, n, level)
@@ -171,10 +181,13 @@ def paired(
     n_boot: int = 200,
     level: float = 0.95,
     seed: int = 0,
+    metrics=None,
+    stream: tuple[int, ...] = (),
 ) -> pd.DataFrame:
-    """One row per pair of schemes (A before B in the spec) and metric (module docstring)."""
+    """One row per pair of schemes (A before B in the spec) and metric (module docstring);
+    `metrics` and `stream` as in `summary`."""
     rows = []
-    metrics = metric_columns(df, drawn)
+    metrics = metric_columns(df, drawn, metrics)
     by = {s: df[df["scheme"] == s].set_index("draw").sort_index() for s in schemes}
     a_ = (1.0 - level) / 2.0
     for ia, a in enumerate(schemes):
@@ -185,7 +198,7 @@ def paired(
             counted = ~(da & db)
             both = ~da & ~db
             nb = n_boot_for(int(counted.sum()), n_boot)
-            rng = np.random.default_rng([seed, 1000 + ia, ib])
+            rng = np.random.default_rng([seed, *stream, 1000 + ia, ib])
             counts = _resample_counts(rng, int(counted.sum()), nb) if nb else None
             for m in metrics:
                 xa, xb = A[m].to_numpy(np.float64), B[m].to_numpy(np.float64)
@@ -256,6 +269,43 @@ def _boot_median(diff: np.ndarray, live: np.ndarray, counts: np.ndarray) -> np.n
     ok = total > 0
     k = np.minimum((cw[ok] >= 0.5 * total[ok, None]).argmax(axis=1), len(xs) - 1)
     return xs[k]
+
+
+def by_cell(table, df: pd.DataFrame, by, *args, **kw) -> pd.DataFrame:
+    """`table(df, *args, **kw)` (`summary` or `paired`) per cell of the grid axes `by`: the
+    pooled rows first (`pooled` True, the `by` columns empty), then each cell's rows in
+    ascending grid order (`pooled` False, the cell's grid values in the `by` columns). The
+    `by` columns and `pooled` stand before `metric`. Without `by`: `table(df, ...)` as is."""
+    by = list(by)
+    pooled = table(df, *args, **kw)
+    if not by:
+        return pooled
+    parts = [pooled.assign(**{k: math.nan for k in by}, pooled=True)]
+    for cell, dc in df.groupby(by, sort=True):
+        cell = cell if isinstance(cell, tuple) else (cell,)
+        rows = table(dc, *args, **kw)
+        parts.append(rows.assign(**dict(zip(by, (float(v) for v in cell), strict=True)),
+                                 pooled=False))  # fmt: skip
+    out = pd.concat([p for p in parts if len(p)], ignore_index=True) if len(pooled) else parts[0]
+    cols = list(pooled.columns)
+    at = cols.index("metric") if "metric" in cols else len(cols)
+    return out[[*cols[:at], *by, "pooled", *cols[at:]]]
+
+
+def pooled_rows(table: pd.DataFrame) -> pd.DataFrame:
+    """The pooled rows of a summary or paired table (all of them without grid axes)."""
+    if "pooled" not in table.columns:
+        return table
+    keep = table["pooled"].astype(str).str.lower().isin(("true", "1"))
+    return table[keep].reset_index(drop=True)
+
+
+def cell_rows(table: pd.DataFrame) -> pd.DataFrame:
+    """The per-cell rows of a summary or paired table (none without grid axes)."""
+    if "pooled" not in table.columns:
+        return table.iloc[0:0]
+    keep = ~table["pooled"].astype(str).str.lower().isin(("true", "1"))
+    return table[keep].reset_index(drop=True)
 
 
 def paired_differences(df: pd.DataFrame, a: str, b: str, metric: str) -> np.ndarray:
@@ -336,18 +386,28 @@ def most_influential(sens: pd.DataFrame, metric: str) -> str | None:
 # --- fault detection and ROC (issue 10) ----------------------------------------------------
 #
 # From the per-draw first alarm times of a sweep with [detection]: for each scheme, watched
-# estimate and grid threshold c_j, over the draws that did not diverge,
-#   p_fa = P(an alarm before the onset) over all draws (a fault-free draw: any alarm),
-#   p_d  = P(an alarm at or after the onset, at most `window` later) over the draws with a fault,
+# estimate and grid threshold c_j, over the draws that did not diverge, counted as a reviewer
+# counts them:
+#   p_fa = P(any alarm) over the fault-free draws (for them every alarm is false);
+#   p_d  = P(an alarm at or after the onset, at most `window` later, and none before it) over
+#          the draws with a fault: a draw whose alarm was raised before the onset is a false
+#          alarm of that draw, not a detection (an alarm still raised at the onset would
+#          otherwise "detect" the fault with a delay shorter than the hold);
 # each with its Wilson score interval, and the delay (alarm - onset) of the detected draws:
-# median and p95. AUC: the trapezoid area under (p_fa, p_d) with the ends (0, 0) and (1, 1).
-# The operating point at a target p_fa is the smallest grid threshold with p_fa <= target
-# (the most sensitive admissible alarm); none where even the largest threshold alarms more.
+# median and p95. Two further named columns keep the other ways of counting:
+#   p_fa_pooled = P(an alarm before the onset) over every surviving draw (fault-free draws and
+#                 the pre-onset stretch of the faulty ones pooled);
+#   p_d_any     = P(an alarm at or after the onset within the window) over the faulty draws,
+#                 whatever came before the onset.
+# AUC: the trapezoid area under (p_fa, p_d) with the ends (0, 0) and (1, 1). The operating
+# point at a target p_fa is the smallest grid threshold with p_fa <= target (the most
+# sensitive admissible alarm); none where even the largest threshold alarms more, or where
+# p_fa is undefined (no fault-free draw: `sweep.detection_tables` warns).
 
 DETECTION_COLUMNS = (
-    "scheme", "estimate", "threshold", "n_draws", "n_fault", "n_diverged",
-    "p_fa", "p_fa_ci_low", "p_fa_ci_high", "p_d", "p_d_ci_low", "p_d_ci_high",
-    "delay_median", "delay_p95",
+    "scheme", "estimate", "threshold", "n_draws", "n_fault", "n_fault_free", "n_diverged",
+    "p_fa", "p_fa_ci_low", "p_fa_ci_high", "p_fa_pooled",
+    "p_d", "p_d_ci_low", "p_d_ci_high", "p_d_any", "delay_median", "delay_p95",
 )  # fmt: skip
 
 
@@ -358,6 +418,17 @@ def alarm_columns(df: pd.DataFrame, estimate: str, j: int) -> tuple[np.ndarray, 
     return tb, ta
 
 
+def detected(
+    tb: np.ndarray, ta: np.ndarray, onset: np.ndarray, window: np.ndarray, any_: bool = False
+) -> np.ndarray:
+    """Per draw: its fault was detected (an alarm at or after the onset, at most `window`
+    later, and, unless `any_`, no alarm before the onset)."""
+    fault = np.isfinite(onset)
+    delay = ta - np.where(fault, onset, 0.0)
+    hit = fault & np.isfinite(ta) & (delay <= window)
+    return hit if any_ else hit & ~np.isfinite(tb)
+
+
 def detection(
     df: pd.DataFrame,
     grids: dict[str, dict[str, tuple]],
@@ -365,7 +436,7 @@ def detection(
     by: list[str] | tuple = (),
 ) -> pd.DataFrame:
     """One row per scheme, cell of the `by` columns (a sweep's grid axes), estimate and grid
-    threshold (`grids[scheme][estimate]`, in that order)."""
+    threshold (`grids[scheme][estimate]`, in that order); the counting: the comment above."""
     rows = []
     by = list(by)
     for scheme, per in grids.items():
@@ -377,21 +448,25 @@ def detection(
             ok = dc[~bad]
             onset = ok["det_onset"].to_numpy(np.float64)
             fault = np.isfinite(onset)
+            n, nf = len(ok), int(fault.sum())
+            n_free = n - nf
             for est, thresholds in per.items():
                 window = ok[f"det_{est}_window"].to_numpy(np.float64)
                 for j, c in enumerate(thresholds):
                     tb, ta = alarm_columns(ok, est, j)
-                    delay = ta - np.where(fault, onset, 0.0)
-                    hit = fault & np.isfinite(ta) & (delay <= window)
-                    n, nf = len(ok), int(fault.sum())
-                    k_fa, k_d = int(np.isfinite(tb).sum()), int(hit.sum())
-                    lo_fa, hi_fa = wilson(k_fa, n, level)
+                    hit = detected(tb, ta, onset, window)
+                    k_any = int(detected(tb, ta, onset, window, any_=True).sum())
+                    alarm = np.isfinite(tb) | np.isfinite(ta)
+                    k_fa, k_d = int((alarm & ~fault).sum()), int(hit.sum())
+                    lo_fa, hi_fa = wilson(k_fa, n_free, level)
                     lo_d, hi_d = wilson(k_d, nf, level)
-                    dl = delay[hit]
+                    dl = (ta - np.where(fault, onset, 0.0))[hit]
                     row = dict(zip(DETECTION_COLUMNS, (
-                        scheme, est, c, n, nf, int(bad.sum()),
-                        k_fa / n if n else math.nan, lo_fa, hi_fa,
+                        scheme, est, c, n, nf, n_free, int(bad.sum()),
+                        k_fa / n_free if n_free else math.nan, lo_fa, hi_fa,
+                        int(np.isfinite(tb).sum()) / n if n else math.nan,
                         k_d / nf if nf else math.nan, lo_d, hi_d,
+                        k_any / nf if nf else math.nan,
                         float(np.median(dl)) if len(dl) else math.nan,
                         float(np.quantile(dl, 0.95)) if len(dl) else math.nan,
                     ), strict=True))  # fmt: skip

@@ -1,17 +1,23 @@
 """The printed summaries of runs, sweeps and tunes, as text (what `nwmr` prints at the end).
 
-Read from a study's files (summary.csv, paired.csv, detection_summary.csv and manifest.json),
-so the command line, a notebook and the report print the same numbers with the same units.
+Read from a study's files (summary.csv, paired.csv, detection_summary.csv, margins.csv,
+curves.csv and manifest.json), so the command line, a notebook and the report print the same
+numbers with the same units. A sweep's summary opens with the headline sentences
+(`robust.headline`) and ends with the tolerance margins; with grid axes, the pooled tables
+are followed by the same tables per grid cell.
 """
 
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 
 import pandas as pd
 
 from . import metrics as met
+from .robust import report as robust_report
+from .stats import cell_rows, pooled_rows
 from .study import study_from_manifest
 from .tables import text_table
 
@@ -49,7 +55,7 @@ def detection_lines(out: Path, det: dict) -> str:
 def sweep_table(out: Path, metrics) -> str:
     """The summary of the plot metrics, one row per scheme and metric, with its unit."""
     study = _study(out)
-    s = pd.read_csv(out / "summary.csv")
+    s = pooled_rows(pd.read_csv(out / "summary.csv"))
     s = s[s.metric.isin(list(metrics))]
     units = [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()]
     ws = max([6, *(len(x) for x in s.scheme)]) + 2
@@ -72,7 +78,7 @@ def paired_table(out: Path, metrics) -> str:
     """Per pair and plot metric: the win rate of A and the mean difference A - B with their
     CIs (stats.paired's numbers); pairs in different units are marked, not differenced."""
     study = _study(out)
-    p = pd.read_csv(out / "paired.csv")
+    p = pooled_rows(pd.read_csv(out / "paired.csv"))
     p = p[p.metric.isin(list(metrics))]
     pairs = [f"{r.scheme_a} - {r.scheme_b}" for r in p.itertuples()]
     wp = max([4, *(len(x) for x in pairs)]) + 2
@@ -97,13 +103,94 @@ def gain_table(gains: list[dict]) -> str:
     return text_table(["gain", "start", "tuned", "unit"], rows, "lrrl", indent="  ")
 
 
-def study_summary(out: Path, metrics) -> str:
-    """What `nwmr sweep` prints at the end: the summary table, the detection operating points
-    (with [detection]) and, with two or more schemes, the paired comparison."""
+def _cell(r, keys) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={r[k]:g}" for k in keys)
+
+
+def cell_tables(out: Path, metrics) -> str:
+    """Per grid cell (the grid values first): the summary of the plot metrics and, with two
+    or more schemes, the paired mean differences; '' without grid axes."""
     man = json.loads((out / "manifest.json").read_text())
-    parts = [sweep_table(out, metrics)]
+    keys = list(man.get("grid_keys") or [])
+    if not keys:
+        return ""
+    study = _study(out)
+    s = cell_rows(pd.read_csv(out / "summary.csv"))
+    s = s[s.metric.isin(list(metrics))]
+    rows = []
+    for r in s.to_dict("records"):
+        rows.append(
+            [
+                _cell(r, keys),
+                r["scheme"],
+                r["metric"],
+                study.unit(r["metric"], r["scheme"]) or "",
+                f"{r['mean']:.4g}",
+                f"{r['p50']:.4g}",
+                f"{r['p95']:.4g}",
+                f"{r['cvar95']:.4g}",
+                f"{r['failure_rate']:.2%}",
+            ]
+        )
+    head = ["cell", "scheme", "metric", "unit", "mean", "p50", "p95", "cvar95", "fail"]
+    parts = [
+        "per grid cell (summary.csv, pooled = False):",
+        text_table(head, rows, "llllrrrrr", sep="  "),
+    ]
+    if len(man["schemes"]) >= 2:
+        p = cell_rows(pd.read_csv(out / "paired.csv"))
+        p = p[p.metric.isin(list(metrics))]
+        rows = []
+        for r in p.to_dict("records"):
+            if not study.comparable(r["metric"], r["scheme_a"], r["scheme_b"]):
+                continue
+            rows.append(
+                [
+                    _cell(r, keys),
+                    f"{r['scheme_a']} - {r['scheme_b']}",
+                    r["metric"],
+                    f"{r['win_rate_a']:.3f} [{r['win_rate_ci_low']:.3f}, "
+                    f"{r['win_rate_ci_high']:.3f}]",
+                    f"{r['mean_diff']:.4g} [{r['mean_diff_ci_low']:.4g}, "
+                    f"{r['mean_diff_ci_high']:.4g}]",
+                    study.unit(r["metric"], r["scheme_a"]) or "",
+                ]
+            )
+        head = ["cell", "A - B", "metric", "win rate A [CI]", "mean A - B [CI]", "unit"]
+        parts += [
+            "\npaired comparison per grid cell (paired.csv, pooled = False):",
+            text_table(head, rows, "llllll", sep="  "),
+        ]
+    return "\n".join(parts)
+
+
+def headline_text(out: Path) -> str:
+    """The headline sentences as a bulleted paragraph ('' when there are none)."""
+    lines = robust_report.headline(out)
+    if not lines:
+        return ""
+    items = [textwrap.fill(x, 100, initial_indent="- ", subsequent_indent="  ") for x in lines]
+    return "headline (from margins.csv, paired.csv, curves.csv, summary.csv):\n" + "\n".join(items)
+
+
+def study_summary(out: Path, metrics) -> str:
+    """What `nwmr sweep` prints at the end: the headline sentences, the summary table (and
+    per grid cell), the detection operating points (with [detection]), with two or more
+    schemes the paired comparison, and the tolerance margins (with requirements)."""
+    man = json.loads((out / "manifest.json").read_text())
+    parts = []
+    head = headline_text(out)
+    if head:
+        parts.append(head + "\n")
+    parts.append(sweep_table(out, metrics))
     if man.get("detection"):
         parts.append(detection_lines(out, man["detection"]))
     if len(man["schemes"]) >= 2:
         parts.append("\n" + paired_table(out, metrics))
+    cells = cell_tables(out, metrics)
+    if cells:
+        parts.append("\n" + cells)
+    margins = robust_report.text_margins(out)
+    if margins:
+        parts.append("\n" + margins)
     return "\n".join(parts)

@@ -6,7 +6,9 @@ compiled batch and comes back as a table of drawn values and metrics. `run_sweep
 the chunks in memory and returns a `SweepResult`; `sweep_folder(spec, out)` writes each chunk to
 `out/chunks/` as it finishes (so that `--resume` can skip it), merges them and writes the
 same `SweepResult` with `SweepResult.write`: `draws.parquet`, `summary.csv`, `paired.csv`,
-`sensitivity.csv` and `manifest.json`, staged and moved into place at the end, after an
+`sensitivity.csv` and `manifest.json` (with a severity axis also `curves.csv` and
+`curves_paired.csv`, with requirements `margins.csv` and `pass_rates.csv`: `robust`), staged
+and moved into place at the end, after an
 earlier run's results were removed, under the folder's lock (`outdir`). With several
 processes (`jax.distributed`), process i runs chunks i, i + P, i + 2P, ... into the shared
 folder and process 0 merges.
@@ -49,7 +51,9 @@ from .sweep_spec import SweepSpec, describe, from_any, noise_keys, noise_values,
 
 DATA_FILES = ("draws.parquet", "summary.csv", "paired.csv", "sensitivity.csv")
 DETECTION_FILES = ("detection.csv", "detection_summary.csv")  # with [detection] only
-RESULT_FILES = (*DATA_FILES, *DETECTION_FILES, "manifest.json")
+# degradation curves (with a severity axis) and tolerance margins (with requirements)
+ROBUST_FILES = ("curves.csv", "curves_paired.csv", "margins.csv", "pass_rates.csv")
+RESULT_FILES = (*DATA_FILES, *DETECTION_FILES, *ROBUST_FILES, "manifest.json")
 # what the CLI draws from a result (removed with an earlier run's results)
 FIGURE_PATTERNS = (
     "dist_*.png",
@@ -57,13 +61,24 @@ FIGURE_PATTERNS = (
     "paired*.png",
     "roc_*.png",
     "delay_*.png",
+    "curve_*.png",
+    "margins.png",
     "report.html",
 )
 
 
 @dataclasses.dataclass
 class SweepResult:
-    """A finished sweep: one row per (draw, scheme) in `draws`, the statistics, the manifest."""
+    """A finished sweep: one row per (draw, scheme) in `draws`, the statistics, the manifest.
+
+    With grid axes, `summary` and `paired` hold the pooled rows (`pooled` True) and one group
+    of rows per grid cell (the grid values as columns; `stats.by_cell`). With a severity axis
+    (a grid axis, `severity = true` or `[[curve]]`), `curves` and `curves_paired` hold the
+    degradation curves; with requirements, `margins` and `pass_rates` the tolerance margins
+    (`robust.curves`, `robust.margins`). The methods `curves`, `curve_pairs`, `margins`,
+    `cell_paired`, `curve_figure`, `margin_figure` and `headline` give them from a notebook,
+    recomputed from the draws where other settings are asked for.
+    """
 
     draws: object  # pandas.DataFrame (pandas is imported lazily)
     summary: object
@@ -72,6 +87,10 @@ class SweepResult:
     manifest: dict
     detection: object = None  # per threshold: p_fa, p_d (with [detection] only)
     detection_summary: object = None  # AUC and the operating point at detection.target_pfa
+    curves_table: object = None  # curves.csv: statistics per severity bin (robust.curves)
+    curves_paired: object = None  # curves_paired.csv: paired comparisons per bin
+    margins_table: object = None  # margins.csv: pass rates and tolerance margins
+    pass_rates: object = None  # pass_rates.csv: per bin pass rates and the logistic fit
 
     @classmethod
     def read(cls, out: str | Path) -> SweepResult:
@@ -102,6 +121,7 @@ class SweepResult:
                     f"{out}/{f}: cannot be read ({type(exc).__name__}); run the sweep again"
                 ) from None
         det = {f: pd.read_csv(out / f) for f in DETECTION_FILES if (out / f).is_file()}
+        rob = {f: pd.read_csv(out / f) for f in ROBUST_FILES if (out / f).is_file()}
         return cls(
             frames["draws.parquet"],
             frames["summary.csv"],
@@ -110,6 +130,7 @@ class SweepResult:
             manifest,
             det.get("detection.csv"),
             det.get("detection_summary.csv"),
+            *(rob.get(f) for f in ROBUST_FILES),
         )
 
     def write(self, out: str | Path) -> Path:
@@ -135,6 +156,10 @@ class SweepResult:
                     write_csv(self.detection, stage / "detection.csv")
                     write_csv(self.detection_summary, stage / "detection_summary.csv")
                     files += DETECTION_FILES
+                for name, table in zip(ROBUST_FILES, self._robust_tables(), strict=True):
+                    if table is not None:
+                        write_csv(table, stage / name)
+                        files.append(name)
                 self.manifest["files"] = outdir.checksums(stage, tuple(files))
                 write_json(self.manifest, stage / "manifest.json")
                 for name in (*files, "manifest.json"):
@@ -142,6 +167,166 @@ class SweepResult:
             finally:
                 shutil.rmtree(stage, ignore_errors=True)
         return out
+
+    def _robust_tables(self) -> tuple:
+        return self.curves_table, self.curves_paired, self.margins_table, self.pass_rates
+
+    # --- robustness analysis from a notebook (robust/) ------------------------------------
+
+    def _axes(self) -> list:
+        from .robust.curves import Axis
+
+        return [Axis(**{**a, "metrics": tuple(a["metrics"])}) for a in self.manifest["severity"]]
+
+    def _axis(self, key: str | None, bins: int | None = None, metrics=None):
+        """The severity axis `key` (a stored axis, or any drawn key), with `bins`/`metrics`."""
+        from .robust.curves import Axis
+
+        axes = {a.key: a for a in self._axes()}
+        if key is None:
+            if not axes:
+                raise ConfigError("this sweep has no severity axis; name a drawn key")
+            key = next(iter(axes))
+        if key in axes:
+            ax = axes[key]
+        elif key in self.manifest["drawn"]:
+            dist = next(d["dist"] for d in self.manifest["draws"] if d["key"] == key)
+            discrete = dist in ("grid", "choice")
+            ax = Axis(key, discrete=discrete, grid=dist == "grid")
+        else:
+            drawn = ", ".join(self.manifest["drawn"]) or "none"
+            raise ConfigError(f"{key!r}: not a drawn key of this sweep; drawn: {drawn}")
+        if bins is not None:
+            ax = dataclasses.replace(ax, bins=int(bins))
+        if metrics is not None:
+            ax = dataclasses.replace(ax, metrics=tuple(metrics))
+        return ax
+
+    def _stat_args(self) -> tuple:
+        m = self.manifest
+        return m.get("bootstrap", 200), m.get("confidence", 0.95), m["seed"]
+
+    def curves(self, key: str | None = None, bins: int | None = None, metrics=None):
+        """The degradation curves (`curves.csv`) as a DataFrame: all of them, or those of
+        severity `key`; recomputed from the draws for `bins` equal-count bins, other
+        `metrics` or a drawn key that is no severity axis of the spec."""
+        from .robust import curves as rc
+
+        stored = self.curves_table
+        if bins is None and metrics is None and stored is not None:
+            if key is None:
+                return stored
+            if key in set(stored["axis"]):
+                return stored[stored["axis"] == key].reset_index(drop=True)
+        ax = self._axis(key, bins, metrics)
+        m = self.manifest
+        return rc.curves(
+            self.draws, m["schemes"], m["drawn"], [ax], m["curve_metrics"], *self._stat_args()
+        )
+
+    def curve_pairs(self, key: str | None = None, bins: int | None = None, metrics=None):
+        """The paired comparisons per bin (`curves_paired.csv`), as `curves` selects them."""
+        from .robust import curves as rc
+
+        stored = self.curves_paired
+        if bins is None and metrics is None and stored is not None:
+            if key is None:
+                return stored
+            if key in set(stored["axis"]):
+                return stored[stored["axis"] == key].reset_index(drop=True)
+        ax = self._axis(key, bins, metrics)
+        m = self.manifest
+        return rc.curve_pairs(
+            self.draws,
+            m["schemes"],
+            m["drawn"],
+            [ax],
+            m["curve_metrics"],
+            *self._stat_args(),
+            m["n_draws"],
+            m["grid_keys"],
+        )
+
+    def cell_paired(self, scheme: str, key: str, baseline: float, metrics=None):
+        """Scheme `scheme` in every cell of grid axis `key` against itself at `key =
+        baseline`, draw by draw (the cells share their random values), as a DataFrame."""
+        from .robust.curves import cell_differences
+
+        m = self.manifest
+        if key not in m["grid_keys"]:
+            raise ConfigError(f"{key!r}: not a grid axis of this sweep; grid: {m['grid_keys']}")
+        return cell_differences(
+            self.draws,
+            scheme,
+            key,
+            float(baseline),
+            m["n_draws"],
+            m["grid_keys"],
+            m["drawn"],
+            metrics,
+            *self._stat_args(),
+        )
+
+    def margins(self, requirements=None, keys=None):
+        """The tolerance margins (`margins.csv`) as a DataFrame; recomputed for other
+        `requirements` (Requirement objects, or [[requirement]] tables as dicts) or severity
+        `keys`."""
+        if requirements is None and keys is None and self.margins_table is not None:
+            return self.margins_table
+        return self._margins(requirements, keys)[0]
+
+    def _margins(self, requirements=None, keys=None):
+        from .requirements import Requirement, from_tables
+        from .robust import margins as rm
+
+        m = self.manifest
+        if requirements is None:
+            reqs = [
+                Requirement(r["metric"], r["bound"], r["upper"], r["p"], r["label"])
+                for r in m["requirements"]
+            ]
+        else:
+            reqs = list(requirements)
+            if reqs and isinstance(reqs[0], dict):
+                reqs = list(from_tables(reqs, list(self.draws.columns), "requirements"))
+        axes = self._axes() if keys is None else [self._axis(k) for k in keys]
+        return rm.margins(self.draws, m["schemes"], reqs, axes, *self._stat_args())
+
+    def curve_figure(self, metric: str, key: str | None = None):
+        """The degradation curve of `metric` against severity `key` (default: every axis of
+        the spec), as a matplotlib Figure (`curve_<metric>.png`)."""
+        from .robust.plots import curve_figure
+        from .study import study_from_manifest
+
+        axes = [key] if key is not None else None
+        curves = self.curves(key) if key is not None else self.curves_table
+        pairs = self.curve_pairs(key) if key is not None else self.curves_paired
+        return curve_figure(
+            curves,
+            pairs,
+            study_from_manifest(self.manifest),
+            metric,
+            self.manifest,
+            axes,
+            self.pass_rates,
+        )
+
+    def margin_figure(self):
+        """The pass rates per bin, their logistic fits and the margins (`margins.png`)."""
+        from .robust.plots import margin_figure
+        from .study import study_from_manifest
+
+        return margin_figure(
+            self.margins(), self.pass_rates, study_from_manifest(self.manifest), self.manifest
+        )
+
+    def headline(self) -> list[str]:
+        """The headline sentences (what `nwmr sweep` prints first and the report opens with)."""
+        from .robust.headline import sentences
+
+        return sentences(
+            self.manifest, self.summary, self.paired, self.curves_table, self.margins_table
+        )
 
 
 def check_runnable(spec: SweepSpec) -> None:
@@ -528,18 +713,67 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
         "requirements": describe_requirements(spec.requirements),
         "overrides": spec.overrides,
     }
+    manifest |= robust_entries(spec)
     det, det_summary, manifest["detection"] = detection_tables(spec, df)
+    by = manifest["grid_keys"]
+    t1 = time.perf_counter()
+    args = (schemes, keys, s.bootstrap, s.confidence, s.seed)
     result = SweepResult(
         draws=df,
-        summary=st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
-        paired=st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
+        summary=st.by_cell(st.summary, df, by, *args),
+        paired=st.by_cell(st.paired, df, by, *args),
         sensitivity=st.sensitivity(df, schemes, keys),
         manifest=manifest,
         detection=det,
         detection_summary=det_summary,
     )
+    t2 = time.perf_counter()
+    robust_tables(spec, result)
+    t3 = time.perf_counter()
+    manifest["stats_s"] = {"tables": round(t2 - t1, 3), "robust": round(t3 - t2, 3)}
     manifest["wall_s"] = round(time.perf_counter() - t0, 3)
     return result
+
+
+def curve_metrics(spec: SweepSpec) -> list[str]:
+    """The metrics that get degradation curves by default: the plot metrics, then the
+    metrics the requirements bound."""
+    return list(dict.fromkeys([*spec.plot_metrics, *(r.metric for r in spec.requirements)]))
+
+
+def robust_entries(spec: SweepSpec) -> dict:
+    """What the manifest records for the robustness analysis: the grid axes, the severity
+    axes, the default curve metrics, the statistics' settings and each drawn key's doc."""
+    cfg0 = spec.configs[spec.schemes[0]]
+    return {
+        "grid_keys": [d.key for d in spec.grid_draws],
+        "severity": [dataclasses.asdict(a) for a in spec.curves],
+        "curve_metrics": curve_metrics(spec),
+        "bootstrap": spec.settings.bootstrap,
+        "confidence": spec.settings.confidence,
+        "drawn_docs": {
+            k: resolve(cfg0.scenario, k, k, spec.source).get("doc", "") for k in spec.keys
+        },
+    }
+
+
+def robust_tables(spec: SweepSpec, result: SweepResult) -> None:
+    """Fill `result`'s curves (with a severity axis) and margins (with requirements)."""
+    from .robust import curves as rc
+    from .robust import margins as rm
+
+    s, df = spec.settings, result.draws
+    schemes, keys, axes = list(spec.schemes), list(spec.keys), list(spec.curves)
+    args = (s.bootstrap, s.confidence, s.seed)
+    if axes:
+        ms = curve_metrics(spec)
+        result.curves_table = rc.curves(df, schemes, keys, axes, ms, *args)
+        grid = [d.key for d in spec.grid_draws]
+        result.curves_paired = rc.curve_pairs(df, schemes, keys, axes, ms, *args, s.n_draws, grid)
+    if spec.requirements:
+        result.margins_table, result.pass_rates = rm.margins(
+            df, schemes, spec.requirements, axes, *args
+        )
 
 
 def detection_grids(spec: SweepSpec) -> dict[str, dict[str, tuple]]:
@@ -563,6 +797,16 @@ def detection_tables(spec: SweepSpec, df):
         return None, None, None
     by = [d.key for d in spec.grid_draws]
     table = st.detection(df, grids, spec.settings.confidence, by)
+    for col, what, fix in (
+        ("n_fault_free", "no fault-free draw, so p_fa is undefined",
+         "draw a fault magnitude with dist = 'choice' and a value 0"),
+        ("n_fault", "no draw with a fault, so p_d is undefined",
+         "draw a fault magnitude that is not always 0"),
+    ):  # fmt: skip
+        empty = table.loc[table[col] == 0, "scheme"].unique()
+        if len(empty):
+            warn(f"{spec.source}: detection: {', '.join(empty)} has {what} (among the draws "
+                 f"that did not diverge{', in some grid cell' if by else ''}); {fix}")  # fmt: skip
     target = next(c.spec.detection.target_pfa for n, c in spec.configs.items() if n in grids)
     ops = st.operating_points(table, target, by)
     entry = {"target_pfa": target, "by": by, "estimates": {n: list(g) for n, g in grids.items()}}

@@ -38,6 +38,7 @@ from .draws import Draw
 from .params import allowed_range, in_range, leaf
 from .requirements import from_tables as requirements_from_tables
 from .robot import PLANTS
+from .robust.curves import DEFAULT_BINS, Axis
 from .schemes import SCHEMES, get_scheme
 from .sim import Scenario, has_com
 from .specs import (
@@ -70,7 +71,13 @@ DIST_DOCS = {
     "choice": "values [, weights]: one of the values, with probabilities (default equal)",
     "grid": "values, or low, high, num: every value (num points from low to high inclusive)",
 }
-DRAW_KEYS = {"key", "dist"} | {k for req, opt in DIST_KEYS.values() for k in req | opt}
+DRAW_KEYS = {"key", "dist", "severity"} | {k for req, opt in DIST_KEYS.values() for k in req | opt}
+CURVE_KEYS = {
+    "key": "the drawn key whose severity the curve is drawn against",
+    "bins": "equal-count bins of a continuous draw (default 10; a grid or choice: its values)",
+    "metrics": "metrics that get a curve (default: the plot metrics and the requirement metrics)",
+    "baseline": "grid axes: compare each cell with the cell at this value, draw by draw",
+}
 DEFAULT_PLOT_METRICS = ("pos_rmse", "theta_e_rmse", "pos_max", "effort")
 
 
@@ -98,6 +105,7 @@ SPEC_KEYS = {
     "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
     "tune": "tune every scheme first, then compare at default and tuned gains (compare.py)",
     "requirement": "array of requirements ([[requirement]]): metric, max or min, p (probability)",
+    "curve": "array of degradation curves ([[curve]]): key, bins, metrics, baseline",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
 }
 PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
@@ -117,6 +125,7 @@ class SweepSpec:
     bins: int
     tune: Any = None  # compare.TunePlan of a [tune] table (compare.planned sets it)
     requirements: tuple = ()  # requirements.Requirement of each [[requirement]]
+    curves: tuple = ()  # robust.curves.Axis per severity: grid, severity = true, [[curve]]
     root: str = "."  # the folder `base` and a [tune] table's paths are relative to
     overrides: dict = dataclasses.field(default_factory=dict)  # --set {key: value}, if any
     notes: tuple[str, ...] = ()  # warnings for the reader to show (`load_spec` shows them)
@@ -258,6 +267,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             raise ConfigError(f"{source}: draw.{i}.key = {d.key!r}: drawn twice")
         seen.add(d.key)
     _cross_check(draws, tables, source)
+    flagged = _severity_flags(_draw_array(table, source), source)
     notes = {}
     for cfg in configs.values():  # one line per problem, not one per scheme
         for m in _cfg.advisories(cfg, skip={d.key for d in draws}):
@@ -267,6 +277,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
     com = all(has_com(PLANTS[get_scheme(c.spec.scheme).plant]) for c in configs.values())
     plot_metrics, bins = _plots(table.get("plots", {}), source, configs, com)
     reqs = _requirements(table.get("requirement"), source, configs, com)
+    curves = _curves(table.get("curve"), draws, flagged, source, configs, com)
     spec = SweepSpec(
         source,
         table,
@@ -277,6 +288,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
         plot_metrics,
         bins,
         requirements=reqs,
+        curves=curves,
         notes=tuple(notes),
     )
     # a [tune] table (a tuned comparison) is validated by compare.planned, the layer that
@@ -417,7 +429,7 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
             f"{suggest(dist, DIST_KEYS)}; allowed: {', '.join(DIST_KEYS)}"
         )
     required, optional = DIST_KEYS[dist]
-    params = {k: v for k, v in d.items() if k not in ("key", "dist")}
+    params = {k: v for k, v in d.items() if k not in ("key", "dist", "severity")}
     for k in params:
         if k not in required | optional:
             raise ConfigError(
@@ -574,6 +586,98 @@ def _requirements(raw: Any, source: str, configs: dict, com: bool) -> tuple:
     if any(isinstance(m, str) and m not in names for m in asked):
         names = names + _estimation_metrics(configs)
     return requirements_from_tables(raw, names, source)
+
+
+def _severity_flags(raw: list, source: str) -> list[bool]:
+    """Each [[draw]]'s `severity` (default false): its key is an axis of degradation curves
+    and tolerance margins."""
+    out = []
+    for i, d in enumerate(raw):
+        v = d.get("severity", False)
+        if not isinstance(v, bool):
+            raise ConfigError(f"{source}: draw.{i}.severity = {v!r}: must be true or false")
+        out.append(v)
+    return out
+
+
+def _curves(raw: Any, draws: tuple, flagged: list[bool], source: str, configs: dict, com: bool):
+    """The severity axes (robust.curves.Axis), in draw order: every grid axis, every draw
+    with `severity = true` and every key of a [[curve]] table (whose settings it takes)."""
+    if raw is None:
+        raw = []
+    if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw):
+        raise ConfigError(f"{source}: curve = {raw!r}: must be an array of tables ([[curve]])")
+    by_key = {d.key: d for d in draws}
+    tables: dict[str, tuple[int, dict]] = {}
+    for i, c in enumerate(raw):
+        path = f"curve.{i}"
+        check_keys(c, CURVE_KEYS, path, source)
+        key = c.get("key")
+        if key not in by_key:
+            raise ConfigError(
+                f"{source}: {path}.key = {key!r}: not a drawn key{suggest(key, by_key)}; "
+                f"drawn: {', '.join(by_key) or 'none'}"
+            )
+        if key in tables:
+            raise ConfigError(f"{source}: {path}.key = {key!r}: has a curve already")
+        tables[key] = (i, c)
+    axes = []
+    for d, flag in zip(draws, flagged, strict=True):
+        if not (d.is_grid or flag or d.key in tables):
+            continue
+        discrete = d.dist in ("grid", "choice")
+        i, c = tables.get(d.key, (None, {}))
+        path = f"curve.{i}"
+        bins = c.get("bins", DEFAULT_BINS)
+        if "bins" in c:
+            if discrete:
+                raise ConfigError(
+                    f"{source}: {path}.bins = {bins!r}: {d.key} is drawn from {d.dist}, whose "
+                    "bins are its values; remove bins"
+                )
+            if isinstance(bins, bool) or not isinstance(bins, int) or not 2 <= bins <= 100:
+                raise ConfigError(
+                    f"{source}: {path}.bins = {bins!r}: must be an integer in [2, 100]"
+                )
+        metrics = ()
+        if "metrics" in c:
+            ms = c["metrics"]
+            if not isinstance(ms, list) or not ms:
+                raise ConfigError(
+                    f"{source}: {path}.metrics = {ms!r}: must be a non-empty array of metric names"
+                )
+            metrics = _metric_names(ms, f"{path}.metrics", source, configs, com)
+        baseline = None
+        if "baseline" in c:
+            baseline = number(c["baseline"], f"{path}.baseline", source)
+            if not d.is_grid:
+                raise ConfigError(
+                    f"{source}: {path}.baseline = {fmt(baseline)}: only a grid axis has cells to "
+                    f"compare; {d.key} is drawn from {d.dist}"
+                )
+            if baseline not in d.values:
+                raise ConfigError(
+                    f"{source}: {path}.baseline = {fmt(baseline)}: not a value of the grid; "
+                    f"allowed: {', '.join(fmt(v) for v in d.values)}"
+                )
+        axes.append(Axis(d.key, bins, discrete, d.is_grid, metrics, baseline))
+    return tuple(axes)
+
+
+def _metric_names(ms: list, path: str, source: str, configs: dict, com: bool) -> tuple[str, ...]:
+    """`ms` checked against the metrics every compared scheme returns (observer metrics looked
+    up only when one is asked for)."""
+    names = _metrics.names(com)
+    traced = False
+    for j, m in enumerate(ms):
+        if isinstance(m, str) and m not in names and not traced:
+            names, traced = names + _estimation_metrics(configs), True
+        if m not in names or m == "diverged":
+            raise ConfigError(
+                f"{source}: {path}.{j} = {m!r}: unknown metric{suggest(m, names)}; "
+                f"allowed: {', '.join(n for n in names if n != 'diverged')}"
+            )
+    return tuple(ms)
 
 
 def _estimation_metrics(configs: dict) -> list[str]:
