@@ -199,8 +199,13 @@ def test_roc_monotone_and_equal_to_single_threshold_runs(roc_run):
     assert (df.loc[df.v_a == 0, "det_onset"] == np.inf).all()
     assert np.isfinite(df.loc[df.v_a > 0, "det_onset"]).all()
     table = st.detection(df, {"kanayama_pi_fo": {"dv": grid}})
-    assert np.all(np.diff(table["p_fa"]) <= 0) and np.all(np.diff(table["p_d"]) <= 0)
-    assert table["p_d"].iloc[0] > table["p_d"].iloc[-1]  # the grid spans the interesting part
+    # alarm times are monotone in the threshold, so p_fa and the any-alarm p_d are; p_d, which
+    # leaves out the draws that alarmed before the onset, need not be
+    assert np.all(np.diff(table["p_fa"]) <= 0) and np.all(np.diff(table["p_d_any"]) <= 0)
+    assert np.all(table["p_d"] <= table["p_d_any"])
+    assert table["p_d_any"].iloc[0] > table["p_d_any"].iloc[-1]  # the grid spans the range
+    # at the smallest threshold every faulty draw alarms on noise before the onset: no detection
+    assert table["p_d"].iloc[0] == 0.0 and table["p_d"].max() > 0.5
     for j in (1, 4, 6):
         one = _batch(_roc_cfg(tmp, threshold=grid[j]))
         fa = one["det_dv_false_alarm"].to_numpy()
@@ -211,8 +216,10 @@ def test_roc_monotone_and_equal_to_single_threshold_runs(roc_run):
         row = table.iloc[j]
         fault = np.isfinite(one["det_onset"].to_numpy())
         det = one["det_dv_detected"].to_numpy()
-        assert row.p_fa == pytest.approx(fa.mean(), abs=1e-12)
+        assert row.p_fa == pytest.approx(fa[~fault].mean(), abs=1e-12)  # fault-free draws
+        assert row.p_fa_pooled == pytest.approx(fa.mean(), abs=1e-12)
         assert row.p_d == pytest.approx(det[fault].mean(), abs=1e-12)
+        assert not (det[fault] * fa[fault]).any()  # a pre-onset alarm is no detection
         delays = one.loc[det > 0, "det_dv_delay"].to_numpy()
         if len(delays):
             assert row.delay_median == pytest.approx(np.median(delays), abs=1e-12)

@@ -164,9 +164,17 @@ def test_common_random_numbers_and_keying(runs):
 def test_summary_equals_pandas_recomputation(runs):
     df, summ = read(runs["c64"]), pd.read_csv(runs["c64"] / "summary.csv")
     metrics = [c for c in df.columns if c not in {"draw", "scheme", "diverged", *KEYS}]
-    assert len(summ) == 2 * len(metrics)
-    for row in summ.itertuples():
+    # the pooled rows, then one group per cell of the grid axis initial.dtheta
+    assert len(summ) == 3 * 2 * len(metrics)
+    assert summ.pooled.tolist() == [True] * 2 * len(metrics) + [False] * 4 * len(metrics)
+    assert summ["initial.dtheta"].isna().sum() == 2 * len(metrics)
+    assert summ.loc[~summ.pooled, "initial.dtheta"].tolist() == sorted(
+        [0.0] * 2 * len(metrics) + [0.2] * 2 * len(metrics)
+    )
+    for row, cell in zip(summ.itertuples(), summ["initial.dtheta"], strict=True):
         d = df[df.scheme == row.scheme]
+        if not row.pooled:  # a cell's rows: the statistics of that cell's draws
+            d = d[d["initial.dtheta"] == cell]
         ok = d.loc[~d.diverged, row.metric].astype(float)
         assert row.n_draws == len(d) and row.n_diverged == int(d.diverged.sum())
         assert row.failure_rate == pytest.approx(d.diverged.mean(), abs=0)
@@ -190,10 +198,10 @@ def test_divergence_flagged_counted_never_nan(runs):
     assert not df.loc[~pi, "diverged"].any()
     rate = summ[summ.scheme == "kanayama_pi"].failure_rate
     assert (rate == light[pi].mean()).all() and rate.iloc[0] > 0
-    numeric = summ.select_dtypes("number")
+    numeric = summ.drop(columns=["initial.dtheta"]).select_dtypes("number")  # empty: pooled
     assert np.isfinite(numeric.to_numpy()).all()
     assert np.isfinite(df.drop(columns=["scheme"]).to_numpy(float)).all()
-    pair = pd.read_csv(runs["c64"] / "paired.csv")
+    pair = pd.read_csv(runs["c64"] / "paired.csv").drop(columns=["initial.dtheta"])
     assert np.isfinite(pair.select_dtypes("number").to_numpy()).all()
     sens = pd.read_csv(runs["c64"] / "sensitivity.csv")
     assert np.isfinite(sens.spearman).all()
@@ -306,6 +314,7 @@ def test_plot_redraws_figures_from_files(runs, capsys):
         f.unlink()
     assert main(["plot", str(out)]) == 0
     assert sorted(f.name for f in out.glob("*.png")) == [
+        "curve_pos_rmse.png",  # the grid axis initial.dtheta is a severity axis
         "dist_pos_rmse.png",
         "paired.png",
         "paired_pos_rmse.png",

@@ -138,7 +138,7 @@ def test_fault_free_draws_and_detection_table(runs):
     assert len(table) == 2 * 2 * 4  # schemes x noise levels x thresholds
     assert set(table["sensors.std_scale"]) == {0.5, 2.0}
     for (scheme, level), g in table.groupby(["scheme", "sensors.std_scale"]):
-        assert (np.diff(g.p_fa) <= 0).all() and (np.diff(g.p_d) <= 0).all()
+        assert (np.diff(g.p_fa) <= 0).all() and (np.diff(g.p_d_any) <= 0).all()
         cell = df[(df.scheme == scheme) & (df["sensors.std_scale"] == level)]
         assert (g.n_draws == 12).all() and (g.n_fault == (cell["faults.0.v_a"] > 0).sum()).all()
     ops = pd.read_csv(root / "c64" / "detection_summary.csv")

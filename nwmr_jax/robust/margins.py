@@ -100,6 +100,17 @@ def _terms(a, b, z, y, w):
     return ll - 0.5 * (a * a / PRIOR_VAR[0] + b * b / PRIOR_VAR[1]), p
 
 
+def _grouped(z: np.ndarray, y: np.ndarray, w: np.ndarray):
+    """The draws with equal (z, y) merged, their weights summed (the likelihood is the
+    same): a grid axis or a choice draw has few distinct severities."""
+    pairs, inverse = np.unique(np.stack([z, y]), axis=1, return_inverse=True)
+    if pairs.shape[1] > 0.5 * len(z):
+        return z, y, w
+    order = np.argsort(inverse, kind="stable")
+    starts = np.flatnonzero(np.diff(inverse[order], prepend=-1))
+    return pairs[0], pairs[1], np.add.reduceat(w[:, order], starts, axis=1)
+
+
 def fit_logistic(
     z: np.ndarray, y: np.ndarray, w: np.ndarray, start=None, iters: int = 100
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +119,7 @@ def fit_logistic(
     from `start` (or 0), each step halved until the objective does not decrease."""
     z, y = np.asarray(z, np.float64), np.asarray(y, np.float64)
     w = np.atleast_2d(np.asarray(w, np.float64))
+    z, y, w = _grouped(z, y, w)
     B = w.shape[0]
     a = np.zeros(B) if start is None else np.full(B, float(start[0]))
     b = np.zeros(B) if start is None else np.full(B, float(start[1]))
@@ -225,7 +237,6 @@ def margins(
     docstring); without an axis, one row per requirement and scheme with its pass rate."""
     rows, pass_rows = [], []
     by = {s: draws[draws["scheme"] == s].set_index("draw").sort_index() for s in schemes}
-    a_ = (1.0 - level) / 2.0
     for req in requirements:
         for s in schemes:
             d = by[s]
@@ -251,10 +262,6 @@ def margins(
         sev = severities(draws, ax.key)
         groups, _ = bin_of(sev.to_numpy(), ax)
         v = sev.to_numpy()
-        mu, sd = float(v.mean()), float(v.std())
-        sd = sd if sd > 0 else 1.0
-        z = (v - mu) / sd
-        z_min, z_max = float(z.min()), float(z.max())
         n = len(v)
         nb = stats.n_boot_for(n, n_boot)
         rng = np.random.default_rng([seed, 5000 + i])
@@ -284,12 +291,10 @@ def margins(
                     "severity_max": float(v.max()),
                     "n_boot": 0,
                 }
-                a, b = fit_logistic(z, y, np.ones((1, n)))
-                fitted = 1.0 / (1.0 + np.exp(-(a[0] + b[0] * z)))
-                row["fit_c0"] = float(a[0] - b[0] * mu / sd)  # logit P = c0 + c1 s
-                row["fit_c1"] = float(b[0] / sd)
+                est = estimate(v, y, req.p, counts, level)
+                fitted = est.pop("fitted")
+                row |= est
                 row["fit_p_value"] = hosmer_lemeshow(y, fitted, groups)
-                row.update(_margin(req.p, y, v, a[0], b[0], z, z_min, z_max, mu, sd, counts, a_))
                 rows.append(row)
                 for g in np.unique(groups):
                     sel = groups == g
@@ -316,30 +321,42 @@ def margins(
     return out, pd.DataFrame(pass_rows, columns=list(PASS_COLUMNS))
 
 
-def _margin(p, y, v, a, b, z, z_min, z_max, mu, sd, counts, a_) -> dict:
-    """The margin columns of one (requirement, axis, scheme)."""
-    nan = math.nan
+def estimate(
+    severity: np.ndarray, passes: np.ndarray, p: float, counts=None, level: float = 0.95
+) -> dict:
+    """The margin of one scheme, requirement and axis from the per-draw severity and
+    pass/fail (module docstring): `status`, `margin`, its percentile bootstrap interval over
+    the resamples `counts` (B x n copies per draw; None: no interval), the fit
+    logit P(pass) = fit_c0 + fit_c1 s, `n_boot`, and each draw's `fitted` probability."""
+    v = np.asarray(severity, np.float64)
+    y = np.asarray(passes, np.float64)
+    n, nan = len(v), math.nan
+    mu, sd = float(v.mean()), float(v.std())
+    sd = sd if sd > 0 else 1.0
+    z = (v - mu) / sd
+    z_min, z_max = float(z.min()), float(z.max())
+    a, b = fit_logistic(z, y, np.ones((1, n)))
+    a, b = float(a[0]), float(b[0])
+    out = {
+        "fit_c0": a - b * mu / sd,  # logit P = c0 + c1 s in the severity's unit
+        "fit_c1": b / sd,
+        "fitted": 1.0 / (1.0 + np.exp(-(a + b * z))),
+        "margin_ci_low": nan,
+        "margin_ci_high": nan,
+        "n_boot": 0,
+    }
     if p >= 1.0:  # no logistic reaches 1: the smallest severity of a failing draw
         fails = v[y < 0.5]
         if not len(fails):
-            return {
-                "status": HOLDS,
-                "margin": float(v.max()),
-                "margin_ci_low": nan,
-                "margin_ci_high": nan,
-            }
+            return out | {"status": HOLDS, "margin": float(v.max())}
         m = float(fails.min())
-        status = FAILS if m <= v.min() else MARGIN
-        return {"status": status, "margin": m, "margin_ci_low": nan, "margin_ci_high": nan}
+        return out | {"status": FAILS if m <= v.min() else MARGIN, "margin": m}
     zs, status = crossing(a, b, p, z_min, z_max)
-    out = {"status": str(status[0]), "margin": float(mu + sd * zs[0])}
-    if counts is None:
-        return out | {"margin_ci_low": nan, "margin_ci_high": nan}
+    out |= {"status": str(status[0]), "margin": float(mu + sd * zs[0])}
+    if counts is None or not len(counts):
+        return out
     ab, bb = fit_logistic(z, y, counts, start=(a, b))
     zb, _ = crossing(ab, bb, p, z_min, z_max)
-    lo, hi = np.quantile(mu + sd * zb, [a_, 1.0 - a_])
-    return out | {
-        "margin_ci_low": float(lo),
-        "margin_ci_high": float(hi),
-        "n_boot": int(len(counts)),
-    }
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(mu + sd * zb, [alpha, 1.0 - alpha])
+    return out | {"margin_ci_low": float(lo), "margin_ci_high": float(hi), "n_boot": len(counts)}

@@ -54,9 +54,9 @@ def bins_note(curves: pd.DataFrame, key: str, manifest: dict) -> str:
     return how + vary
 
 
-def _bands(a, x, y, lo, hi, color, label=None, ls="-", marker="o"):
+def _bands(a, x, y, lo, hi, color, label=None, ls="-", marker="o", gid=None):
     a.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
-    a.plot(x, y, ls=ls, marker=marker, ms=3, color=color, label=label)
+    a.plot(x, y, ls=ls, marker=marker, ms=3, color=color, label=label, gid=gid)
 
 
 def curve_figure(
@@ -113,6 +113,7 @@ def curve_figure(
                         d["mean_ci_high"],
                         colors[s],
                         label=s if j == 0 and row == 0 else None,
+                        gid=f"mean:{key}:{s}",
                     )
                     a.plot(x, d["p95"], ls="--", lw=1.0, color=colors[s])
                 for r in reqs:
@@ -232,7 +233,7 @@ def margin_figure(margins: pd.DataFrame, pass_rates: pd.DataFrame, study: Study,
                     xs, 1.0 / (1.0 + np.exp(-(r["fit_c0"] + r["fit_c1"] * xs))), color=col, lw=1.2
                 )
                 if r["status"] == "margin":
-                    a.axvline(r["margin"], color=col, lw=1.0, ls="-.")
+                    a.axvline(r["margin"], color=col, lw=1.0, ls="-.", gid=f"margin:{key}:{s}")
                     lo, hi = r["margin_ci_low"], r["margin_ci_high"]
                     if np.isfinite(lo) and np.isfinite(hi):
                         a.axvspan(lo, hi, color=col, alpha=0.15, lw=0)
