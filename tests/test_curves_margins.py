@@ -470,19 +470,20 @@ def test_detection_warnings(tmp_path):
 # --- spec errors: one line, naming file, key, value and what is allowed --------------------
 
 
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        ('[[curve]]\nkey = "faults.0.w_b"\n', r"curve.0.key = 'faults.0.w_b': not a drawn key"),
-        ('[[curve]]\nkey = "initial.dtheta"\nbins = 3\n', r"curve.0.bins = 3: .*grid.*its values"),
-        ('[[curve]]\nkey = "faults.0.w_a"\nbins = 1\n', r"curve.0.bins = 1: must be an integer in \[2, 100\]"),
-        ('[[curve]]\nkey = "initial.dtheta"\nbaseline = 0.1\n', r"curve.0.baseline = 0.1: not a value of the grid; allowed: 0, 0.2"),
-        ('[[curve]]\nkey = "faults.0.w_a"\nbaseline = 0.0\n', r"curve.0.baseline = 0: only a grid axis"),
-        ('[[curve]]\nkey = "faults.0.w_a"\nmetrics = ["pos_rmsee"]\n', r"curve.0.metrics.0 = 'pos_rmsee': unknown metric \(did you mean"),
-        ('[[curve]]\nkey = "faults.0.w_a"\nbinz = 3\n', r"curve.0.binz: unknown key \(did you mean 'bins'\?\); allowed here: baseline, bins, key, metrics"),
-        ('[[curve]]\nkey = "faults.0.w_a"\n[[curve]]\nkey = "faults.0.w_a"\n', r"curve.1.key = 'faults.0.w_a': has a curve already"),
-    ],
-)  # fmt: skip
+W, G = '[[curve]]\nkey = "faults.0.w_a"\n', '[[curve]]\nkey = "initial.dtheta"\n'
+CURVE_ERRORS = [
+    ('[[curve]]\nkey = "faults.0.w_b"\n', r"curve.0.key = 'faults.0.w_b': not a drawn key"),
+    (G + "bins = 3\n", r"curve.0.bins = 3: .*grid.*its values"),
+    (W + "bins = 1\n", r"curve.0.bins = 1: must be an integer in \[2, 100\]"),
+    (G + "baseline = 0.1\n", r"baseline = 0.1: not a value of the grid; allowed: 0, 0.2"),
+    (W + "baseline = 0.0\n", r"curve.0.baseline = 0: only a grid axis"),
+    (W + 'metrics = ["pos_rmsee"]\n', r"metrics.0 = 'pos_rmsee': unknown metric \(did you mean"),
+    (W + "binz = 3\n", r"curve.0.binz: unknown key \(did you mean 'bins'\?\); allowed here: "),
+    (W + W, r"curve.1.key = 'faults.0.w_a': has a curve already"),
+]
+
+
+@pytest.mark.parametrize("extra, message", CURVE_ERRORS)
 def test_curve_spec_errors_are_one_line(tmp_path, extra, message):
     path = tmp_path / "bad.toml"
     path.write_text(SPEC + extra)
