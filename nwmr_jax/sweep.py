@@ -90,7 +90,7 @@ class SweepResult:
     curves_table: object = None  # curves.csv: statistics per severity bin (robust.curves)
     curves_paired: object = None  # curves_paired.csv: paired comparisons per bin
     margins_table: object = None  # margins.csv: pass rates and tolerance margins
-    pass_rates: object = None  # pass_rates.csv: per bin pass rates and the logistic fit
+    pass_rates: object = None  # pass_rates.csv: per bin pass rates and the isotonic fit
 
     @classmethod
     def read(cls, out: str | Path) -> SweepResult:
@@ -312,7 +312,7 @@ class SweepResult:
         )
 
     def margin_figure(self):
-        """The pass rates per bin, their logistic fits and the margins (`margins.png`)."""
+        """The pass rates per bin, their isotonic fits and the margins (`margins.png`)."""
         from .robust.plots import margin_figure
         from .study import study_from_manifest
 

@@ -156,24 +156,19 @@ def test_grid_axis_curve_and_the_cells_against_the_baseline(sweeps):
 # --- tolerance margins: margins.csv against SciPy ----------------------------------------
 
 
-def _scipy_fit(z, y, w):
-    """The penalized maximum-likelihood logistic fit (the documented prior), by BFGS."""
-
-    def nll(t):
-        eta = t[0] + t[1] * z
-        ll = np.sum(w * (y * eta - np.logaddexp(0.0, eta)))
-        return -(ll - 0.5 * (t[0] ** 2 / 100.0**2 + t[1] ** 2 / 10.0**2))
-
-    return optimize.minimize(nll, [0.0, 0.0], method="BFGS", options={"gtol": 1e-10}).x
-
-
-def _scipy_margin(a, b, z, s, p):
-    logit = math.log(p / (1 - p))
-    if a + b * z.min() < logit:
-        return "fails from the smallest severity", s.min()
-    if a + b * z.max() >= logit:
-        return "holds everywhere", s.max()
-    return "margin", s.mean() + s.std() * (logit - a) / b
+def _scipy_margin(s, y, p, w=None):
+    """The largest distinct severity where SciPy's non-increasing isotonic regression of the
+    pass/fail (weights: copies per draw) is >= p, and the status."""
+    w = np.ones(len(s)) if w is None else np.asarray(w, float)
+    keep = w > 0
+    u, inv = np.unique(s[keep], return_inverse=True)
+    wu = np.bincount(inv, weights=w[keep])
+    yu = np.bincount(inv, weights=(w * y)[keep]) / wu
+    fit = optimize.isotonic_regression(yu, weights=wu, increasing=False).x
+    k = int((fit >= p - 1e-12).sum())
+    if k == len(u):
+        return "holds everywhere", u[-1]
+    return ("fails from the smallest severity", u[0]) if k == 0 else ("margin", u[k - 1])
 
 
 def test_margins_csv_equals_a_scipy_recomputation(sweeps):
@@ -195,17 +190,11 @@ def test_margins_csv_equals_a_scipy_recomputation(sweeps):
             assert (r["pass_rate_ci_low"], r["pass_rate_ci_high"]) == pytest.approx(
                 (ci.low, ci.high), abs=1e-9
             )
-            z = (s - s.mean()) / s.std()
-            a, b = _scipy_fit(z, y, np.ones(n))
-            status, margin = _scipy_margin(a, b, z, s, P_REQ)
-            assert r["status"] == status
-            assert r["margin"] == pytest.approx(margin, rel=1e-5, abs=1e-7)
-            assert r["fit_c1"] == pytest.approx(b / s.std(), rel=1e-5, abs=1e-6)
-            boot = [_scipy_margin(*_scipy_fit(z, y, w), z, s, P_REQ)[1] for w in counts]
+            status, margin = _scipy_margin(s, y, P_REQ)
+            assert r["status"] == status and r["margin"] == margin
+            boot = [_scipy_margin(s, y, P_REQ, w)[1] for w in counts]
             lo, hi = np.quantile(boot, [0.025, 0.975])
-            assert (r["margin_ci_low"], r["margin_ci_high"]) == pytest.approx(
-                (lo, hi), rel=1e-4, abs=1e-6
-            )
+            assert (r["margin_ci_low"], r["margin_ci_high"]) == pytest.approx((lo, hi), rel=1e-12)
             rr = rates[(rates.axis == axis) & (rates.scheme == scheme)]
             assert rr.n_draws.sum() == n and rr.n_pass.sum() == y.sum()
 
@@ -233,9 +222,8 @@ def test_the_estimator_recovers_a_known_margin():
         e = rm.estimate(s, y, p, counts)
         assert e["status"] == "margin"
         assert e["margin_ci_low"] <= _true_margin(p) <= e["margin_ci_high"]
-        assert e["margin_ci_high"] - e["margin_ci_low"] < 0.05
-        assert e["fit_c0"] == pytest.approx(ALPHA, rel=0.2)
-        assert e["fit_c1"] == pytest.approx(BETA, rel=0.2)
+        assert e["margin_ci_high"] - e["margin_ci_low"] < 0.12
+        assert e["fitted"].max() <= 1.0 and np.all(np.diff(e["fitted"][np.argsort(s)]) <= 0)
 
 
 def test_the_nominal_95_interval_covers_the_true_margin():
@@ -263,23 +251,39 @@ def test_holds_everywhere_and_fails_from_the_smallest_severity():
     y2 = (rng.uniform(size=500) < 1 / (1 + np.exp(-(ALPHA + BETA * s2)))).astype(float)
     e = rm.estimate(s2, y2, 0.8, counts)
     assert e["status"] == "fails from the smallest severity" and e["margin"] == s2.min()
-    # every draw passes (no logistic MLE without the prior): holds, finite fit
     assert rm.estimate(s, np.ones(500), 0.95, counts)["status"] == "holds everywhere"
-    # p = 1: the smallest severity of a failing draw, no interval
-    e = rm.estimate(s2, y2, 1.0, counts)
-    assert e["margin"] == s2[y2 < 0.5].min() and math.isnan(e["margin_ci_low"])
+    # p = 1: the severity just below the first failing draw
+    e = rm.estimate(s, y, 1.0, counts)
+    below = np.sort(s)[np.sort(s) < s[y < 0.5].min()]
+    assert e["status"] == "margin" and e["margin"] == below.max()
+    # a plateau below p, then a cliff: no margin away from the smallest severity (the
+    # isotonic fit can pass p on the first few draws, the boundary's known spike: then the
+    # margin is within the first few percent of the range), while p = 0.85 finds the cliff
+    s3 = rng.uniform(0.0, 1.0, 4000)
+    y3 = (rng.uniform(size=4000) < np.where(s3 < 0.7, 0.9, 0.0)).astype(float)
+    c3 = st._resample_counts(rng, 4000, 100)
+    for seed in range(5):
+        y3 = (np.random.default_rng(seed).uniform(size=4000) < np.where(s3 < 0.7, 0.9, 0.0))
+        e = rm.estimate(s3, y3.astype(float), 0.95, c3)
+        assert e["status"] == "fails from the smallest severity" or e["margin"] < 0.03, e
+        assert e["margin_ci_high"] < 0.08
+    e = rm.estimate(s3, y3.astype(float), 0.85, c3)
+    assert 0.68 < e["margin"] < 0.7 and e["margin_ci_low"] > 0.6
 
 
-def test_logistic_fit_and_chi2_against_scipy():
+def test_isotonic_fit_and_crossing_against_scipy():
     rng = np.random.default_rng(6)
-    s, y = _draw(rng, 300)
-    z = (s - s.mean()) / s.std()
-    w = rng.integers(0, 3, (3, 300)).astype(float)
-    a, b = rm.fit_logistic(z, y, w)
-    for j in range(3):
-        np.testing.assert_allclose([a[j], b[j]], _scipy_fit(z, y, w[j]), rtol=1e-6, atol=1e-8)
-    for x, k in ((0.5, 1), (3.0, 2), (7.9, 5), (30.0, 8), (12.0, 17)):
-        assert rm.chi2_sf(x, k) == pytest.approx(sps.chi2.sf(x, k), rel=1e-10, abs=1e-14)
+    for levels in (None, 12):  # continuous severities, and a grid (equal values pooled)
+        s, y = _draw(rng, 300, levels)
+        fit = rm.isotonic(s, y)
+        u, inv = np.unique(s, return_inverse=True)
+        yu = np.bincount(inv, weights=y) / np.bincount(inv)
+        want = optimize.isotonic_regression(yu, weights=np.bincount(inv), increasing=False).x
+        np.testing.assert_allclose(fit, want[inv], rtol=1e-12, atol=1e-12)
+        w = rng.integers(0, 3, (4, 300)).astype(float)
+        got, status = rm.crossing(s, y, 0.8, w)
+        for j in range(4):
+            assert (status[j], got[j]) == _scipy_margin(s, y, 0.8, w[j])
 
 
 # --- the Python API and the folder --------------------------------------------------------
@@ -379,8 +383,7 @@ def test_headline_says_only_what_the_intervals_support():
     m = pd.DataFrame([
         {"requirement": "pos_max <= 0.1", "metric": "pos_max", "bound": 0.1, "upper": True,
          "p": 0.95, "axis": "faults.0.w_a", "scheme": sc, "status": status, "margin": mg,
-         "margin_ci_low": lo, "margin_ci_high": hi, "severity_min": 0.0, "severity_max": 0.5,
-         "fit_p_value": 0.5}
+         "margin_ci_low": lo, "margin_ci_high": hi, "severity_min": 0.0, "severity_max": 0.5}
         for sc, status, mg, lo, hi in (("a", "margin", 0.38, 0.35, 0.41),
                                        ("b", "margin", 0.21, 0.18, 0.24))
     ])  # fmt: skip

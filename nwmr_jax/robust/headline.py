@@ -6,8 +6,7 @@ order, each sentence saying only what its intervals support:
 1. per requirement and severity axis, how far each scheme keeps the requirement: "mfc_ipid
    keeps pos_max <= 0.15 m with 95 % probability up to w_a = 0.73 [0.72, 0.74]; ...", or
    that it holds over the whole drawn range, or fails from the smallest severity; the scheme
-   whose margin interval lies above every other's is named as tolerating the most, and a
-   logistic fit that the Hosmer-Lemeshow test rejects (p < 0.01) is said to miss; without a
+   whose margin interval lies above every other's is named as tolerating the most; without a
    severity axis, the pass rate of each scheme;
 2. per pair of schemes, on the first plot metric: "A beats B on pos_rmse in 93.0 % [91.7,
    94.2] of draws, by 0.62 mm [0.59, 0.65] on average" where the mean difference's interval
@@ -33,7 +32,6 @@ from .. import stats
 from ..study import study_from_manifest
 
 PAIR_LIMIT = 6  # pair sentences at most (the rest: paired.csv)
-FIT_ALPHA = 0.01  # a logistic fit rejected at this level is said to miss the pass rates
 SCALED = {"m": ("mm", 1e3), "rad": ("mrad", 1e3), "s": ("ms", 1e3)}
 
 
@@ -141,17 +139,6 @@ def margin_sentences(margins: pd.DataFrame, manifest: dict) -> list[str]:
             out.append(
                 f"{best} tolerates the largest {name} under {_bound(first, study)}: its "
                 "interval lies above every other scheme's."
-            )
-        poor = [
-            r["scheme"]
-            for r in g.to_dict("records")
-            if _finite(r["fit_p_value"]) and r["fit_p_value"] < FIT_ALPHA
-        ]
-        if poor:
-            out.append(
-                f"The logistic fit of the pass rate against {name} misses the binned "
-                f"rates of {', '.join(poor)} (Hosmer-Lemeshow p < {FIT_ALPHA:g}): read "
-                "their margins with margins.png."
             )
     return out
 

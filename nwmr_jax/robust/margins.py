@@ -8,31 +8,35 @@ p), a scheme and a severity axis s, every draw passes or fails (a diverged draw 
   lies at or above p, "misses" where it lies below, "unresolved" where it contains p;
 - the margin: the largest severity s* up to which P(pass | s) >= p holds, P marginal over the
   other drawn quantities (they vary as drawn), with a percentile bootstrap interval; or the
-  status "holds everywhere" (P >= p over the whole drawn range) or "fails from the smallest
-  severity" (P < p already at the smallest drawn severity).
+  status "holds everywhere" (P >= p over the whole drawn range: s* is its largest severity)
+  or "fails from the smallest severity" (P < p already at the smallest drawn one: s* is it).
 
-The estimator: a logistic regression of the per-draw pass/fail on the severity,
-logit P(pass | s) = c0 + c1 s, fitted by maximum likelihood (Newton's method with step
-halving; a weak normal prior, sd 100 on the intercept and 10 on the slope per standard
-deviation of s, keeps the fit finite when passes and failures separate); s* solves
-c0 + c1 s* = logit(p), clamped to the drawn range. Why this one:
-- it uses every draw where it was drawn, with no binning, and needs no monotone shape beyond
-  the model's;
-- its s* is a smooth function of two maximum-likelihood estimates, so it converges at the
-  root-n rate and the bootstrap over draws is consistent for it; the obvious nonparametric
-  alternative, isotonic regression, estimates P(s) at the slower cube-root rate and the plain
-  bootstrap is known to be inconsistent there (Abrevaya & Huang 2005; Sen, Banerjee &
-  Woodroofe 2010), so its intervals would not keep their level;
-- the bootstrap resamples draws, the same resampled draws for every scheme and requirement of
-  an axis (the comparison stays paired), and each resample is refitted: the interval carries
-  the fit's whole uncertainty, also where the delta method's normal approximation of a ratio
-  c0 / c1 is poor.
-The price is the model: where P(pass | s) is not logistic in s (a plateau below 1, a step),
-s* is the logistic's crossing, not the curve's. `fit_p_value` is the Hosmer-Lemeshow test of
-the fit over the curve's bins (chi-square with bins - 2 degrees of freedom); a small value
-says the fit misses the binned pass rates (`pass_rates.csv` has both), and the headline says
-so. With p = 1 no logistic reaches p: the margin is then the smallest severity of a failing
-draw, without an interval.
+The estimator: the isotonic regression of the per-draw pass/fail on the severity (the
+maximum-likelihood P that does not increase with s, by pool-adjacent-violators), and s* the
+largest drawn severity at which it is >= p; the interval: the percentiles of s* over
+bootstrap resamples of the draws (the same resampled draws for every scheme and requirement of
+an axis, so the schemes' intervals are paired). Why this one:
+- monotonicity is the one assumption a severity justifies; no shape is imposed. The pass
+  rates of closed loops are not logistic: they sit on a plateau (below 1 where other drawn
+  quantities fail some draws at any severity) and fall off a cliff where the loop loses
+  control. On `sweeps/ch3_1_tolerance.toml` a logistic fit in s (tried first) put the 95 %
+  crossing of the offset-point baselines at w_a = 0.24 although their pass rate is 0.86-0.92
+  in every bin up to w_a = 0.66, never 0.95, and MFC-iPID's at 0.767 [0.766, 0.768], left of
+  its cliff at 0.775 (a Hosmer-Lemeshow test rejected the first fit, not the second). The
+  isotonic fit says "fails from the smallest severity" and 0.775;
+- the bootstrap over draws carries the sampling error of the whole fit. Its known limit:
+  where P is smooth the isotonic estimate converges at the cube-root rate and the plain
+  bootstrap is not consistent for it in theory (Abrevaya & Huang 2005; Sen, Banerjee &
+  Woodroofe 2010). Measured on pass/fail drawn from a known logistic curve (no simulation;
+  `tests/test_curves_margins.py`), the nominal 95 % interval covered the true margin in 93 %
+  of 400 replications of 1000 or 4000 continuous draws and in 94 % with 40 grid values: close
+  to, and slightly below, its level. Where P has a cliff the margin is the cliff's location
+  and its interval is narrow.
+At the smallest severities the fit rests on few draws: where P sits just below p there, the
+first draws can pass often enough to put s* (and its interval) within the first few percent
+of the range (the boundary spike of isotonic regression: about 100 draws where P = 0.90
+against p = 0.95), which says that the scheme fails essentially from the start. With p = 1
+the margin is the severity just below the first failing draw.
 """
 
 from __future__ import annotations
@@ -45,7 +49,6 @@ import pandas as pd
 from .. import stats
 from .curves import Axis, bin_of, severities
 
-PRIOR_VAR = (100.0**2, 10.0**2)  # the weak prior of the intercept and the standardized slope
 HOLDS, FAILS, MARGIN = "holds everywhere", "fails from the smallest severity", "margin"
 NO_AXIS = "no severity axis"
 MARGIN_COLUMNS = (
@@ -68,9 +71,6 @@ MARGIN_COLUMNS = (
     "margin_ci_high",
     "severity_min",
     "severity_max",
-    "fit_c0",
-    "fit_c1",
-    "fit_p_value",
     "n_boot",
 )
 PASS_COLUMNS = (
@@ -90,138 +90,111 @@ PASS_COLUMNS = (
 )
 
 
-def _terms(a, b, z, y, w):
-    """(penalized log-likelihood per resample, P(pass) per draw and resample) at (a, b)."""
-    eta = a[:, None] + b[:, None] * z[None, :]
-    e = np.exp(-np.abs(eta))
-    log1pexp = np.maximum(eta, 0.0) + np.log1p(e)  # log(1 + exp(eta)), without overflow
-    p = np.where(eta >= 0.0, 1.0, e) / (1.0 + e)
-    ll = (w * (y[None, :] * eta - log1pexp)).sum(axis=1)
-    return ll - 0.5 * (a * a / PRIOR_VAR[0] + b * b / PRIOR_VAR[1]), p
+def isotonic(values: np.ndarray, passes: np.ndarray) -> np.ndarray:
+    """The non-increasing least-squares (and maximum-likelihood) fit of `passes` against
+    `values` by pool-adjacent-violators, per draw in the input order (equal values pooled)."""
+    v, y = np.asarray(values, np.float64), np.asarray(passes, np.float64)
+    u, inv = np.unique(v, return_inverse=True)
+    w = np.bincount(inv, minlength=len(u)).astype(np.float64)
+    s = np.bincount(inv, weights=y, minlength=len(u))
+    means, weights, sizes = [], [], []
+    for wi, si in zip(w, s, strict=True):
+        m, n, k = si / wi, wi, 1
+        while means and means[-1] < m:  # a rise: pool with the block before
+            m = (means[-1] * weights[-1] + m * n) / (weights[-1] + n)
+            n += weights.pop()
+            k += sizes.pop()
+            means.pop()
+        means.append(m)
+        weights.append(n)
+        sizes.append(k)
+    fit = np.repeat(means, sizes)
+    return fit[inv]
 
 
-def _grouped(z: np.ndarray, y: np.ndarray, w: np.ndarray):
-    """The draws with equal (z, y) merged, their weights summed (the likelihood is the
-    same): a grid axis or a choice draw has few distinct severities."""
-    pairs, inverse = np.unique(np.stack([z, y]), axis=1, return_inverse=True)
-    if pairs.shape[1] > 0.5 * len(z):
-        return z, y, w
-    order = np.argsort(inverse, kind="stable")
-    starts = np.flatnonzero(np.diff(inverse[order], prepend=-1))
-    return pairs[0], pairs[1], np.add.reduceat(w[:, order], starts, axis=1)
+def _groups(values: np.ndarray, passes: np.ndarray, w: np.ndarray, p: float):
+    """The distinct severities (ascending) and, per row of the weights `w` (B x n), the
+    weight and the sum of w (pass - p) of each."""
+    order = np.argsort(values, kind="stable")
+    v, y, w = values[order], passes[order], w[:, order]
+    u, start = np.unique(v, return_index=True)
+    return u, np.add.reduceat(w, start, axis=1), np.add.reduceat(w * (y - p), start, axis=1)
 
 
-def fit_logistic(
-    z: np.ndarray, y: np.ndarray, w: np.ndarray, start=None, iters: int = 100
-) -> tuple[np.ndarray, np.ndarray]:
-    """(a, b) maximizing the penalized log-likelihood of logit P(y = 1) = a + b z, one fit
-    per row of the weights `w` (B x n: how often each draw is in a resample); Newton's method
-    from `start` (or 0), each step halved until the objective does not decrease."""
-    z, y = np.asarray(z, np.float64), np.asarray(y, np.float64)
+def crossing(values: np.ndarray, passes: np.ndarray, p: float, w: np.ndarray):
+    """(s*, status) per row of the weights `w` (B x n copies of each draw; a resample): the
+    largest severity in the resample where its isotonic fit is >= p (module docstring).
+
+    With C_i the cumulative sum of w (pass - p) over the severities up to the i-th, the
+    fit at the i-th is >= p exactly when max_{b >= i} C_b >= max_{a < i} C_a (the min-max
+    formula of isotonic regression), which holds on a leading run of severities."""
+    values, passes = np.asarray(values, np.float64), np.asarray(passes, np.float64)
     w = np.atleast_2d(np.asarray(w, np.float64))
-    z, y, w = _grouped(z, y, w)
-    B = w.shape[0]
-    a = np.zeros(B) if start is None else np.full(B, float(start[0]))
-    b = np.zeros(B) if start is None else np.full(B, float(start[1]))
-    f, p = _terms(a, b, z, y, w)
-    zs = np.stack([np.ones_like(z), z, z * z], axis=1)  # sums over draws as one product
-    for _ in range(iters):
-        g = (w * (y[None, :] - p)) @ zs[:, :2]
-        ga = g[:, 0] - a / PRIOR_VAR[0]
-        gb = g[:, 1] - b / PRIOR_VAR[1]
-        h = (w * (p * (1.0 - p))) @ zs
-        haa = h[:, 0] + 1.0 / PRIOR_VAR[0]
-        hab = h[:, 1]
-        hbb = h[:, 2] + 1.0 / PRIOR_VAR[1]
-        det = haa * hbb - hab * hab
-        da = (hbb * ga - hab * gb) / det
-        db = (haa * gb - hab * ga) / det
-        t = np.ones(B)
-        for _ in range(40):  # step halving where the objective would decrease
-            fn, pn = _terms(a + t * da, b + t * db, z, y, w)
-            worse = fn < f - 1e-12 * np.abs(f)
-            if not worse.any():
-                break
-            t = np.where(worse, 0.5 * t, t)
-        else:
-            t = np.where(worse, 0.0, t)  # no ascent left: stay
-            fn, pn = _terms(a + t * da, b + t * db, z, y, w)
-        a, b, f, p = a + t * da, b + t * db, fn, pn
-        if np.max(np.abs(t * da) + np.abs(t * db)) < 1e-10:
-            break
-    return a, b
+    u, wg, d = _groups(values, passes, w, p)
+    c = np.concatenate([np.zeros((len(w), 1)), np.cumsum(d, axis=1)], axis=1)
+    before = np.maximum.accumulate(c[:, :-1], axis=1)
+    after = np.maximum.accumulate(c[:, :0:-1], axis=1)[:, ::-1]
+    ok = after >= before - 1e-9 * (1.0 + np.abs(before))
+    here = wg > 0  # the severities in the resample
+    good = ok & here
+    g = len(u)
+    last = g - 1 - np.argmax(good[:, ::-1], axis=1)  # the last resampled one with fit >= p
+    first = np.argmax(here, axis=1)
+    none = ~good.any(axis=1)
+    every = (ok | ~here).all(axis=1)
+    s = np.where(none, u[first], u[last])
+    status = np.where(every, HOLDS, np.where(none, FAILS, MARGIN))
+    return s, status
 
 
-def crossing(a, b, p: float, z_min: float, z_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """(z*, status) per fit: the largest z in [z_min, z_max] up to which the fitted
-    P(pass) >= p (module docstring); z_min where it fails there, z_max where it holds
-    everywhere."""
-    a, b = np.atleast_1d(a), np.atleast_1d(b)
-    logit = math.log(p / (1.0 - p))
-    low = a + b * z_min < logit  # P < p at the smallest severity
-    high = a + b * z_max >= logit  # P >= p at the largest (and so everywhere, if it holds at
-    # the smallest: a logistic is monotone)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(b != 0, (logit - a) / np.where(b != 0, b, 1.0), z_max)
-    z = np.where(low, z_min, np.where(high, z_max, np.clip(z, z_min, z_max)))
-    status = np.where(low, FAILS, np.where(high, HOLDS, MARGIN))
-    return z, status
-
-
-def chi2_sf(x: float, k: int) -> float:
-    """P(chi^2_k > x): the regularized upper incomplete gamma Q(k / 2, x / 2) (series below
-    a + 1, continued fraction above, as in Numerical Recipes' gammq)."""
-    if k <= 0 or not math.isfinite(x):
-        return math.nan if k <= 0 else 0.0
-    a, x = k / 2.0, max(x, 0.0) / 2.0
-    if x == 0.0:
-        return 1.0
-    lg = a * math.log(x) - x - math.lgamma(a)
-    if x < a + 1.0:
-        term = total = 1.0 / a
-        ap = a
-        for _ in range(1000):
-            ap += 1.0
-            term *= x / ap
-            total += term
-            if abs(term) < abs(total) * 1e-15:
-                break
-        return max(0.0, 1.0 - total * math.exp(lg))
-    tiny = 1e-300
-    b_ = x + 1.0 - a
-    c, d = 1.0 / tiny, 1.0 / b_
-    h = d
-    for i in range(1, 1000):
-        an = -i * (i - a)
-        b_ += 2.0
-        d = an * d + b_
-        d = tiny if abs(d) < tiny else d
-        c = b_ + an / c
-        c = tiny if abs(c) < tiny else c
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-15:
-            break
-    return min(1.0, math.exp(lg) * h)
-
-
-def hosmer_lemeshow(y: np.ndarray, fitted: np.ndarray, groups: np.ndarray) -> float:
-    """The Hosmer-Lemeshow p-value of fitted probabilities over the given groups."""
-    hl, g = 0.0, 0
-    for k in np.unique(groups):
-        sel = groups == k
-        n, o, e = int(sel.sum()), float(y[sel].sum()), float(fitted[sel].sum())
-        den = e * (1.0 - e / n)
-        if den > 1e-12:
-            hl += (o - e) ** 2 / den
-        g += 1
-    return chi2_sf(hl, g - 2) if g > 2 else math.nan
+def estimate(
+    severity: np.ndarray, passes: np.ndarray, p: float, counts=None, level: float = 0.95
+) -> dict:
+    """The margin of one scheme, requirement and axis from the per-draw severity and
+    pass/fail (module docstring): `status`, `margin`, its percentile bootstrap interval over
+    the resamples `counts` (B x n copies of each draw; None: no interval), `n_boot` and each
+    draw's isotonic `fitted` P(pass)."""
+    v = np.asarray(severity, np.float64)
+    y = np.asarray(passes, np.float64)
+    s, status = crossing(v, y, p, np.ones((1, len(v))))
+    out = {
+        "status": str(status[0]),
+        "margin": float(s[0]),
+        "margin_ci_low": math.nan,
+        "margin_ci_high": math.nan,
+        "n_boot": 0,
+        "fitted": isotonic(v, y),
+    }
+    if counts is None or not len(counts):
+        return out
+    sb, _ = crossing(v, y, p, counts)
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(sb, [alpha, 1.0 - alpha])
+    return out | {"margin_ci_low": float(lo), "margin_ci_high": float(hi), "n_boot": len(counts)}
 
 
 def verdict(lo: float, hi: float, p: float) -> str:
-    """ "meets" (the interval at or above p), "misses" (below p) or "unresolved"."""
+    """'meets' (the interval at or above p), 'misses' (below p) or 'unresolved'."""
     return "meets" if lo >= p else "misses" if hi < p else "unresolved"
+
+
+def _base(req, scheme: str, ok: np.ndarray, level: float) -> dict:
+    k, n = int(ok.sum()), len(ok)
+    lo, hi = stats.wilson(k, n, level)
+    return {
+        "requirement": req.label,
+        "metric": req.metric,
+        "bound": req.bound,
+        "upper": req.upper,
+        "p": req.p,
+        "scheme": scheme,
+        "n_draws": n,
+        "n_pass": k,
+        "pass_rate": k / n if n else math.nan,
+        "pass_rate_ci_low": lo,
+        "pass_rate_ci_high": hi,
+        "overall": verdict(lo, hi, req.p),
+    }
 
 
 def margins(
@@ -234,67 +207,35 @@ def margins(
     seed: int = 0,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(`margins.csv`, `pass_rates.csv`): per requirement, axis and scheme (module
-    docstring); without an axis, one row per requirement and scheme with its pass rate."""
+    docstring), and per bin of the axis (`curves`' bins) the pass rate with its Wilson
+    interval beside the isotonic fit's mean; without an axis, one row per requirement and
+    scheme with its pass rate."""
     rows, pass_rows = [], []
     by = {s: draws[draws["scheme"] == s].set_index("draw").sort_index() for s in schemes}
-    for req in requirements:
-        for s in schemes:
-            d = by[s]
-            ok = req.passes(d[req.metric].to_numpy(np.float64), d["diverged"].to_numpy(bool))
-            lo, hi = stats.wilson(int(ok.sum()), len(ok), level)
-            base = {
-                "requirement": req.label,
-                "metric": req.metric,
-                "bound": req.bound,
-                "upper": req.upper,
-                "p": req.p,
-                "scheme": s,
-                "n_draws": len(ok),
-                "n_pass": int(ok.sum()),
-                "pass_rate": ok.mean() if len(ok) else math.nan,
-                "pass_rate_ci_low": lo,
-                "pass_rate_ci_high": hi,
-                "overall": verdict(lo, hi, req.p),
-            }
-            if not axes:
-                rows.append(base | {"axis": "", "status": NO_AXIS})
-    for i, ax in enumerate(axes):
-        sev = severities(draws, ax.key)
-        groups, _ = bin_of(sev.to_numpy(), ax)
-        v = sev.to_numpy()
-        n = len(v)
-        nb = stats.n_boot_for(n, n_boot)
-        rng = np.random.default_rng([seed, 5000 + i])
-        counts = stats._resample_counts(rng, n, nb) if nb else None
+
+    def passes(req, d):
+        return req.passes(d[req.metric].to_numpy(np.float64), d["diverged"].to_numpy(bool))
+
+    if not axes:
         for req in requirements:
             for s in schemes:
-                d = by[s].loc[sev.index]
-                y = req.passes(d[req.metric].to_numpy(np.float64), d["diverged"].to_numpy(bool))
-                y = y.astype(np.float64)
-                k = int(y.sum())
-                lo, hi = stats.wilson(k, n, level)
-                row = {
-                    "requirement": req.label,
-                    "metric": req.metric,
-                    "bound": req.bound,
-                    "upper": req.upper,
-                    "p": req.p,
-                    "axis": ax.key,
-                    "scheme": s,
-                    "n_draws": n,
-                    "n_pass": k,
-                    "pass_rate": k / n if n else math.nan,
-                    "pass_rate_ci_low": lo,
-                    "pass_rate_ci_high": hi,
-                    "overall": verdict(lo, hi, req.p),
-                    "severity_min": float(v.min()),
-                    "severity_max": float(v.max()),
-                    "n_boot": 0,
-                }
+                rows.append(
+                    _base(req, s, passes(req, by[s]), level) | {"axis": "", "status": NO_AXIS}
+                )
+    for i, ax in enumerate(axes):
+        sev = severities(draws, ax.key)
+        v = sev.to_numpy()
+        groups, _ = bin_of(v, ax)
+        nb = stats.n_boot_for(len(v), n_boot)
+        rng = np.random.default_rng([seed, 5000 + i])  # shared by the schemes and requirements
+        counts = stats._resample_counts(rng, len(v), nb) if nb else None
+        for req in requirements:
+            for s in schemes:
+                y = passes(req, by[s].loc[sev.index]).astype(np.float64)
+                row = _base(req, s, y, level) | {"axis": ax.key}
                 est = estimate(v, y, req.p, counts, level)
                 fitted = est.pop("fitted")
-                row |= est
-                row["fit_p_value"] = hosmer_lemeshow(y, fitted, groups)
+                row |= est | {"severity_min": float(v.min()), "severity_max": float(v.max())}
                 rows.append(row)
                 for g in np.unique(groups):
                     sel = groups == g
@@ -319,44 +260,3 @@ def margins(
                     )
     out = pd.DataFrame(rows, columns=list(MARGIN_COLUMNS))
     return out, pd.DataFrame(pass_rows, columns=list(PASS_COLUMNS))
-
-
-def estimate(
-    severity: np.ndarray, passes: np.ndarray, p: float, counts=None, level: float = 0.95
-) -> dict:
-    """The margin of one scheme, requirement and axis from the per-draw severity and
-    pass/fail (module docstring): `status`, `margin`, its percentile bootstrap interval over
-    the resamples `counts` (B x n copies per draw; None: no interval), the fit
-    logit P(pass) = fit_c0 + fit_c1 s, `n_boot`, and each draw's `fitted` probability."""
-    v = np.asarray(severity, np.float64)
-    y = np.asarray(passes, np.float64)
-    n, nan = len(v), math.nan
-    mu, sd = float(v.mean()), float(v.std())
-    sd = sd if sd > 0 else 1.0
-    z = (v - mu) / sd
-    z_min, z_max = float(z.min()), float(z.max())
-    a, b = fit_logistic(z, y, np.ones((1, n)))
-    a, b = float(a[0]), float(b[0])
-    out = {
-        "fit_c0": a - b * mu / sd,  # logit P = c0 + c1 s in the severity's unit
-        "fit_c1": b / sd,
-        "fitted": 1.0 / (1.0 + np.exp(-(a + b * z))),
-        "margin_ci_low": nan,
-        "margin_ci_high": nan,
-        "n_boot": 0,
-    }
-    if p >= 1.0:  # no logistic reaches 1: the smallest severity of a failing draw
-        fails = v[y < 0.5]
-        if not len(fails):
-            return out | {"status": HOLDS, "margin": float(v.max())}
-        m = float(fails.min())
-        return out | {"status": FAILS if m <= v.min() else MARGIN, "margin": m}
-    zs, status = crossing(a, b, p, z_min, z_max)
-    out |= {"status": str(status[0]), "margin": float(mu + sd * zs[0])}
-    if counts is None or not len(counts):
-        return out
-    ab, bb = fit_logistic(z, y, counts, start=(a, b))
-    zb, _ = crossing(ab, bb, p, z_min, z_max)
-    alpha = (1.0 - level) / 2.0
-    lo, hi = np.quantile(mu + sd * zb, [alpha, 1.0 - alpha])
-    return out | {"margin_ci_low": float(lo), "margin_ci_high": float(hi), "n_boot": len(counts)}

@@ -69,7 +69,8 @@ def curve_figure(
     pass_rates: pd.DataFrame | None = None,
 ):
     """The degradation curve of `metric` (module docstring), one column per severity axis
-    (`axes`, default every axis in `curves`)."""
+    (`axes`, default every axis in `curves`); each scheme's mean is the line with gid
+    "mean:<axis>:<scheme>"."""
     c = curves[curves["metric"] == metric]
     keys = list(axes or dict.fromkeys(c["axis"]))
     colors = style.scheme_colors(study.schemes)
@@ -191,8 +192,9 @@ def curve_figure(
 
 def margin_figure(margins: pd.DataFrame, pass_rates: pd.DataFrame, study: Study, manifest: dict):
     """Per requirement and severity axis: each scheme's pass rate per bin with its Wilson
-    interval (points), the logistic fit (line), the probability p (dashed) and the margin
-    with its interval (vertical line and band)."""
+    interval (points), the isotonic fit's mean per bin (steps), the probability p (dashed)
+    and the margin with its interval (vertical line with gid "margin:<axis>:<scheme>", and a
+    band)."""
     m = margins[margins["status"] != "no severity axis"] if margins is not None else margins
     panels = [] if m is None else list(dict.fromkeys(zip(m["requirement"], m["axis"], strict=True)))
     colors = style.scheme_colors(study.schemes)
@@ -228,10 +230,7 @@ def margin_figure(margins: pd.DataFrame, pass_rates: pd.DataFrame, study: Study,
                     lw=0.9,
                     label=s,
                 )
-                xs = np.linspace(r["severity_min"], r["severity_max"], 200)
-                a.plot(
-                    xs, 1.0 / (1.0 + np.exp(-(r["fit_c0"] + r["fit_c1"] * xs))), color=col, lw=1.2
-                )
+                a.step(pr["x"], pr["fitted"], where="mid", color=col, lw=1.2)
                 if r["status"] == "margin":
                     a.axvline(r["margin"], color=col, lw=1.0, ls="-.", gid=f"margin:{key}:{s}")
                     lo, hi = r["margin_ci_low"], r["margin_ci_high"]
@@ -241,8 +240,8 @@ def margin_figure(margins: pd.DataFrame, pass_rates: pd.DataFrame, study: Study,
             a.set_ylim(-0.03, 1.03)
             a.set(ylabel=f"P({req})", xlabel=textwrap.fill(severity_label(key, manifest), 60))
             a.set_title(
-                f"{req} with p = {p_req:g}: pass rate per bin ({level} Wilson), logistic "
-                f"fit (line), margin ({level} band)",
+                f"{req} with p = {p_req:g}: pass rate per bin ({level} Wilson), isotonic "
+                f"fit (steps), margin ({level} band)",
                 fontsize=8.5,
             )
         for a in flat[len(panels) :]:

@@ -28,8 +28,8 @@ def _interval(v: float, lo: float, hi: float, d: int) -> str:
 
 def margin_rows(out: str | Path) -> pd.DataFrame | None:
     """`margins.csv` as the report and the summary show it (None without requirements):
-    requirement, severity, scheme, pass rate [CI], overall verdict, margin [CI] or status,
-    the drawn range and the fit's Hosmer-Lemeshow p-value."""
+    requirement, severity, scheme, pass rate [CI], overall verdict, margin [CI] or status and
+    the drawn range."""
     path = Path(out) / "margins.csv"
     if not path.is_file():
         return None
@@ -56,9 +56,6 @@ def margin_rows(out: str | Path) -> pd.DataFrame | None:
                 "overall": r["overall"],
                 "margin [CI]": margin,
                 "drawn range": rng,
-                "fit p": ""
-                if not math.isfinite(r.get("fit_p_value", math.nan))
-                else f"{r['fit_p_value']:.3g}",
             }
         )
     return pd.DataFrame(rows)
@@ -66,10 +63,10 @@ def margin_rows(out: str | Path) -> pd.DataFrame | None:
 
 MARGINS_CAPTION = (
     "Tolerance margins. Per requirement and severity, each scheme's pass rate per bin (points, "
-    "{level} Wilson intervals), the logistic fit of the per-draw pass/fail (line), the "
-    "probability the requirement asks for (dashed) and the margin: the largest severity up to "
-    "which the fit stays at or above it ({level} bootstrap band). The other drawn quantities "
-    "vary as drawn."
+    "{level} Wilson intervals), the isotonic (non-increasing) fit of the per-draw pass/fail "
+    "(steps, its mean per bin), the probability the requirement asks for (dashed) and the "
+    "margin: the largest severity up to which the fit stays at or above it ({level} bootstrap "
+    "band). The other drawn quantities vary as drawn."
 )
 CURVE_CAPTION = (
     "Degradation of {metric} with the severity. Top: per scheme the mean per bin (line) with "
