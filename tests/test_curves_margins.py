@@ -263,7 +263,7 @@ def test_holds_everywhere_and_fails_from_the_smallest_severity():
     y3 = (rng.uniform(size=4000) < np.where(s3 < 0.7, 0.9, 0.0)).astype(float)
     c3 = st._resample_counts(rng, 4000, 100)
     for seed in range(5):
-        y3 = (np.random.default_rng(seed).uniform(size=4000) < np.where(s3 < 0.7, 0.9, 0.0))
+        y3 = np.random.default_rng(seed).uniform(size=4000) < np.where(s3 < 0.7, 0.9, 0.0)
         e = rm.estimate(s3, y3.astype(float), 0.95, c3)
         assert e["status"] == "fails from the smallest severity" or e["margin"] < 0.03, e
         assert e["margin_ci_high"] < 0.08
