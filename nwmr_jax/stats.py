@@ -49,37 +49,38 @@ def point_stats(x: np.ndarray) -> dict[str, float]:
     if len(x) == 0:
         return {s: math.nan for s in STATS}
     out = {"mean": float(np.mean(x)), "std": float(np.std(x, ddof=1)) if len(x) > 1 else 0.0}
-    for name, p in QUANTILES.items():
-        out[name] = float(np.quantile(x, p))
+    qs = np.quantile(x, list(QUANTILES.values()))
+    for name, q in zip(QUANTILES, qs, strict=True):
+        out[name] = float(q)
     out["cvar95"] = float(np.mean(x[x >= out["p95"]]))
     return out
 
 
 def _boot_stats(xs: np.ndarray, counts: np.ndarray) -> dict[str, np.ndarray]:
-    """Statistics of resamples of the sorted values `xs`, `counts[b, i]` copies of xs[i]."""
+    """Statistics of resamples of the sorted values `xs`, `counts[b, i]` copies of xs[i]
+    (every resample at once: a quantile is the first sorted value whose cumulative count
+    reaches p n, CVaR95 the mean from the p95 on)."""
     n = xs.shape[0]
     mean = counts @ xs / n
     var = np.maximum(counts @ (xs * xs) / n - mean * mean, 0.0) * (n / (n - 1))
     out: dict[str, np.ndarray] = {"mean": mean, "std": np.sqrt(var)}
-    qs = {name: np.empty(len(counts)) for name in QUANTILES}
-    cvar = np.empty(len(counts))
     cws = np.cumsum(counts, axis=1)
-    for r, (c, cw) in enumerate(zip(counts, cws, strict=True)):
-        for name, p in QUANTILES.items():
-            k = min(int(np.searchsorted(cw, p * n, side="left")), n - 1)
-            qs[name][r] = xs[k]
-            if name == "p95":
-                cvar[r] = float(c[k:] @ xs[k:]) / float(c[k:].sum())
-    out.update(qs)
-    out["cvar95"] = cvar
+    rows = np.arange(len(counts))
+    for name, p in QUANTILES.items():
+        k = np.minimum((cws < p * n).sum(axis=1), n - 1)
+        out[name] = xs[k]
+        if name == "p95":
+            tail_cx = np.cumsum((counts * xs)[:, ::-1], axis=1)[:, ::-1]
+            tail_c = np.cumsum(counts[:, ::-1], axis=1)[:, ::-1]
+            out["cvar95"] = tail_cx[rows, k] / tail_c[rows, k]
     return out
 
 
 def _resample_counts(rng: np.random.Generator, n: int, b: int) -> np.ndarray:
-    """b multinomial resamples of n draws, as copies per draw (b x n, as floats for BLAS)."""
-    return np.stack([np.bincount(rng.integers(0, n, n), minlength=n) for _ in range(b)]).astype(
-        np.float64
-    )
+    """b multinomial resamples of n draws, as copies per draw (b x n, as floats for BLAS);
+    the same numbers as b successive rng.integers(0, n, n)."""
+    idx = rng.integers(0, n, (b, n)) + n * np.arange(b)[:, None]
+    return np.bincount(idx.ravel(), minlength=b * n).reshape(b, n).astype(np.float64)
 
 
 def boot_ci(
@@ -100,7 +101,8 @@ def boot_ci(
         counts = _resample_counts(rng, n, n_boot)
     got = _boot_stats(xs, counts[:, order])
     a = (1.0 - level) / 2.0
-    return {s: tuple(float(q) for q in np.quantile(got[s], [a, 1.0 - a])) for s in STATS}
+    q = np.quantile(np.stack([got[s] for s in STATS]), [a, 1.0 - a], axis=1)
+    return {s: (float(q[0, i]), float(q[1, i])) for i, s in enumerate(STATS)}
 
 
 def wilson(k: int, n: int, level: float) -> tuple[float, float]:
