@@ -331,7 +331,9 @@ def test_printed_summary_and_report_open_with_the_headline(sweeps, capsys):
     text = study_summary(out, ["pos_rmse"])
     lines = hl.from_folder(out)
     assert lines and text.startswith("headline")
-    assert "keeps pos_max <= 0.12 m with 80 % probability" in text.split("\n\n")[0]
+    first = " ".join(text.split("\n\n")[0].split())  # the headline paragraph, unwrapped
+    assert first.startswith("headline") and f"- {lines[0]}" in first
+    assert lines[0].startswith("pos_max <= 0.12 m with 80 % probability: kanayama_pi ")
     assert text.rstrip().splitlines()[-1].startswith("pos_max <= 0.12")  # margins at the end
     assert "tolerance margins (margins.csv):" in text
     assert "per grid cell (summary.csv, pooled = False):" in text
@@ -389,14 +391,21 @@ def test_headline_says_only_what_the_intervals_support():
     ])  # fmt: skip
     text = hl.margin_sentences(m, MAN)
     assert text[0] == (
-        "a keeps pos_max <= 0.1 m with 95 % probability up to w_a = 0.38 [0.35, 0.41]; "
-        "b up to 0.21 [0.18, 0.24]."
+        "pos_max <= 0.1 m with 95 % probability: a keeps it up to w_a = 0.38 [0.35, 0.41]; "
+        "b keeps it up to w_a = 0.21 [0.18, 0.24]."
     )
     assert text[1].startswith("a tolerates the largest w_a")
     m.loc[1, ["margin", "margin_ci_low", "margin_ci_high"]] = [0.34, 0.30, 0.37]  # overlap
     assert len(hl.margin_sentences(m, MAN)) == 1
     m.loc[0, "status"] = "holds everywhere"
-    assert "over the whole drawn range (w_a up to 0.500" in hl.margin_sentences(m, MAN)[0]
+    assert (
+        "a keeps it over the whole drawn range (w_a up to 0.500" in hl.margin_sentences(m, MAN)[0]
+    )
+    m.loc[1, "status"] = "fails from the smallest severity"
+    assert (
+        "b misses it from the smallest drawn w_a (0.000; margin interval [0.30, 0.37])"
+        in (hl.margin_sentences(m, MAN)[0])
+    )
 
 
 # --- detection counted as a reviewer counts it --------------------------------------------

@@ -3,9 +3,9 @@
 Generated from a sweep's tables (margins, paired, curves, summary: the pooled rows) in this
 order, each sentence saying only what its intervals support:
 
-1. per requirement and severity axis, how far each scheme keeps the requirement: "mfc_ipid
-   keeps pos_max <= 0.15 m with 95 % probability up to w_a = 0.73 [0.72, 0.74]; ...", or
-   that it holds over the whole drawn range, or fails from the smallest severity; the scheme
+1. per requirement and severity axis, how far each scheme keeps the requirement: "pos_max <=
+   0.15 m with 95 % probability: mfc_ipid keeps it up to w_a = 0.775 [0.774, 0.780]; ...",
+   over the whole drawn range, or misses it from the smallest drawn severity; the scheme
    whose margin interval lies above every other's is named as tolerating the most; without a
    severity axis, the pass rate of each scheme;
 2. per pair of schemes, on the first plot metric: "A beats B on pos_rmse in 93.0 % [91.7,
@@ -112,27 +112,25 @@ def margin_sentences(margins: pd.DataFrame, manifest: dict) -> list[str]:
         sev = (lambda x: f"{x:g}") if discrete else (lambda x, d=d: f"{x:.{d}f}")
         smin, smax = sev(first["severity_min"]), sev(first["severity_max"])
         clauses = []
-        for i, r in enumerate(g.to_dict("records")):
+        for r in g.to_dict("records"):
             lo, hi = r["margin_ci_low"], r["margin_ci_high"]
             dd = decimals(hi - lo) if _finite(lo, hi) and hi > lo else d
             num = (lambda x: f"{x:g}") if discrete else (lambda x, dd=dd: f"{x:.{dd}f}")
             ci = f"[{num(lo)}, {num(hi)}]" if _finite(lo, hi) else "(no interval)"
             if r["status"] == "holds everywhere":
-                what = f"over the whole drawn range ({name} up to {smax}{tail})"
+                what = f"keeps it over the whole drawn range ({name} up to {smax}{tail}"
                 if _finite(lo) and lo < r["severity_max"]:
-                    what += f", though the margin's interval {ci} reaches below it"
+                    what += f"; margin interval {ci}"
+                what += ")"
             elif str(r["status"]).startswith("fails"):
-                what = f"not even at the smallest drawn {name} ({smin}{tail})"
+                what = f"misses it from the smallest drawn {name} ({smin}{tail}"
                 if _finite(hi) and hi > r["severity_min"]:
-                    what += f", though the margin's interval {ci} reaches above it"
+                    what += f"; margin interval {ci}"
+                what += ")"
             else:
-                lead = f"{name} = " if i == 0 else ""
-                what = f"up to {lead}{num(r['margin'])}{tail} {ci}"
-            clauses.append(f"{r['scheme']} {what}" if i else what)
-        s0 = g.iloc[0]["scheme"]
-        text = f"{s0} keeps {_bound(first, study)} with {pct} probability {clauses[0]}"
-        if len(clauses) > 1:
-            text += "; " + "; ".join(clauses[1:])
+                what = f"keeps it up to {name} = {num(r['margin'])}{tail} {ci}"
+            clauses.append(f"{r['scheme']} {what}")
+        text = f"{_bound(first, study)} with {pct} probability: " + "; ".join(clauses)
         out.append(text + ".")
         best = _best(g)
         if best is not None:
