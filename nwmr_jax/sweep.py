@@ -176,7 +176,8 @@ class SweepResult:
     def _axes(self) -> list:
         from .robust.curves import Axis
 
-        return [Axis(**{**a, "metrics": tuple(a["metrics"])}) for a in self.manifest["severity"]]
+        axes = self.manifest.get("severity") or []  # none in a folder of an older version
+        return [Axis(**{**a, "metrics": tuple(a["metrics"])}) for a in axes]
 
     def _axis(self, key: str | None, bins: int | None = None, metrics=None):
         """The severity axis `key` (a stored axis, or any drawn key), with `bins`/`metrics`."""
@@ -206,6 +207,10 @@ class SweepResult:
         m = self.manifest
         return m.get("bootstrap", 200), m.get("confidence", 0.95), m["seed"]
 
+    def _curve_metrics(self) -> list[str]:
+        m = self.manifest
+        return list(m.get("curve_metrics") or m["plots"]["metrics"])
+
     def curves(self, key: str | None = None, bins: int | None = None, metrics=None):
         """The degradation curves (`curves.csv`) as a DataFrame: all of them, or those of
         severity `key`; recomputed from the draws for `bins` equal-count bins, other
@@ -221,7 +226,7 @@ class SweepResult:
         ax = self._axis(key, bins, metrics)
         m = self.manifest
         return rc.curves(
-            self.draws, m["schemes"], m["drawn"], [ax], m["curve_metrics"], *self._stat_args()
+            self.draws, m["schemes"], m["drawn"], [ax], self._curve_metrics(), *self._stat_args()
         )
 
     def curve_pairs(self, key: str | None = None, bins: int | None = None, metrics=None):
@@ -241,10 +246,10 @@ class SweepResult:
             m["schemes"],
             m["drawn"],
             [ax],
-            m["curve_metrics"],
+            self._curve_metrics(),
             *self._stat_args(),
             m["n_draws"],
-            m["grid_keys"],
+            m.get("grid_keys", []),
         )
 
     def cell_paired(self, scheme: str, key: str, baseline: float, metrics=None):
@@ -253,15 +258,16 @@ class SweepResult:
         from .robust.curves import cell_differences
 
         m = self.manifest
-        if key not in m["grid_keys"]:
-            raise ConfigError(f"{key!r}: not a grid axis of this sweep; grid: {m['grid_keys']}")
+        grid = m.get("grid_keys") or [d["key"] for d in m["draws"] if d["dist"] == "grid"]
+        if key not in grid:
+            raise ConfigError(f"{key!r}: not a grid axis of this sweep; grid: {grid or 'none'}")
         return cell_differences(
             self.draws,
             scheme,
             key,
             float(baseline),
             m["n_draws"],
-            m["grid_keys"],
+            grid,
             m["drawn"],
             metrics,
             *self._stat_args(),
@@ -278,6 +284,7 @@ class SweepResult:
     def _margins(self, requirements=None, keys=None):
         from .requirements import Requirement, from_tables
         from .robust import margins as rm
+        from .stats import metric_columns
 
         m = self.manifest
         if requirements is None:
@@ -288,7 +295,8 @@ class SweepResult:
         else:
             reqs = list(requirements)
             if reqs and isinstance(reqs[0], dict):
-                reqs = list(from_tables(reqs, list(self.draws.columns), "requirements"))
+                names = metric_columns(self.draws, m["drawn"])
+                reqs = list(from_tables(reqs, names, "requirements"))
         axes = self._axes() if keys is None else [self._axis(k) for k in keys]
         return rm.margins(self.draws, m["schemes"], reqs, axes, *self._stat_args())
 

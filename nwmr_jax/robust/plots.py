@@ -202,7 +202,7 @@ def margin_figure(margins: pd.DataFrame, pass_rates: pd.DataFrame, study: Study,
     cols = min(2, max(1, len(panels)))
     rows = -(-max(1, len(panels)) // cols)
     with style.context():
-        fig = Figure(figsize=(6.4 * cols + 2.2, 4.4 * rows), layout="constrained")
+        fig = Figure(figsize=(max(10.5, 6.4 * cols + 2.6), 4.4 * rows), layout="constrained")
         ax = fig.subplots(rows, cols, squeeze=False)
         flat = list(ax.flat)
         for a, (req, key) in zip(flat, panels, strict=False):
