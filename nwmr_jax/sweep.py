@@ -309,6 +309,13 @@ class SweepResult:
         axes = [key] if key is not None else None
         curves = self.curves(key) if key is not None else self.curves_table
         pairs = self.curve_pairs(key) if key is not None else self.curves_paired
+        have = sorted(set(curves["metric"])) if curves is not None else []
+        if metric not in have:
+            raise ConfigError(
+                f"{metric!r}: no degradation curve of it in this sweep; curves of: "
+                f"{', '.join(have) or 'none (no severity axis)'}; res.curve_figure(metric, "
+                "key) with `key` a drawn key computes one"
+            )
         return curve_figure(
             curves,
             pairs,

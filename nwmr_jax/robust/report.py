@@ -86,7 +86,9 @@ def figures(out: str | Path) -> list[tuple[str, str]]:
     found = []
     if (out / "margins.png").is_file():
         found.append(("margins.png", MARGINS_CAPTION.format(level=level)))
-    for m in man.get("curve_metrics") or []:
+    curves = out / "curves.csv"
+    metrics = list(dict.fromkeys(pd.read_csv(curves)["metric"])) if curves.is_file() else []
+    for m in metrics:
         if (out / f"curve_{m}.png").is_file():
             found.append((f"curve_{m}.png", CURVE_CAPTION.format(metric=m, level=level)))
     return found
