@@ -401,7 +401,8 @@ def most_influential(sens: pd.DataFrame, metric: str) -> str | None:
 #                 the pre-onset stretch of the faulty ones pooled);
 #   p_d_any     = P(an alarm at or after the onset within the window) over the faulty draws,
 #                 whatever came before the onset.
-# AUC: the trapezoid area under (p_fa, p_d) with the ends (0, 0) and (1, 1). The operating
+# AUC: the trapezoid area through (p_fa, p_d) with the ends (0, 0) and (1, 1), dominated
+# thresholds left out (`auc`). The operating
 # point at a target p_fa is the smallest grid threshold with p_fa <= target (the most
 # sensitive admissible alarm); none where even the largest threshold alarms more, or where
 # p_fa is undefined (no fault-free draw: `sweep.detection_tables` warns).
@@ -479,11 +480,19 @@ def detection(
 
 
 def auc(p_fa: np.ndarray, p_d: np.ndarray) -> float:
-    """Trapezoid area under the ROC points with the ends (0, 0) and (1, 1) added."""
+    """Trapezoid area through the ROC points with the ends (0, 0) and (1, 1) added, the
+    dominated points left out: p_d counts no draw that alarmed before the onset, so a low
+    threshold can have a higher p_fa and a lower p_d than a higher one; such a point (below
+    the p_d of a point with no larger p_fa) is one no one would choose. Where p_d never
+    falls as p_fa grows, this is the plain trapezoid area."""
     x = np.concatenate([[0.0], np.asarray(p_fa, float), [1.0]])
     y = np.concatenate([[0.0], np.asarray(p_d, float), [1.0]])
+    keep = np.isfinite(x) & np.isfinite(y)
+    x, y = x[keep], y[keep]
     order = np.lexsort((y, x))
     x, y = x[order], y[order]
+    best = y >= np.maximum.accumulate(y)
+    x, y = x[best], y[best]
     return float(np.sum(np.diff(x) * (y[1:] + y[:-1]) / 2.0))
 
 

@@ -435,6 +435,14 @@ def test_a_pre_onset_alarm_is_a_false_alarm_and_not_a_detection():
     assert (t.p_fa_ci_low, t.p_fa_ci_high) == pytest.approx((ci.low, ci.high), abs=1e-12)
 
 
+def test_auc_leaves_out_dominated_thresholds():
+    # monotone points: the plain trapezoids through (0,0) (0.1,0.5) (0.4,0.9) (1,1)
+    plain = 0.1 * 0.25 + 0.3 * 0.7 + 0.6 * 0.95
+    assert st.auc([0.1, 0.4], [0.5, 0.9]) == pytest.approx(plain, abs=1e-12)
+    # a low threshold that alarms on noise before the onset: p_fa 0.9, p_d 0.2; dominated
+    assert st.auc([0.1, 0.4, 0.9], [0.5, 0.9, 0.2]) == pytest.approx(plain, abs=1e-12)
+
+
 def test_detection_finalize_counts_a_pre_onset_alarm_as_no_detection():
     import jax.numpy as jnp
 
