@@ -49,6 +49,18 @@ def decimals(width: float, value: float | None = None) -> int:
     return 2
 
 
+def interval_decimals(v: float, lo: float, hi: float) -> int:
+    """`decimals(hi - lo)`, plus up to two where the value would print as an end of its
+    interval that it is not (0.719 [0.7186, 0.731] is not "0.72 [0.72, 0.73]")."""
+    d = decimals(hi - lo, v)
+    for _ in range(2):
+        same = any(f"{v:.{d}f}" == f"{x:.{d}f}" and v != x for x in (lo, hi))
+        if not same:
+            break
+        d += 1
+    return d
+
+
 def quantity(v: float, lo: float, hi: float, unit: str | None) -> str:
     """`v [lo, hi] unit`, in mm / mrad / ms where the values are below 0.1 of m / rad / s."""
     unit = unit or ""
@@ -60,7 +72,7 @@ def quantity(v: float, lo: float, hi: float, unit: str | None) -> str:
     tail = f" {unit}" if unit else ""
     if not _finite(lo, hi):
         return f"{v:.{decimals(math.nan, v)}f}{tail} (no interval)"
-    d = decimals(hi - lo, v)
+    d = interval_decimals(v, lo, hi)
     return f"{v:.{d}f}{tail} [{lo:.{d}f}, {hi:.{d}f}]"
 
 
@@ -114,7 +126,7 @@ def margin_sentences(margins: pd.DataFrame, manifest: dict) -> list[str]:
         clauses = []
         for r in g.to_dict("records"):
             lo, hi = r["margin_ci_low"], r["margin_ci_high"]
-            dd = decimals(hi - lo) if _finite(lo, hi) and hi > lo else d
+            dd = interval_decimals(r["margin"], lo, hi) if _finite(lo, hi) and hi > lo else d
             num = (lambda x: f"{x:g}") if discrete else (lambda x, dd=dd: f"{x:.{dd}f}")
             ci = f"[{num(lo)}, {num(hi)}]" if _finite(lo, hi) else "(no interval)"
             if r["status"] == "holds everywhere":
