@@ -15,6 +15,10 @@ Random draws are sampled `n_draws` times; grid axes are crossed with each other 
 random draws, so a spec with grids of sizes g1, g2 runs g1 * g2 * n_draws draws (how the
 values are drawn: `draws`).
 
+Severity axes (degradation curves and tolerance margins, `robust`): every grid axis, every
+[[draw]] with `severity = true`, and the key of every [[curve]] table (key, bins, metrics,
+baseline); [[requirement]] tables bound a metric with a probability (`requirements`).
+
 Ranges: a distribution whose support leaves the allowed range of its key is rejected when the
 spec is read (a value is never silently clipped): normal only for keys that allow any real
 number, lognormal only for keys that allow every positive number; otherwise use uniform or
