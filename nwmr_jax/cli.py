@@ -669,6 +669,7 @@ def _tune(args, tune, spec, out: Path) -> int:
         f"(best at step {man['best_step']}; stopped: {man['stop_reason']}) in "
         f"{man['wall_s']:.1f} s (compile {man['compile_s']:.1f} s); wrote {out}/"
     )
+    print(tune.spent_line(man))
     held = man["heldout"]
     for r in held["rows"]:
         if r["quantity"] == "objective" or len(held["rows"]) <= 8:

@@ -70,7 +70,8 @@ from __future__ import annotations
 from .gradients import FORWARD_MAX_GAINS, SEGMENT_STEPS, gradient_mode, make_value_and_grad
 from .loop import TuneState, evaluate, init_state, make_optimizer, make_update, tune
 from .objective import Batch, make_batch, make_objective, make_value
-from .output import dumps_toml, tuned_table, write_outputs, write_tuned
+from .ledger import Ledger
+from .output import dumps_toml, spent_line, tuned_table, write_outputs, write_tuned
 from .param import Transform, make_transform, set_gains
 from .spec import (
     GAIN_KEYS,
@@ -99,6 +100,7 @@ __all__ = [
     "GAIN_KEYS",
     "Gain",
     "INTEGRAL_SUFFIXES",
+    "Ledger",
     "MAX_BATCH",
     "OPTIMIZERS",
     "OPTIMIZER_KEYS",
@@ -125,6 +127,7 @@ __all__ = [
     "metric_names",
     "set_gains",
     "spec_from_table",
+    "spent_line",
     "tune",
     "tuned_table",
     "write_outputs",

@@ -1,7 +1,9 @@
-"""The loop: optax updates in the unconstrained coordinates, rejected steps, the best gains."""
+"""The loop: the phases of a tune (CMA-ES and its restarts, the polish, a gradient method),
+one running cost (`ledger.Ledger`) through all of them, rejected steps, the best gains."""
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -17,7 +19,9 @@ from ..progress import bar as progress_bar
 from ..specs import ConfigError
 from .cmaes import search
 from .gradients import gradient_mode, make_value_and_grad
-from .objective import make_batch
+from .lbfgs import minimize
+from .ledger import Ledger, measure_gradient_cost
+from .objective import make_batch, make_value
 from .param import Transform, make_transform
 from .spec import OptimizerSettings, TuneSpec, leaf_value
 from .stopping import converged
@@ -89,46 +93,75 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
     }
 
 
+def polish_reserve(spec: TuneSpec) -> tuple[float, int]:
+    """(forward-equivalents, rows) CMA-ES leaves for the polish: `optimizer.polish` of the
+    budget and of the step cap (none without a polish)."""
+    s = spec.settings
+    if spec.optimizer != "cmaes" or not s.polish:
+        return 0.0, 0
+    return s.polish * s.budget, math.ceil(s.polish * s.steps)
+
+
 def tune(
-    spec: TuneSpec, progress: bool = True, vg=None, batch=None, value=None, on_accept=None
+    spec: TuneSpec,
+    progress: bool = True,
+    vg=None,
+    batch=None,
+    value=None,
+    on_accept=None,
+    gradient_cost: float | None = None,
 ) -> dict:
-    """Run the optimizer; return the history and the best gains (nothing is written).
+    """Run the optimizer; return the history, the best gains and the cost (nothing is written).
 
     `on_accept(step, best, history)`, if given, is called whenever an accepted step (or
     generation) is the new best (`best` is its history row): `nwmr tune` writes tuned.toml
     there, so that an interrupted or failed tune keeps its best gains.
 
-    Gradient methods (adam, sgd, rmsprop) run `_descend`; cmaes runs `cmaes.search` and then,
-    with `optimizer.polish = N`, N adam steps from its best point. The stop reason is
-    "converged" (`optimizer.tol` over `optimizer.window`), "steps" or "max_retries".
+    cmaes runs `cmaes.search` (with `optimizer.restarts` IPOP restarts) and then, with
+    `optimizer.polish > 0`, L-BFGS (`lbfgs.py`) from its best point in the coordinates of its
+    final step size and covariance, on what is left of the budget; lbfgs runs L-BFGS from the
+    start; adam, sgd and rmsprop run `_descend`. Every phase draws on one `Ledger`: the budget
+    (`optimizer.budget` forward-equivalents) and the step cap (`optimizer.steps` rows) are
+    the whole tune's. A gradient is charged `gradient_cost` forward passes (default:
+    `optimizer.gradient_cost`, or measured once here when that is 0).
     vg, value: stand-ins for the compiled value-and-gradient and population objective.
     """
     t_start = time.perf_counter()
     mesh = local_mesh()
     batch = batch or make_batch(spec, mesh)
     s = spec.settings
+    ledger = Ledger(s.budget, s.steps)
+    ledger.t0 = t_start
     if spec.optimizer == "cmaes":
-        res = search(spec, batch, mesh, progress, value, on_accept)
-        if s.polish:
-            start = np.asarray([res["best"][k] for k in spec.keys], np.float64)
-            pol = _descend(
+        res = search(spec, batch, mesh, progress, value, on_accept, ledger, polish_reserve(spec))
+        if s.polish and ledger.refusal() == "":
+            grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
+            pol = _quasi_newton(
                 spec,
-                batch,
-                mesh,
-                "adam",
-                s.polish,
+                grads,
+                res["best_z"],
+                res["scale"],
+                "polish",
+                len(res["history"]),
                 progress,
-                vg,
-                x_start=start,
-                first_step=len(res["history"]),
-                evals=res["evaluations"],
-                on_accept=_after(on_accept, res["history"]),
+                _after(on_accept, res["history"]),
             )
             res = _join(res, pol)
+        else:
+            res["stop_reason"] = f"cmaes: {res['stop_reason']}"
     else:
-        res = _descend(
-            spec, batch, mesh, spec.optimizer, s.steps, progress, vg, on_accept=on_accept
-        )
+        grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
+        if spec.optimizer == "lbfgs":
+            start = np.asarray([g.start for g in spec.gains], np.float64)
+            z0 = grads.transform.inverse(start)
+            scale = s.sigma * np.eye(len(z0))
+            res = _quasi_newton(spec, grads, z0, scale, "lbfgs", 0, progress, on_accept, start)
+        else:
+            res = _descend(spec, grads, spec.optimizer, progress, on_accept)
+    res["batch"] = batch
+    res["cost"] = ledger.report()
+    res["evaluations"] = ledger.candidates + ledger.gradients
+    res["rejected_candidates"] = int(sum(r.get("n_rejected", 0) for r in res["history"]))
     res["wall_s"] = time.perf_counter() - t_start
     res["t_start"] = t_start
     return res
@@ -149,83 +182,176 @@ def _join(search: dict, polish: dict) -> dict:
     best = [r for r in (search["best"], polish["best"]) if r is not None]
     out["best"] = min(best, key=lambda r: r["objective"])
     out["rejected"] = search["rejected"] + polish["rejected"]
-    out["stop_reason"] = f"{search['stop_reason']}; polish: {polish['stop_reason']}"
+    out["stop_reason"] = f"cmaes: {search['stop_reason']}; polish: {polish['stop_reason']}"
     out["compile_s"] = search["compile_s"] + polish["compile_s"]
     out["run_s"] = search["run_s"] + polish["run_s"]
+    out["population"], out["restarts"] = search["population"], search["restarts"]
     return out
 
 
-def _descend(
-    spec,
-    batch,
-    mesh,
-    name,
-    steps,
-    progress,
-    vg=None,
-    x_start=None,
-    first_step=0,
-    evals=0,
-    on_accept=None,
+class _Gradients:
+    """The compiled value-and-gradient of a tune, its measured cost and the parametrization."""
+
+    def __init__(self, spec, batch, mesh, vg, ledger: Ledger, cost: float | None):
+        t0 = time.perf_counter()
+        dtype = float_dtype()
+        self.spec, self.batch, self.mesh, self.ledger = spec, batch, mesh, ledger
+        self.mode = gradient_mode(spec)
+        self.rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+        start = [g.start for g in spec.gains]
+        x0 = jax.device_put(jnp.asarray(start, dtype), self.rep)
+        vg = vg or make_value_and_grad(spec, batch, mesh)
+        if hasattr(vg, "lower"):  # compiled here, once, for the timing; reused for every step
+            vg = vg.lower(x0, batch.values, batch.mask).compile()
+        self.vg = vg
+        cost = cost or spec.settings.gradient_cost
+        self.measured = not cost
+        if not cost:  # the value-and-gradient against the forward pass, on this run
+            fwd = make_value(spec, batch, mesh).lower(x0, batch.values, batch.mask).compile()
+            cost = measure_gradient_cost(fwd, vg, x0, batch.values, batch.mask)
+        ledger.gradient_cost = float(cost)
+        self.transform = make_transform(spec.gains, dtype)
+        tr = self.transform
+        self.forward = jax.jit(tr.forward, out_shardings=self.rep)
+        self.x_and_slope = jax.jit(lambda z: jax.jvp(tr.forward, (z,), (jnp.ones_like(z),)))
+        self.compile_s = time.perf_counter() - t0
+
+    def __call__(self, x):
+        (value, (terms, n_div)), gx = self.vg(x, self.batch.values, self.batch.mask)
+        return value, terms, n_div, gx
+
+    def row(self, step, phase, value, x, gz, ok, terms, n_div) -> dict:
+        """A history row of one gradient evaluation, charged to `phase`."""
+        cost = self.ledger.charge(phase, gradients=1)
+        xs = np.asarray(x, np.float64)
+        return {
+            "step": step,
+            "objective": float(value),
+            **{k: float(v) for k, v in zip(self.spec.keys, xs, strict=True)},
+            "grad_norm": float(np.sqrt(np.sum(np.asarray(gz, np.float64) ** 2))),
+            "accepted": bool(ok),
+            "phase": phase,
+            "n_rejected": int(not ok),
+            "n_diverged": int(n_div),
+            **cost,
+            **{f"term.{m}": float(v) for m, v in terms.items()},
+        }
+
+    def result(self, rows, rejected, best, stop, t_run) -> dict:
+        return {
+            "history": rows,
+            "rejected": rejected,
+            "stopped_early": stop not in ("steps", "budget"),
+            "stop_reason": stop,
+            "gradient": self.mode,
+            "gradient_cost_measured": self.measured,
+            "initial": rows[0],
+            "best": best,
+            "compile_s": self.compile_s,
+            "run_s": time.perf_counter() - t_run,
+            "devices": [str(d) for d in self.mesh.devices.flat],
+            "vg": self.vg,
+        }
+
+
+def _not_finite_at_start(spec, n_div, n, bar) -> ConfigError:
+    if bar is not None:
+        bar.close()
+    return ConfigError(
+        f"{spec.source}: the objective at the start gains is not finite ({int(n_div)} of {n} "
+        "draws diverged): start from gains that keep every draw bounded (override.gains...)"
+    )
+
+
+def _quasi_newton(
+    spec, grads: _Gradients, z0, scale, phase, first_step, progress, on_accept, x_start=None
 ) -> dict:
-    """Gradient steps of optimizer `name` from the start gains (or `x_start`)."""
+    """L-BFGS (`lbfgs.minimize`) in u, z = z0 + scale @ u, from u = 0: every trial point one
+    value-and-gradient, one history row, charged to `phase`."""
     dtype = float_dtype()
-    t0 = time.perf_counter()
-    mode = gradient_mode(spec)
-    vg = vg or make_value_and_grad(spec, batch, mesh)
-    rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    start = [g.start for g in spec.gains] if x_start is None else list(x_start)
-    x0 = jax.device_put(jnp.asarray(start, dtype), rep)
-    if hasattr(vg, "lower"):  # compiled here, once, for the timing; reused for every step
-        vg = vg.lower(x0, batch.values, batch.mask).compile()
-    compile_s = time.perf_counter() - t0
-    transform = make_transform(spec.gains, dtype)
-    forward = jax.jit(transform.forward, out_shardings=rep)
+    ledger = grads.ledger
+    z0 = np.asarray(z0, np.float64)
+    scale = np.asarray(scale, np.float64)
+    rows, rejected = [], []
+    state = {"best": None}
+    bar = progress_bar(progress, int(min(ledger.steps_left(), 10**6)) + 1, "tune", "step")
+    t_run = time.perf_counter()
+
+    def point(u):
+        z = z0 + scale @ u
+        zj = jax.device_put(jnp.asarray(z, dtype), grads.rep)
+        x, slope = grads.x_and_slope(zj)
+        if x_start is not None and not np.any(u):  # the start exactly, not T(T^-1(start))
+            x = jax.device_put(jnp.asarray(x_start, dtype), grads.rep)
+        value, terms, n_div, gx = grads(x)
+        gz = np.asarray(gx, np.float64) * np.asarray(slope, np.float64)
+        gu = scale.T @ gz
+        ok = bool(np.isfinite(float(value)) and np.all(np.isfinite(gu)))
+        step = first_step + len(rows)
+        row = grads.row(step, phase, value, x, gz, ok, terms, n_div)
+        rows.append(row)
+        best = state["best"]
+        if ok and (best is None or row["objective"] < best["objective"]):
+            state["best"] = row
+            if on_accept is not None:
+                on_accept(step, row, rows)
+        if not ok:
+            rejected.append(step)
+        if bar is not None:
+            b = state["best"]["objective"] if state["best"] else math.nan
+            bar.set_postfix_str(f"J={row['objective']:.5g} best={b:.5g}", False)
+            bar.update(1)
+        return float(value), gu, ok
+
+    f0, g0, ok = point(np.zeros_like(z0))
+    s = spec.settings
+    if not ok and first_step == 0:
+        raise _not_finite_at_start(spec, rows[0]["n_diverged"], grads.batch.n, bar)
+    if not ok:
+        stop = "not finite at its start"
+    else:
+        stop = minimize(
+            point, lambda: ledger.refusal(gradients=1), f0, g0, s.tol, s.window, s.max_retries
+        )
+    if bar is not None:
+        bar.close()
+    return grads.result(rows, rejected, state["best"], stop, t_run)
+
+
+def _descend(spec, grads: _Gradients, name, progress, on_accept=None) -> dict:
+    """Gradient steps of the optax optimizer `name` from the start gains."""
+    dtype = float_dtype()
+    ledger = grads.ledger
+    start = [g.start for g in spec.gains]
+    x0 = jax.device_put(jnp.asarray(start, dtype), grads.rep)
+    transform = grads.transform
     tx = make_optimizer(name, spec.settings)
     update = make_update(tx, transform)
-    z0 = jax.device_put(jnp.asarray(transform.inverse(start), dtype), rep)
+    z0 = jax.device_put(jnp.asarray(transform.inverse(start), dtype), grads.rep)
     state = init_state(tx, z0)
     s = spec.settings
     rows, rejected, bests = [], [], []
     best = None
     stop = "steps"
-    bar = progress_bar(progress, steps + 1, "tune", "step")
+    bar = progress_bar(progress, s.steps + 1, "tune", "step")
     t_run = time.perf_counter()
-    for k in range(steps + 1):
-        x = x0 if k == 0 else forward(state.z)  # the start exactly, not T(T^-1(start))
-        (value, (terms, n_div)), gx = vg(x, batch.values, batch.mask)
+    for k in range(s.steps + 1):
+        if k and (reason := ledger.refusal(gradients=1)):
+            stop = reason
+            break
+        x = x0 if k == 0 else grads.forward(state.z)  # the start exactly, not T(T^-1(start))
+        value, terms, n_div, gx = grads(x)
         new, gz, ok = update(state, value, gx)
-        ok = bool(ok)
-        evals += 1
-        xs = np.asarray(x, np.float64)
-        gz_np = np.asarray(gz, np.float64)
-        row = {
-            "step": first_step + k,
-            "objective": float(value),
-            **{key: float(v) for key, v in zip(spec.keys, xs, strict=True)},
-            "grad_norm": float(np.sqrt(np.sum(gz_np**2))),
-            "accepted": ok,
-            "phase": "polish" if first_step else name,
-            "n_diverged": int(n_div),
-            "gradient_evaluations": evals,
-            "wall_s": time.perf_counter() - t_run,
-            **{f"term.{m}": float(v) for m, v in terms.items()},
-        }
+        row = grads.row(k, name, value, x, gz, bool(ok), terms, n_div)
         rows.append(row)
-        if ok and (best is None or row["objective"] < best["objective"]):
+        if row["accepted"] and (best is None or row["objective"] < best["objective"]):
             best = row
             if on_accept is not None:
-                on_accept(first_step + k, best, rows)
-        if not ok:
-            rejected.append(first_step + k)
+                on_accept(k, best, rows)
+        if not row["accepted"]:
+            rejected.append(k)
             if k == 0:
-                if bar is not None:
-                    bar.close()
-                raise ConfigError(
-                    f"{spec.source}: the objective at the start gains is not finite "
-                    f"({int(n_div)} of {batch.n} draws diverged): start from gains that keep "
-                    "every draw bounded (override.gains...)"
-                )
+                raise _not_finite_at_start(spec, n_div, grads.batch.n, bar)
         bests.append(best["objective"])
         if bar is not None:
             bar.set_postfix_str(f"J={row['objective']:.5g} best={best['objective']:.5g}", False)
@@ -239,19 +365,4 @@ def _descend(
             break
     if bar is not None:
         bar.close()
-    run_s = time.perf_counter() - t_run
-    return {
-        "history": rows,
-        "rejected": rejected,
-        "stopped_early": len(rows) < steps + 1,
-        "stop_reason": stop,
-        "gradient": mode,
-        "initial": rows[0],
-        "best": best,
-        "evaluations": evals,
-        "compile_s": compile_s,
-        "run_s": run_s,
-        "devices": [str(d) for d in mesh.devices.flat],
-        "vg": vg,
-        "batch": batch,
-    }
+    return grads.result(rows, rejected, best, stop, t_run)

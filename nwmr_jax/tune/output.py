@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-import math
-import re
 import time
 from pathlib import Path
-from typing import Any
 
 import jax
 import numpy as np
@@ -121,6 +118,7 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "draws": describe(spec.sweep),
         "n_draws": spec.n_total,
         "seed": spec.sweep.settings.seed,
+        "search_seed": spec.settings.seed,
         "dt": spec.config.spec.dt,
         "n_steps": spec.config.spec.n_steps,
         "dtype": str(np.dtype(dtype)),
@@ -132,11 +130,15 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "initial_terms": {m: init[f"term.{m}"] for m in spec.objective},
         "final_terms": {m: best[f"term.{m}"] for m in spec.objective},
         "best_step": best["step"],
-        "evaluations": len(result["history"]),
+        "history_rows": len(result["history"]),
         "rejected_steps": result["rejected"],
+        "rejected_candidates": result["rejected_candidates"],
         "stopped_early": result["stopped_early"],
         "stop_reason": result["stop_reason"],
+        # forward-equivalents, candidates, gradients, wall time: the totals and each phase's
+        "cost": result["cost"],
         "objective_evaluations": result["evaluations"],
+        "restarts": result.get("restarts", 0),
         "heldout": {
             "n_draws": spec.heldout_draws,
             "seed": spec.heldout_seed,
@@ -152,61 +154,27 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
     return manifest
 
 
-_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
-
-
 def dumps_toml(table: dict) -> str:
-    """A TOML document of `table` (nested tables, arrays of tables, numbers, strings, bools)."""
-    lines: list[str] = []
-    _emit(table, [], lines)
-    return "\n".join(lines).strip() + "\n"
+    """A TOML document of `table` (tomli-w: nested tables, arrays of tables, numbers, strings,
+    bools; `tomllib.loads` reads it back as the same table)."""
+    import tomli_w
+
+    return tomli_w.dumps(table)
 
 
-def _key(k: str) -> str:
-    return k if _BARE.match(k) else _string(k)
-
-
-def _string(s: str) -> str:
-    out = s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
-    return f'"{out}"'
-
-
-def _scalar(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return _string(v)
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{_key(k)} = {_scalar(x)}" for k, x in v.items()) + " }"
-    if isinstance(v, list):
-        return "[" + ", ".join(_scalar(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _is_table_array(v: Any) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-
-def _emit(table: dict, path: list[str], lines: list[str], header: str | None = None) -> None:
-    plain = {k: v for k, v in table.items() if not isinstance(v, dict) and not _is_table_array(v)}
-    subs = {k: v for k, v in table.items() if isinstance(v, dict)}
-    arrays = {k: v for k, v in table.items() if _is_table_array(v)}
-    if header is not None and (plain or not (subs or arrays)):
-        lines += ["", header]
-    lines += [f"{_key(k)} = {_scalar(v)}" for k, v in plain.items()]
-    for k, v in subs.items():
-        p = [*path, _key(k)]
-        _emit(v, p, lines, f"[{'.'.join(p)}]")
-    for k, v in arrays.items():
-        p = [*path, _key(k)]
-        for item in v:
-            lines += ["", f"[[{'.'.join(p)}]]"]
-            _emit(item, p, lines, header=None)
+def spent_line(man: dict) -> str:
+    """What the tune spent (the printed summary's line): forward-equivalents against the
+    budget, candidates, gradients at their cost, rejected candidates, per phase."""
+    c = man["cost"]
+    cap = f" of the budget {c['budget']:g}" if c["budget"] else ""
+    phases = ", ".join(f"{k} {v['forward_equivalents']:.0f}" for k, v in c["phases"].items())
+    grad = (
+        f", {c['gradients']} gradient(s) at {c['gradient_cost_x_forward']:.2f}x forward"
+        if c["gradients"]
+        else ""
+    )
+    return (
+        f"spent {c['forward_equivalents']:.0f} forward-equivalents{cap} ({phases}): "
+        f"{c['candidates']} candidate(s){grad}, {man['history_rows'] - 1} step(s) of the cap "
+        f"{c['steps']}; {man['rejected_candidates']} rejected (non-finite) candidate(s)"
+    )

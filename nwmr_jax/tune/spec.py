@@ -33,11 +33,22 @@ OPTIMIZERS = {
     "sgd": "optax.sgd(learning_rate, momentum) (momentum 0: plain gradient descent)",
     "rmsprop": "optax.rmsprop(learning_rate)",
     "cmaes": "CMA-ES (the cmaes library) in the same coordinates, a generation as one batch",
+    "lbfgs": "L-BFGS (optax's direction) with a backtracking line search on the host",
 }
 GRADIENTS = {
     "auto": "forward up to 10 gains, else reverse",
     "forward": "forward mode, all gain tangents in one pass (memory flat in the horizon)",
     "reverse": "reverse mode over a checkpointed scan (memory flat in the horizon)",
+}
+# keys that mean something for some optimizers only (set for another: an error)
+ONLY_FOR = {
+    "population": ("cmaes",),
+    "restarts": ("cmaes",),
+    "polish": ("cmaes",),
+    "sigma": ("cmaes", "lbfgs"),
+    "learning_rate": ("adam", "sgd", "rmsprop"),
+    "clip": ("adam", "sgd", "rmsprop"),
+    "momentum": ("sgd",),
 }
 INTEGRAL_SUFFIXES = ("_ise", "_iae", "_mse", "_mae", "_rmse", "_est_rms")
 MAX_BATCH = 4096
@@ -51,25 +62,59 @@ DEFAULT_OPTIMIZER = "cmaes"
 
 @dataclasses.dataclass(frozen=True)
 class OptimizerSettings:
-    """The [optimizer] table (besides `name`)."""
+    """The [optimizer] table (besides `name` and `gradient`)."""
 
     learning_rate: float = leaf(
-        0.05, "step size in the unconstrained coordinates (log / logit of each gain)", gt=0, le=10
+        0.05,
+        "adam / sgd / rmsprop: step size in the unconstrained coordinates (log / logit "
+        "of each gain)",
+        gt=0,
+        le=10,
     )
     steps: int = leaf(
-        50, "optimizer updates (the objective is evaluated steps + 1 times)", ge=1, le=100000
+        50,
+        "history rows of the whole tune after the start, every phase together: CMA-ES "
+        "generations, gradient steps, line-search trials (`nwmr tune --steps`)",
+        ge=1,
+        le=100000,
+    )
+    budget: float = leaf(
+        0.0,
+        "cost cap of the whole tune in forward-equivalents (a candidate's objective 1, a "
+        "gradient its measured cost), polish and restarts included; 0: no cap but `steps`",
+        ge=0,
+        le=1e9,
+    )
+    seed: int = leaf(
+        0,
+        "seed of the search's random numbers (CMA-ES and its restarts), apart from the "
+        "draws' seed: a re-seeded search has the same objective",
+        ge=0,
+        le=2**31 - 1,
+    )
+    gradient_cost: float = leaf(
+        0.0,
+        "forward-equivalents charged per value-and-gradient (0: measured on the run, the "
+        "fastest of 5 interleaved CPU timings against the forward pass); fix it to make a "
+        "budgeted tune reproducible",
+        ge=0,
+        le=10000,
     )
     clip: float = leaf(
-        1.0, "clip the gradient to this global norm before the update (0: no clipping)", ge=0
+        1.0,
+        "adam / sgd / rmsprop: clip the gradient to this global norm before the update "
+        "(0: no clipping)",
+        ge=0,
     )
     momentum: float = leaf(0.0, "momentum of sgd (the other optimizers ignore it)", ge=0, lt=1)
     max_retries: int = leaf(
-        8, "consecutive rejected (non-finite) steps before tuning stops", ge=0, le=60
+        8, "consecutive rejected (non-finite) steps or trials before a phase stops", ge=0, le=60
     )
     tol: float = leaf(
         1e-3,
-        "stop when the best objective improved by less than this fraction over the last "
-        "`window` steps (generations for cmaes); 0: run all steps",
+        "a phase has converged when its best objective improved by less than this fraction "
+        "over the last `window` steps (generations for cmaes: then it restarts or polishes); "
+        "0: run to the caps",
         ge=0,
         lt=1,
     )
@@ -78,13 +123,26 @@ class OptimizerSettings:
         0, "cmaes candidates per generation (0: 4 + 3 ln(number of gains))", ge=0, le=4096
     )
     sigma: float = leaf(
-        0.5, "cmaes initial step size in the unconstrained coordinates", gt=0, le=10
+        0.5,
+        "cmaes: initial step size; lbfgs: length of the first trial step (both in the "
+        "unconstrained coordinates)",
+        gt=0,
+        le=10,
     )
-    polish: int = leaf(
-        20,
-        "cmaes: adam steps (learning_rate, clip, gradient) from the best candidate",
+    restarts: int = leaf(
+        0,
+        "cmaes: IPOP restarts after a stall (from the start, the population doubled each "
+        "time), while the budget allows",
         ge=0,
-        le=100000,
+        le=20,
+    )
+    polish: float = leaf(
+        0.2,
+        "cmaes: the share of the budget and of `steps` kept for the polish, L-BFGS from the "
+        "best candidate in the coordinates of CMA-ES's final step size and covariance "
+        "(0: no polish); it gets all that is left when CMA-ES converges earlier",
+        ge=0,
+        le=0.9,
     )
 
 
@@ -114,8 +172,8 @@ SPEC_KEYS = {
     "override": "a table merged into the base scenario (e.g. override.sim.horizon = 20)",
     "gain": "array of tuned gains ([[gain]]): key, optional low and high",
     "objective": "table of metric = weight: the objective is the weighted sum of draw means",
-    "optimizer": "name (adam, sgd, rmsprop, cmaes), gradient, learning_rate, steps, clip, "
-    "momentum, max_retries, tol, window, population, sigma, polish",
+    "optimizer": "name (cmaes, lbfgs, adam, sgd, rmsprop), gradient and the [optimizer] keys "
+    "(budget, steps, seed, restarts, polish, ...)",
     "draw": "array of draws ([[draw]]) in the sweep syntax: the robust objective's batch",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(TuneSettings)},
 }
@@ -125,7 +183,7 @@ GAIN_KEYS = {
     "high": "upper end of the tuning box (default: the key's upper bound)",
 }
 OPTIMIZER_KEYS = {
-    "name": "cmaes (default: CMA-ES, then `polish` adam steps), adam, sgd or rmsprop",
+    "name": "cmaes (default: CMA-ES, then the L-BFGS polish), lbfgs, adam, sgd or rmsprop",
     "gradient": "auto, forward or reverse (gradient methods and cmaes' polish)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(OptimizerSettings)},
 }
@@ -422,10 +480,11 @@ def _optimizer(raw: Any, source: str) -> tuple[str, OptimizerSettings]:
             f"{source}: optimizer.gradient = {gradient!r}: unknown gradient mode"
             f"{suggest(gradient, GRADIENTS)}; allowed: {', '.join(GRADIENTS)}"
         )
-    for key in ("population", "sigma", "polish"):
-        if key in raw and name != "cmaes":
+    for key, names in ONLY_FOR.items():
+        if key in raw and name not in names:
             raise ConfigError(
-                f"{source}: optimizer.{key}: only for name = 'cmaes' (name is {name!r})"
+                f"{source}: optimizer.{key}: only for name = "
+                f"{' or '.join(repr(n) for n in names)} (name is {name!r})"
             )
     kwargs = {}
     for f in dataclasses.fields(OptimizerSettings):
