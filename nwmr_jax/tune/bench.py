@@ -1,39 +1,63 @@
 """`nwmr bench --tune`: what a gradient costs, and which tuner wins at equal budget.
 
-1. Gradient costs, per shipped tune spec at a 5 s and a 45 s horizon (its draws, float32,
-   the local devices: `--devices` sets them; `nwmr tune` itself defaults to one): the
-   objective (forward pass), the forward-mode and the checkpointed reverse-mode
+1. Gradient costs, per shipped tune spec of `COST_SPECS` at a 5 s and a 45 s horizon (its
+   draws, float32, the local devices: `--devices` sets them; `nwmr tune` itself defaults to
+   one): the objective (forward pass), the forward-mode and the checkpointed reverse-mode
    value-and-gradient (`gradients.py`), and the plain reverse mode at 5 s; per draw-step CPU
-   time (`_cpu_times`: the fastest of 7 interleaved rounds) and XLA's memory analysis
+   time (`ledger.cpu_times`: the fastest of 7 interleaved rounds) and XLA's memory analysis
    (arguments + outputs + temp).
-2. The race, on each shipped spec as shipped: objective vs budget in forward-equivalent
-   evaluations (a gradient charged at its measured cost in forward passes, a CMA-ES
-   generation at its number of candidates) and in wall time, for adam with each gradient
-   mode, CMA-ES and CMA-ES + polish (half the budget each), `tol = 0` so every method spends
-   the whole budget (720 forward-equivalents for kanayama_pi, 128 for gismc, the budgets
-   the issue measured CMA-ES at).
+2. The race, on every spec of `RACE_SPECS` as shipped (the two shipped specs, the two unseen
+   ones and the many-gain one): the best objective at equal budgets of `BUDGETS`
+   forward-equivalents (`ledger.py`: a candidate 1, a gradient its cost, measured once per
+   spec here with interleaved CPU timings and then fixed for every run of that spec, so all
+   methods and seeds pay the same price), for each method of `METHODS`, the stochastic ones
+   over the search seeds `SEEDS` (`optimizer.seed`; the draws stay the spec's). A method
+   whose result at budget 200 is the first 200 forward-equivalents of its 600 run (CMA-ES
+   without restarts or polish at tol 0, L-BFGS, adam: nothing in them depends on the budget)
+   is run once, at the largest budget. The table gives each method's mean over the seeds and
+   its spread (min and max), and per spec and budget the winner and every method's gap to it.
+
+`python -m nwmr_jax.tune.bench --race-only --specs gismc --budgets 200 --seeds 0 1 2
+--gradient-cost gismc=3.4` runs a part of the race, with a gradient cost fixed for
+reproducibility.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
+import os
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..batch import local_mesh
 from ..metrics import MetricParams
 from ..specs import ConfigError, read_toml
-from .cmaes import population_size
+from .cmaes import make_population_value, population_size
 from .gradients import make_value_and_grad
+from .ledger import cpu_times, measure_gradient_cost
 from .loop import tune
-from .objective import make_batch, make_objective
+from .objective import make_batch, make_objective, make_value
 from .spec import TuneSpec, spec_from_table
 
-SPECS = {"kanayama_pi": 720, "gismc": 128}
+COST_SPECS = ("kanayama_pi", "gismc")
+RACE_SPECS = ("kanayama_pi", "gismc", "mfc_ipid", "fuzzy_ifo_smc_eso", "kanayama_pi_schedule")
+BUDGETS = (200, 600)
+SEEDS = (0, 1, 2)
+# method -> (tune-spec changes, stochastic, budget-free: its run at a lower budget is the
+# prefix of its run at the largest). tol: the spec's (1e-4 over 10 steps), the stall that
+# starts a restart or the polish; plain CMA-ES and adam run to the budget (tol 0).
+METHODS = {
+    "cmaes": ({"optimizer": "cmaes", "restarts": 0, "polish": 0.0, "tol": 0.0}, True, True),
+    "cmaes + polish": ({"optimizer": "cmaes", "restarts": 0, "polish": 0.2}, True, False),
+    "ipop": ({"optimizer": "cmaes", "restarts": 9, "polish": 0.0}, True, False),
+    "ipop + polish": ({"optimizer": "cmaes", "restarts": 9, "polish": 0.2}, True, False),
+    "lbfgs": ({"optimizer": "lbfgs", "sigma": 0.5}, False, True),
+    "adam": ({"optimizer": "adam", "learning_rate": 0.1, "clip": 1.0, "tol": 0.0}, False, True),
+}
 MODES = ("forward", "reverse")
 HORIZONS = (5.0, 45.0)
 
@@ -56,18 +80,8 @@ ROUNDS = 7  # timed rounds; each round calls every program once, in turn
 
 
 def _cpu_times(progs: dict, *args, rounds: int = ROUNDS) -> dict:
-    """CPU time (all threads) of each compiled program on `args`: the fastest of `rounds`
-    rounds after a warm-up call each, the programs interleaved within a round, so that a
-    slow stretch of a shared machine slows every program alike instead of one ratio."""
-    for f in progs.values():
-        jax.block_until_ready(f(*args))
-    best = dict.fromkeys(progs, math.inf)
-    for _ in range(rounds):
-        for name, f in progs.items():
-            t = time.process_time()
-            jax.block_until_ready(f(*args))
-            best[name] = min(best[name], time.process_time() - t)
-    return best
+    """`ledger.cpu_times` with this bench's rounds."""
+    return cpu_times(progs, *args, rounds=rounds)
 
 
 def _bytes(c) -> int:
@@ -78,7 +92,7 @@ def _bytes(c) -> int:
 def gradient_costs(root: Path, progress=print) -> list[dict]:
     rows = []
     mesh = local_mesh()
-    for name in SPECS:
+    for name in COST_SPECS:
         for h in HORIZONS:
             try:
                 spec = shipped(name, root, h)
@@ -118,122 +132,240 @@ def gradient_costs(root: Path, progress=print) -> list[dict]:
     return rows
 
 
-def race(root: Path, progress=print) -> list[dict]:
-    rows = []
+def _with(spec: TuneSpec, changes: dict, **settings) -> TuneSpec:
+    ch = dict(changes)
+    name = ch.pop("optimizer")
+    return dataclasses.replace(spec, optimizer=name).with_overrides(**ch, **settings)
+
+
+def race(
+    root: Path,
+    specs=RACE_SPECS,
+    budgets=BUDGETS,
+    seeds=SEEDS,
+    methods=None,
+    costs: dict[str, float] | None = None,
+    progress=print,
+) -> tuple[list[dict], dict[str, float]]:
+    """Every method on every spec at every budget (and seed): a row per run and budget with
+    the best objective within that budget; and the gradient cost charged per spec."""
+    rows, charged = [], {}
     mesh = local_mesh()
-    for name, budget in SPECS.items():
+    top = max(budgets)
+    for name in specs:
         spec = shipped(name, root)
-        spec = spec.with_overrides(tol=0.0)
         batch = make_batch(spec, mesh)
         x0 = jnp.asarray([g.start for g in spec.gains], jnp.float32)
         args = (x0, batch.values, batch.mask)
-        fwd = jax.jit(make_objective(spec)).lower(*args).compile()
-        vgs = {m: make_value_and_grad(spec, batch, mesh, m).lower(*args).compile() for m in MODES}
-        times = _cpu_times({"fwd": fwd, **vgs}, *args)
+        vg = make_value_and_grad(spec, batch, mesh).lower(*args).compile()
+        cost = (costs or {}).get(name)
+        if not cost:
+            fwd = make_value(spec, batch, mesh).lower(*args).compile()
+            cost = measure_gradient_cost(fwd, vg, *args, rounds=ROUNDS)
+        charged[name] = cost
+        progress(f"{name}: {len(spec.gains)} gains, a gradient charged {cost:.2f} forward passes")
         pop = population_size(spec)
-        methods = []
-        for mode in MODES:
-            vg = vgs[mode]
-            cost = times[mode] / times["fwd"]
-            # adam whatever the shipped spec's method (the shipped default is CMA-ES + polish)
-            s = dataclasses.replace(spec, optimizer="adam", gradient=mode)
-            s = s.with_overrides(steps=max(1, int(budget / cost) - 1), polish=0)
-            methods.append((f"adam ({mode})", s, cost, vg))
-        gens = max(1, (budget - 1) // pop)
-        cm = dataclasses.replace(spec, optimizer="cmaes").with_overrides(steps=gens, polish=0)
-        methods.append(("cmaes", cm, 1.0, None))
-        cost_f = next(c for m, _, c, _ in methods if m == "adam (forward)")
-        half = max(1, (budget // 2) // pop)
-        pol = max(1, int((budget - 1 - half * pop) / cost_f) - 1)
-        cp = dataclasses.replace(spec, optimizer="cmaes", gradient="forward")
-        methods.append(("cmaes + polish", cp.with_overrides(steps=half, polish=pol), cost_f, None))
-        for label, s, cost, vg in methods:
-            t0 = time.perf_counter()
-            r = tune(s, progress=False, vg=vg, batch=batch)
-            wall = time.perf_counter() - t0
-            spent, best, curve = 0.0, math.inf, []
-            for h in r["history"]:  # a CMA-ES row counts its candidates, a gradient its cost
-                spent = h["evaluations"] if h["phase"] == "cmaes" else spent + cost
-                if h["accepted"]:
-                    best = min(best, h["objective"])
-                curve.append((spent, best, h["wall_s"]))
-            at = {
-                q: min((b for e, b, _ in curve if e <= q * budget), default=math.nan)
-                for q in (0.25, 0.5, 1.0)
-            }
-            rows.append(
+        probe = jnp.zeros((pop, len(spec.gains)), jnp.float32)
+        value = make_population_value(spec, batch, mesh)
+        value = value.lower(probe, batch.values, batch.mask).compile()
+        for label in methods or METHODS:
+            changes, stochastic, prefix = METHODS[label]
+            for seed in seeds if stochastic else (None,):
+                for b in (top,) if prefix else budgets:
+                    s = _with(
+                        spec, changes, budget=float(b), steps=100000, gradient_cost=cost,
+                        **({"seed": seed} if seed is not None else {}),
+                    )  # fmt: skip
+                    t0 = time.perf_counter()
+                    r = tune(s, progress=False, vg=vg, batch=batch, value=value)
+                    wall = time.perf_counter() - t0
+                    hist = r["history"]
+                    for q in budgets if prefix else (b,):
+                        upto = [h for h in hist if h["forward_equivalents"] <= q + 1e-9]
+                        ok = [h["objective"] for h in upto if h["accepted"]]
+                        rows.append(
+                            {
+                                "spec": name,
+                                "gains": len(spec.gains),
+                                "method": label,
+                                "seed": seed,
+                                "budget": q,
+                                "best": min(ok),
+                                "initial": r["initial"]["objective"],
+                                "spent": upto[-1]["forward_equivalents"],
+                                "wall_s": upto[-1]["wall_s"] if prefix else wall,
+                                "gradient_cost": cost,
+                                "restarts": r.get("restarts", 0),
+                                "stop_reason": r["stop_reason"],
+                            }
+                        )
+                        progress(
+                            f"  {label:<15} seed {seed} budget {q}: {rows[-1]['best']:.6g} "
+                            f"(spent {rows[-1]['spent']:.0f}, {rows[-1]['wall_s']:.1f} s; "
+                            f"{r['stop_reason']})"
+                        )
+    return rows, charged
+
+
+def summary(rows: list[dict]) -> list[dict]:
+    """Per spec, budget and method: the mean, min and max best objective over the seeds, and
+    its gap to the best mean of that spec and budget."""
+    out = []
+    keys = sorted({(r["spec"], r["budget"]) for r in rows}, key=lambda k: (k[1], k[0]))
+    order = {s: i for i, s in enumerate(RACE_SPECS)}
+    keys.sort(key=lambda k: (order.get(k[0], 99), k[1]))
+    for spec, budget in keys:
+        group = [r for r in rows if r["spec"] == spec and r["budget"] == budget]
+        per = {}
+        for r in group:
+            per.setdefault(r["method"], []).append(r)
+        means = {m: float(np.mean([r["best"] for r in rs])) for m, rs in per.items()}
+        top = min(means.values())
+        for m, rs in per.items():
+            b = [r["best"] for r in rs]
+            out.append(
                 {
-                    "spec": name,
-                    "method": label,
+                    "spec": spec,
+                    "gains": rs[0]["gains"],
                     "budget": budget,
-                    "grad_cost_x_forward": round(cost, 2),
-                    "population": pop if "cmaes" in label else None,
-                    "best_at_25pct": at[0.25],
-                    "best_at_50pct": at[0.5],
-                    "best_at_budget": at[1.0],
-                    "spent": curve[-1][0],
-                    "wall_s": wall,
-                    "initial": r["initial"]["objective"],
+                    "method": m,
+                    "runs": len(rs),
+                    "mean": means[m],
+                    "min": float(np.min(b)),
+                    "max": float(np.max(b)),
+                    "gap_pct": 100 * (means[m] - top) / abs(top),
+                    "wall_s": float(np.mean([r["wall_s"] for r in rs])),
+                    "initial": rs[0]["initial"],
+                    "gradient_cost": rs[0]["gradient_cost"],
                 }
             )
-            progress(
-                f"{name} {label:<16} J {r['initial']['objective']:.5g} -> {at[1.0]:.5g} "
-                f"(25 %: {at[0.25]:.5g}, 50 %: {at[0.5]:.5g}) in {curve[-1][0]:.0f} "
-                f"forward-equivalents, {wall:.1f} s"
-            )
-    return rows
+    return out
 
 
-def markdown(costs: list[dict], races: list[dict], info: dict) -> str:
+def winners(table: list[dict]) -> list[dict]:
+    """Per spec and budget: the method of the best mean."""
+    best = {}
+    for r in table:
+        k = (r["spec"], r["budget"])
+        if k not in best or r["mean"] < best[k]["mean"]:
+            best[k] = r
+    return list(best.values())
+
+
+def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
     lines = [
         f"Measured on {info['cpu']} ({info['usable_cores']} cores, {info['platform']}, "
-        f"jax {info['jax']}), float32, {len(info['devices'])} device(s); CPU time of all "
-        f"threads, the fastest of {ROUNDS} rounds with the programs interleaved. The race "
-        "charges each gradient its measured cost, so its budgets move with the timings.",
-        "",
-        "| spec | gains | draws | horizon s | program | us / draw-step | x forward | XLA MB |",
-        "| --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
+        f"jax {info['jax']}), float32, {len(info['devices'])} device(s), load average "
+        f"{info.get('load', '?')}; CPU time of all threads, the fastest of {ROUNDS} rounds "
+        "with the programs interleaved.",
     ]
-    for r in costs:
-        lines.append(
-            f"| {r['spec']} | {r['gains']} | {r['draws']} | {r['horizon_s']:g} | {r['program']} "
-            f"| {r['us_per_draw_step']:.3f} | {r['x_forward']:.2f} | {r['xla_mb']:.2f} |"
-        )
-    lines += [
-        "",
-        "| spec | method | cost of a gradient (x fwd) | J start | best at 25 % | 50 % | budget "
-        "(fwd-equiv.) | J at budget | wall s |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
-    for r in races:
-        lines.append(
-            f"| {r['spec']} | {r['method']} | {r['grad_cost_x_forward']:.2f} | "
-            f"{r['initial']:.5g} | {r['best_at_25pct']:.5g} | {r['best_at_50pct']:.5g} | "
-            f"{r['budget']} | {r['best_at_budget']:.5g} | {r['wall_s']:.1f} |"
-        )
+    if costs:
+        lines += [
+            "",
+            "| spec | gains | draws | horizon s | program | us / draw-step | x forward | XLA MB |",
+            "| --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
+        ]
+        for r in costs:
+            lines.append(
+                f"| {r['spec']} | {r['gains']} | {r['draws']} | {r['horizon_s']:g} | "
+                f"{r['program']} | {r['us_per_draw_step']:.3f} | {r['x_forward']:.2f} | "
+                f"{r['xla_mb']:.2f} |"
+            )
+    if table:
+        lines += [
+            "",
+            "| spec (gains, gradient cost) | budget | method | runs | J start | mean best J | "
+            "min | max | gap to best mean | wall s |",
+            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        ]
+        tops = {(w["spec"], w["budget"]): w["method"] for w in winners(table)}
+        for r in table:
+            win = tops[(r["spec"], r["budget"])] == r["method"]
+            mean = f"**{r['mean']:.6g}**" if win else f"{r['mean']:.6g}"
+            lines.append(
+                f"| {r['spec']} ({r['gains']}, {r['gradient_cost']:.1f}x) | {r['budget']} | "
+                f"{r['method']} | {r['runs']} | {r['initial']:.6g} | {mean} | {r['min']:.6g} | "
+                f"{r['max']:.6g} | {r['gap_pct']:+.2f} % | {r['wall_s']:.1f} |"
+            )
     return "\n".join(lines)
 
 
-def main(args) -> int:
-    from ..bench import machine
-    from ..reproduce import config_dir
+def machine() -> dict:
+    """The machine, as `nwmr bench` prints it (the CPU's model name, usable cores, devices)."""
+    import platform
 
-    root = config_dir().parent  # tunes/ beside configs/
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "usable_cores": len(os.sched_getaffinity(0)),
+        "platform": jax.default_backend(),
+        "devices": [str(d) for d in jax.local_devices()],
+        "jax": jax.__version__,
+        "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
+    }
 
-    costs = gradient_costs(root)
-    races = race(root)
+
+def tunes_root() -> Path:
+    """The folder above tunes/: beside the package in a clone or an editable install, else
+    where `pip install .` puts the specs (`<prefix>/share/nwmr_jax`)."""
+    import sys
+
+    beside = Path(__file__).resolve().parents[2]
+    if (beside / "tunes").is_dir():
+        return beside
+    return Path(sys.prefix) / "share" / "nwmr_jax"
+
+
+def main(args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_only=False):
+    root = tunes_root()
+    load0 = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    gcosts = [] if race_only else gradient_costs(root)
+    rows, charged = race(root, specs, budgets, seeds, costs=costs)
+    table = summary(rows)
     info = machine()
-    table = markdown(costs, races, info)
-    print("\n" + table)
-    if args.out:
+    info["load"] = f"{load0} at the start, {info['load']} at the end (1, 5, 15 min)"
+    text = markdown(gcosts, table, info)
+    print("\n" + text)
+    if getattr(args, "out", None):
         import pandas as pd
 
         from ..results import atomic_write, write_csv, write_json
 
         out = Path(args.out)
-        write_csv(pd.DataFrame(costs), out / "tune_gradients.csv")
-        write_csv(pd.DataFrame(races), out / "tune_race.csv")
-        write_json({"machine": info, "gradients": costs, "race": races}, out / "tune_bench.json")
-        atomic_write(out / "tune_bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))
-        print(f"wrote {out}/tune_gradients.csv, tune_race.csv, tune_bench.json, tune_bench.md")
+        if gcosts:
+            write_csv(pd.DataFrame(gcosts), out / "tune_gradients.csv")
+        write_csv(pd.DataFrame(rows), out / "tune_race.csv")
+        write_csv(pd.DataFrame(table), out / "tune_race_summary.csv")
+        write_json(
+            {"machine": info, "gradients": gcosts, "race": rows, "summary": table,
+             "gradient_cost": charged},
+            out / "tune_bench.json",
+        )  # fmt: skip
+        atomic_write(out / "tune_bench.md", lambda tmp: Path(tmp).write_text(text + "\n"))
+        print(f"wrote {out}/tune_race.csv, tune_race_summary.csv, tune_bench.json, tune_bench.md")
     return 0
+
+
+if __name__ == "__main__":
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m nwmr_jax.tune.bench", description=__doc__)
+    p.add_argument("--out", metavar="DIR")
+    p.add_argument("--specs", nargs="+", default=list(RACE_SPECS))
+    p.add_argument("--budgets", nargs="+", type=int, default=list(BUDGETS))
+    p.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
+    p.add_argument("--race-only", action="store_true", help="skip the gradient-cost table")
+    p.add_argument(
+        "--gradient-cost", nargs="+", default=[], metavar="SPEC=X",
+        help="fix a spec's gradient cost (forward-equivalents) instead of measuring it",
+    )  # fmt: skip
+    a = p.parse_args()
+    fixed = {k: float(v) for k, v in (c.split("=", 1) for c in a.gradient_cost)}
+    raise SystemExit(main(a, a.specs, a.budgets, a.seeds, fixed, a.race_only))
