@@ -27,9 +27,25 @@ def tune_figures(spec, tuned_cfg, hist: pd.DataFrame) -> Iterator[tuple[str, Any
 START, TUNED = style.color(0), style.color(1)  # the start and the tuned gains, everywhere
 
 
+def phase_starts(hist: pd.DataFrame) -> list[tuple[float, str]]:
+    """(step, label) where a phase begins after the first: a CMA-ES restart, the polish."""
+    out = []
+    phase = hist["phase"].astype(str).tolist()
+    restart = hist["restart"].fillna(0).astype(int).tolist() if "restart" in hist else None
+    for i in range(1, len(hist)):
+        if phase[i] != phase[i - 1]:
+            out.append((float(hist.step.iloc[i]), phase[i]))
+        elif restart is not None and restart[i] != restart[i - 1]:
+            out.append((float(hist.step.iloc[i]), f"restart {restart[i]}"))
+    return out
+
+
 def history_figure(spec, hist: pd.DataFrame):
+    """The objective (accepted steps, the best marked, rejected steps as thin lines) and the
+    gains relative to their start, per step; a dashed line where a phase begins (CMA-ES's
+    restarts, the polish). The legends sit below the axes, so they never cover a curve."""
     with style.context():
-        fig, ax = style.figure(1, 2, height=4)
+        fig, ax = style.figure(1, 2, height=4.6)
         a, b = ax[0]
         ok = hist[hist.accepted.astype(bool)]
         bad = hist[~hist.accepted.astype(bool)]
@@ -41,18 +57,27 @@ def history_figure(spec, hist: pd.DataFrame):
             a.axvline(s, color=style.LIMIT, lw=0.8, alpha=0.5)
         if len(bad):
             a.plot([], [], color=style.LIMIT, lw=0.8, label=f"rejected ({len(bad)}: non-finite)")
+        starts = phase_starts(hist)
+        for i, (step, label) in enumerate(starts):
+            for axis in (a, b):
+                axis.axvline(step - 0.5, color=style.REFERENCE, ls="--", lw=1)
+            a.annotate(label, (step - 0.5, 1.0), xycoords=("data", "axes fraction"),
+                       xytext=(2, -2 - 10 * (i % 3)), textcoords="offset points",
+                       ha="left", va="top", fontsize=7, color=style.REFERENCE)  # fmt: skip
         if (ok.objective > 0).all():
             a.set_yscale("log")
         title = " + ".join(f"{w:g} {m}" for m, w in spec.objective.items())
         a.set(xlabel="step", ylabel="J", title=f"J = {title}")
-        a.legend(loc="best")
+        a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=7)
         for i, k in enumerate(spec.keys):
             x0 = hist[k].iloc[0]
             b.plot(hist.step, hist[k] / x0 if x0 else hist[k], color=style.color(i), label=k)
-        b.set(xlabel="step", ylabel="gain / start", title="gains relative to their start")
+        many = f" ({len(spec.keys)} gains, one colour each)" if len(spec.keys) > 12 else ""
+        b.set(xlabel="step", ylabel="gain / start", title=f"gains relative to their start{many}")
         if (hist[list(spec.keys)] > 0).all().all():
             b.set_yscale("log")
-        b.legend(loc="best")
+        if len(spec.keys) <= 12:
+            b.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=7)
         fig.suptitle(f"{spec.config.spec.scheme}: {spec.source} ({spec.n_total} draw(s))")
     return fig
 

@@ -1,0 +1,335 @@
+"""The second round of tuning: the L-BFGS polish never makes CMA-ES's result worse, IPOP
+restarts solve Rastrigin more often than one run at equal budget, L-BFGS reaches known
+minima (a smooth test function, a tiny closed loop's objective against an independent
+derivative-free minimizer), the search seed is not the draws' seed, and the cost a tune
+counts is the sum of its phases' and stays within its caps.
+
+Test functions are stand-ins for the compiled objective (`tune(value=..., vg=...)`), so they
+run in milliseconds; the closed-loop tests share one tiny spec (3 draws, 1 s, float64) of
+`test_tune.SPEC`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+from test_tune import SPEC
+
+from nwmr_jax import tune as T
+from nwmr_jax.tune.ledger import measure_gradient_cost
+from nwmr_jax.tune.plots import history_figure, phase_starts
+
+COST = 2.5  # the gradient cost charged by the stand-in tests (no timing)
+
+
+@pytest.fixture(scope="module")
+def spec(tmp_path_factory) -> T.TuneSpec:
+    path = tmp_path_factory.mktemp("spec") / "tiny.toml"
+    path.write_text(SPEC)
+    return T.load_spec(path)
+
+
+def _on(spec, gains, optimizer="cmaes", **settings) -> T.TuneSpec:
+    s = dataclasses.replace(spec, gains=tuple(gains), objective={"pos_ise": 1.0})
+    return dataclasses.replace(s, optimizer=optimizer).with_overrides(**settings)
+
+
+def _free(n, start):
+    return [T.Gain(f"g{i}", -math.inf, math.inf, True, True, start) for i in range(n)]
+
+
+def _boxed(n, lo, hi, start):
+    return [T.Gain(f"g{i}", lo, hi, False, False, start) for i in range(n)]
+
+
+def stand_ins(f):
+    """(population value, value-and-gradient) of f(x) (x: the gains), as the tune calls them."""
+
+    def value(x, values, mask):
+        j = jax.vmap(f)(jnp.asarray(x))
+        return j, ({"pos_ise": j}, jnp.zeros(j.shape, jnp.int32))
+
+    def vg(x, values, mask):
+        j, g = jax.value_and_grad(f)(x)
+        return (j, ({"pos_ise": j}, jnp.int32(0))), g
+
+    return jax.jit(value), jax.jit(vg)
+
+
+def rosenbrock(x):
+    return jnp.sum(100.0 * (x[1:] - x[:-1] ** 2) ** 2 + (1.0 - x[:-1]) ** 2)
+
+
+def rastrigin(x):
+    return 10.0 * x.shape[0] + jnp.sum(x**2 - 10.0 * jnp.cos(2 * jnp.pi * x))
+
+
+# --- the polish ----------------------------------------------------------------------------
+
+
+def _phases(r):
+    hist = pd.DataFrame(r["history"])
+    return hist[hist.phase == "cmaes"], hist[hist.phase == "polish"]
+
+
+def test_polish_descends_to_the_known_minimum_and_never_goes_up(spec):
+    """Rosenbrock in 4 free gains (minimum 0 at x = 1): a short CMA-ES, then the polish from
+    its best in the coordinates of its final sigma and covariance. Every accepted polish
+    trial is lower than the one before (the line search accepts only decreases), the result
+    is no worse than CMA-ES's best, and the polish gets to the minimum."""
+    value, vg = stand_ins(rosenbrock)
+    s = _on(spec, _free(4, 0.0), steps=400, tol=0.0, population=8, polish=0.8,
+            max_retries=3)  # fmt: skip
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=COST)
+    cm, po = _phases(r)
+    assert len(cm) == 81 and len(po) >= 5  # CMA-ES kept 80 % of the steps for the polish
+    acc = po[po.accepted].objective.to_numpy()
+    line = po.objective.to_numpy()
+    assert r["best"]["objective"] <= cm.objective.min()
+    # the accepted points of the line search: each one lower than the last accepted
+    kept = [line[0]]
+    for j in line[1:]:
+        if j < kept[-1]:
+            kept.append(j)
+    assert np.all(np.diff(kept) < 0) and kept[-1] == acc.min()
+    x = np.array([r["best"][f"g{i}"] for i in range(4)])
+    assert r["best"]["objective"] < 1e-10 and np.abs(x - 1).max() < 1e-4, (x, r["stop_reason"])
+
+
+def test_polish_with_a_wrong_gradient_returns_cmaes_best(spec):
+    """A gradient of the wrong sign (every L-BFGS direction uphill): the line search accepts
+    nothing, the polish stalls, and the tune returns exactly CMA-ES's best."""
+    value, _ = stand_ins(rosenbrock)
+
+    def wrong(x, values, mask):
+        j, g = jax.value_and_grad(rosenbrock)(x)
+        return (j, ({"pos_ise": j}, jnp.int32(0))), -g
+
+    s = _on(spec, _free(3, 0.0), steps=60, tol=0.0, population=6, polish=0.5)
+    r = T.tune(s, progress=False, value=value, vg=jax.jit(wrong), gradient_cost=COST)
+    cm, po = _phases(r)
+    assert len(po) > 1 and r["stop_reason"].endswith("polish: stalled")
+    assert (po.objective.iloc[1:] >= po.objective.iloc[0]).all()
+    # the polish's first row is CMA-ES's best point again (another program: the last bit)
+    assert r["best"]["objective"] <= cm.objective.min()
+    assert r["best"]["objective"] == pytest.approx(cm.objective.min(), rel=1e-15)
+
+
+def test_polish_on_a_tiny_closed_loop_is_no_worse_than_cmaes(spec):
+    """The real tiny spec (7 gains, 3 draws): 4 generations, then the polish on the rest of a
+    budget of 120 forward-equivalents: never above CMA-ES's best, within the budget."""
+    s = dataclasses.replace(spec, optimizer="cmaes").with_overrides(
+        steps=1000, budget=120.0, tol=0.0, population=6, polish=0.5, gradient_cost=3.0
+    )
+    r = T.tune(s, progress=False)
+    cm, po = _phases(r)
+    assert len(cm) == 1 + 9 and len(po) >= 5  # (120 - 60 - 1) // 6 generations
+    assert r["best"]["objective"] <= cm.objective.min()
+    assert po.objective.min() < cm.objective.min()  # here it improves on it, too
+    assert r["cost"]["forward_equivalents"] <= 120.0
+
+
+# --- restarts and the search seed -----------------------------------------------------------
+
+
+def _solved(spec, batch, restarts, seed, budget=20000.0):
+    value, _ = stand_ins(rastrigin)
+    s = _on(spec, _free(4, 3.0), steps=100000, budget=budget, tol=1e-4, window=10,
+            sigma=2.0, polish=0.0, restarts=restarts, seed=seed)  # fmt: skip
+    r = T.tune(s, progress=False, value=value, batch=batch)
+    assert r["cost"]["forward_equivalents"] <= budget
+    return r["best"]["objective"] < 1e-6, r
+
+
+def test_restarts_solve_rastrigin_more_often_at_equal_budget(spec):
+    """Rastrigin in 4 free gains (global minimum 0 at x = 0, a local minimum near every other
+    integer point, f >= 0.99 there), from x = 3 with sigma 2, a budget of 20000 evaluations,
+    4 search seeds: IPOP (restarts, the population doubled each time) reaches the global
+    minimum more often than one run (which stalls in a local minimum after a few hundred),
+    and each restart is a run of rows in history.csv with its population."""
+    batch = T.make_batch(spec)
+    once = [_solved(spec, batch, 0, seed)[0] for seed in range(4)]
+    runs = [_solved(spec, batch, 9, seed) for seed in range(4)]
+    ipop = [ok for ok, _ in runs]
+    assert sum(ipop) >= 3 and sum(ipop) > sum(once) + 1, (ipop, once)
+    hist = pd.DataFrame(runs[0][1]["history"])
+    assert hist.restart.max() >= 1 and runs[0][1]["restarts"] == hist.restart.max()
+    pops = hist[hist.step > 0].groupby("restart").population.max().to_numpy()
+    assert list(pops) == [8 * 2**k for k in range(len(pops))]
+
+
+def test_search_seed_is_not_the_draws_seed(spec):
+    """optimizer.seed re-seeds CMA-ES only: other seeds, other candidates, the same objective
+    at the start (the draws); the same seed, the same search."""
+    value, _ = stand_ins(rastrigin)
+    runs = {}
+    for seed in (0, 1, 0):
+        s = _on(spec, _boxed(3, -5.12, 5.12, 3.0), steps=5, polish=0.0, seed=seed)
+        runs.setdefault(seed, []).append(pd.DataFrame(T.tune(s, progress=False, value=value)
+                                                      ["history"]))  # fmt: skip
+    a, b, again = runs[0][0], runs[1][0], runs[0][1]
+    assert a.objective.iloc[0] == b.objective.iloc[0]
+    assert not np.allclose(a.objective.iloc[1:], b.objective.iloc[1:])
+    pd.testing.assert_frame_equal(a.drop(columns="wall_s"), again.drop(columns="wall_s"))
+    assert spec.sweep.settings.seed == 5 and spec.settings.seed == 0
+
+
+# --- L-BFGS ----------------------------------------------------------------------------------
+
+
+def test_lbfgs_reaches_the_minimum_of_a_smooth_function(spec):
+    """Rosenbrock in 5 free gains from x = 0 (minimum 0 at x = 1), and a quadratic in the
+    logarithms of 3 one-sided gains (minimum at x = (0.5, 7, 300)): to 1e-6 in x."""
+    _, vg = stand_ins(rosenbrock)
+    s = _on(spec, _free(5, 0.0), "lbfgs", steps=2000, tol=1e-12, window=5, sigma=0.5)
+    r = T.tune(s, progress=False, vg=vg, gradient_cost=COST)
+    x = np.array([r["best"][f"g{i}"] for i in range(5)])
+    assert np.abs(x - 1).max() < 1e-6 and r["best"]["objective"] < 1e-12, r["stop_reason"]
+    assert r["cost"]["gradients"] == len(r["history"]) < 400
+
+    c = jnp.asarray([0.5, 7.0, 300.0])
+    _, vg = stand_ins(lambda x: jnp.sum((jnp.log(x) - jnp.log(c)) ** 2 * jnp.arange(1, 4)))
+    gains = [T.Gain(f"g{i}", 0.0, math.inf, True, True, 1.0) for i in range(3)]
+    r = T.tune(_on(spec, gains, "lbfgs", steps=200, tol=1e-12, window=5), progress=False,
+               vg=vg, gradient_cost=COST)  # fmt: skip
+    x = np.array([r["best"][f"g{i}"] for i in range(3)])
+    np.testing.assert_allclose(x, c, rtol=1e-6)
+
+
+def test_lbfgs_reaches_the_minimum_of_a_tiny_closed_loop(spec):
+    """Two gains of the tiny spec with an interior optimum (k_theta, kp_v): L-BFGS on the
+    forward-mode gradient gets within 1e-7 of the minimum that SciPy's Nelder-Mead (no
+    gradients) finds on the objective alone, and to the same gains within 1 %."""
+    from scipy.optimize import minimize
+
+    keep = ("gains.kinematic.k_theta", "gains.inner.kp_v")
+    s = dataclasses.replace(
+        spec, optimizer="lbfgs", gains=tuple(g for g in spec.gains if g.key in keep)
+    ).with_overrides(steps=300, tol=1e-10, window=5, gradient_cost=3.0)
+    r = T.tune(s, progress=False)
+    batch = r["batch"]
+    f = jax.jit(T.make_value(s, batch))
+
+    def j(logx):
+        return float(f(jnp.exp(jnp.asarray(logx)), batch.values, batch.mask)[0])
+
+    ref = minimize(j, np.log([g.start for g in s.gains]), method="Nelder-Mead",
+                   options={"xatol": 1e-9, "fatol": 1e-13, "maxiter": 4000})  # fmt: skip
+    best = r["best"]
+    assert best["objective"] <= ref.fun * (1 + 1e-7), (best["objective"], ref.fun)
+    assert best["objective"] < 0.97 * r["initial"]["objective"]
+    np.testing.assert_allclose([best[k] for k in keep], np.exp(ref.x), rtol=1e-2)
+
+
+def test_lbfgs_backtracks_past_a_diverging_region(spec):
+    """J = (x - 5)^2, non-finite for x > 3 (a draw diverges): trial points beyond 3 are
+    rejected (the step halved), none becomes the result, and L-BFGS closes in on 3."""
+
+    def vg(x, values, mask):
+        j = jnp.sum((x - 5.0) ** 2)
+        j = jnp.where(x[0] > 3.0, jnp.nan, j)
+        return (j, ({"pos_ise": j}, jnp.int32(0))), 2.0 * (x - 5.0)
+
+    s = _on(spec, _free(1, 0.0), "lbfgs", steps=80, tol=0.0, sigma=1.0)
+    r = T.tune(s, progress=False, vg=jax.jit(vg), gradient_cost=COST)
+    hist = pd.DataFrame(r["history"])
+    assert r["rejected"] and not hist.accepted[hist.g0 > 3.0].any()
+    assert 2.99 < r["best"]["g0"] <= 3.0 and r["rejected_candidates"] == len(r["rejected"])
+
+
+# --- accounting ------------------------------------------------------------------------------
+
+
+def test_counted_cost_is_the_sum_of_its_phases_and_within_the_caps(spec):
+    """CMA-ES with restarts and the polish under a budget: the total forward-equivalents are
+    the phases' sum, candidates + cost x gradients, the last history row's running count and
+    at most the budget; every row's counts and wall time keep running across phases."""
+    value, vg = stand_ins(rastrigin)
+    budget = 500.0
+    s = _on(spec, _boxed(3, -5.12, 5.12, 3.0), steps=100000, budget=budget, tol=1e-3,
+            window=5, population=6, restarts=3, polish=0.3, seed=4)  # fmt: skip
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=COST)
+    c, hist = r["cost"], pd.DataFrame(r["history"])
+    phases = c["phases"]
+    assert {"cmaes", "cmaes.1", "polish"} <= set(phases)
+    assert c["forward_equivalents"] == pytest.approx(
+        sum(p["forward_equivalents"] for p in phases.values()), rel=1e-12
+    )
+    assert c["forward_equivalents"] == pytest.approx(c["candidates"] + COST * c["gradients"])
+    assert c["candidates"] == hist.population.sum() == sum(p["candidates"] for p in phases.values())
+    assert c["gradients"] == (hist.phase == "polish").sum() == phases["polish"]["gradients"]
+    assert hist.forward_equivalents.iloc[-1] == pytest.approx(c["forward_equivalents"])
+    assert c["forward_equivalents"] <= budget and sum(p["rows"] for p in phases.values()) == len(
+        hist
+    )
+    for col in ("forward_equivalents", "candidates", "gradients", "wall_s"):
+        assert (np.diff(hist[col].to_numpy()) >= 0).all(), col
+    # CMA-ES kept the polish's reserve (30 % of the budget)
+    search = sum(p["forward_equivalents"] for k, p in phases.items() if k.startswith("cmaes"))
+    assert search <= 0.7 * budget
+
+
+def test_steps_cap_the_whole_tune_polish_included(spec):
+    """steps = 5 (`nwmr tune --steps 5`): 5 rows after the start, CMA-ES and polish together."""
+    value, vg = stand_ins(rosenbrock)
+    s = _on(spec, _free(3, 0.0), steps=5, tol=0.0, population=6, polish=0.4)
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=COST)
+    hist = pd.DataFrame(r["history"])
+    assert len(hist) == 6 and list(hist.phase) == ["cmaes"] * 4 + ["polish"] * 2
+    assert r["stop_reason"] == "cmaes: steps; polish: steps"
+
+
+def test_gradient_cost_is_the_ratio_of_interleaved_cpu_times(monkeypatch):
+    """measure_gradient_cost on a fake clock: the forward program takes 2 units (4 on its
+    first timed call, a slow stretch), the gradient 7: the fastest of each, 7 / 2."""
+    import time
+
+    clock = {"t": 0.0, "calls": 0}
+    monkeypatch.setattr(time, "process_time", lambda: clock["t"])
+
+    def forward():
+        clock["calls"] += 1
+        clock["t"] += 4.0 if clock["calls"] == 2 else 2.0
+
+    def vg():
+        clock["t"] += 7.0
+
+    assert measure_gradient_cost(forward, vg) == pytest.approx(3.5)
+
+
+# --- the figure ------------------------------------------------------------------------------
+
+
+def test_history_figure_marks_the_phases_and_keeps_legends_off_the_curves(spec):
+    """history.png: a dashed line where a restart and the polish begin, and the legends
+    outside the axes (below them), so no legend covers a curve."""
+    hist = pd.DataFrame(
+        {
+            "step": np.arange(8),
+            "phase": ["cmaes"] * 5 + ["polish"] * 3,
+            "restart": [0, 0, 0, 1, 1] + [np.nan] * 3,
+            "objective": np.linspace(1.0, 0.5, 8),
+            "accepted": [True] * 8,
+            **{k: np.linspace(1.0, 2.0, 8) for k in spec.keys},
+        }
+    )
+    assert phase_starts(hist) == [(3.0, "restart 1"), (5.0, "polish")]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = history_figure(spec, hist)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    a, b = fig.axes[:2]
+    dashed = [ln.get_xdata()[0] for ln in a.get_lines() if ln.get_linestyle() == "--"]
+    assert dashed == [2.5, 4.5]
+    renderer = canvas.get_renderer()
+    for ax in (a, b):
+        leg = ax.get_legend().get_window_extent(renderer)
+        box = ax.get_window_extent(renderer)
+        assert leg.y1 <= box.y0  # wholly below the axes
