@@ -458,7 +458,7 @@ BAD = {
         "objective.pos_ise = -1.0: a weight must be a number; allowed: > 0",
     ),
     "negative learning rate": (
-        dict(rest="[optimizer]\nlearning_rate = -0.1\n"),
+        dict(rest='[optimizer]\nname = "adam"\nlearning_rate = -0.1\n'),
         "optimizer.learning_rate = -0.1: out of range; allowed: (0, 10]",
     ),
     "unknown optimizer": (
@@ -498,6 +498,26 @@ BAD = {
     "population of one": (
         dict(rest='[optimizer]\nname = "cmaes"\npopulation = 1\n'),
         "optimizer.population = 1: out of range; allowed: 0 (default) or >= 2",
+    ),
+    "polish in steps (the first round's meaning)": (
+        dict(rest='[optimizer]\nname = "cmaes"\npolish = 20\n'),
+        "optimizer.polish = 20: out of range; allowed: [0, 0.9]",
+    ),
+    "restarts without cmaes": (
+        dict(rest='[optimizer]\nname = "lbfgs"\nrestarts = 2\n'),
+        "optimizer.restarts: only for name = 'cmaes' (name is 'lbfgs')",
+    ),
+    "learning rate for cmaes": (
+        dict(rest='[optimizer]\nname = "cmaes"\nlearning_rate = 0.1\n'),
+        "optimizer.learning_rate: only for name = 'adam' or 'sgd' or 'rmsprop' (name is 'cmaes')",
+    ),
+    "negative budget": (
+        dict(rest="[optimizer]\nbudget = -5\n"),
+        "optimizer.budget = -5: out of range; allowed: [0, 1e+09]",
+    ),
+    "search seed not an integer": (
+        dict(rest="[optimizer]\nseed = 1.5\n"),
+        "optimizer.seed = 1.5: must be an integer; allowed: [0, 2.14748e+09]",
     ),
     "tol of one": (
         dict(rest="[optimizer]\ntol = 1.0\n"),

@@ -79,9 +79,11 @@ def test_cmaes_rejects_diverged_candidates(spec):
 
 
 def test_cmaes_lowers_a_small_spec_and_polish_continues_it(spec):
-    """4 generations of 6 candidates x 3 draws (one jitted batch each), then 2 adam steps."""
+    """4 generations of 6 candidates x 3 draws (one jitted batch each), then 3 L-BFGS trials
+    (the polish's share of the 7 steps: ceil(0.4 x 7) = 3)."""
     s = dataclasses.replace(
-        spec.with_overrides(steps=4, tol=0.0, population=6, polish=2), optimizer="cmaes"
+        spec.with_overrides(steps=7, tol=0.0, population=6, polish=0.4, gradient_cost=3.0),
+        optimizer="cmaes",
     )
     assert population_size(dataclasses.replace(s, settings=spec.settings)) == 4 + int(
         3 * math.log(7)
@@ -90,7 +92,7 @@ def test_cmaes_lowers_a_small_spec_and_polish_continues_it(spec):
     hist = pd.DataFrame(r["history"])
     assert list(hist.phase) == ["cmaes"] * 5 + ["polish"] * 3
     assert r["best"]["objective"] < 0.97 * r["initial"]["objective"]
-    assert r["stop_reason"] == "steps; polish: steps"
+    assert r["stop_reason"] == "cmaes: steps; polish: steps"
     # the generation's values are the objective's: re-evaluate the best gains one at a time
     vg = T.make_value_and_grad(spec, T.make_batch(spec))
     x = jnp.asarray([r["best"][k] for k in spec.keys], jnp.float64)

@@ -191,7 +191,10 @@ def search(
             bar.set_postfix_str(f"J={row['objective']:.5g} best={best['objective']:.5g}", False)
             bar.update(1)
         gen += 1
-        if gen > 1 and (converged(run_bests, s.tol, s.window) or opt.should_stop()):
+        # the library's own stopping rules count where a stall means something: tol > 0, or
+        # a restart to start (tol = 0 without restarts runs to the caps, as documented)
+        done = s.tol > 0 or s.restarts > restart
+        if gen > 1 and (converged(run_bests, s.tol, s.window) or (done and opt.should_stop())):
             if best_run == restart:  # the polish starts from this run's final sigma and C
                 best_scale = scale_of(opt)
             if restart >= s.restarts:
