@@ -333,3 +333,44 @@ def test_history_figure_marks_the_phases_and_keeps_legends_off_the_curves(spec):
         leg = ax.get_legend().get_window_extent(renderer)
         box = ax.get_window_extent(renderer)
         assert leg.y1 <= box.y0  # wholly below the axes
+
+
+# --- the many-gain scheme ----------------------------------------------------------------------
+
+
+def test_schedule_scheme_is_kanayama_pi_at_constant_knots_and_interpolates(spec):
+    """kanayama_pi_schedule (a plugin a tune spec loads): with every knot at the Kanayama
+    default it runs kanayama_pi's closed loop to 1e-12; its gains at time t are NumPy's
+    linear interpolation of the knots (held after t_end)."""
+    from nwmr_jax import config
+    from nwmr_jax.sim import make_rollout
+
+    table = T.spec_from_table(
+        {"plugin": "nwmr_jax.tune.schedule", **_schedule_table(spec)}, "s.toml", "."
+    ).config.table
+    sched = config.from_table(table, "s.toml", quiet=True)
+    plain = config.from_table({**table, "scheme": "kanayama_pi", "gains": {}}, "p.toml", quiet=True)
+    a = jax.jit(make_rollout(sched.spec))(sched.scenario)[0]
+    b = jax.jit(make_rollout(plain.spec))(plain.scenario)[0]
+    for k in ("pos_ise", "theta_e_ise", "effort"):
+        assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-12), k
+
+    from nwmr_jax.tune.schedule import N_KNOTS, KanayamaScheduleGains, scheduled
+
+    rng = np.random.default_rng(0)
+    knots = {f"{n}_{i}": float(rng.uniform(1, 20)) for n in ("k_x", "k_y", "k_theta")
+             for i in range(N_KNOTS)}  # fmt: skip
+    g = KanayamaScheduleGains(**knots, t_end=7.0)
+    ts = np.linspace(0, 7.0, N_KNOTS)
+    for t in (0.0, 1.3, 3.5, 6.99, 9.0):
+        k = scheduled(g, jnp.asarray(t))
+        ref = np.interp(t, ts, [knots[f"k_y_{i}"] for i in range(N_KNOTS)])
+        assert float(k.k_y) == pytest.approx(ref, rel=1e-12), t
+
+
+def _schedule_table(spec):
+    t = dict(spec.table)
+    t["scheme"] = "kanayama_pi_schedule"
+    t["gain"] = [{"key": "gains.schedule.k_x_3"}]
+    t["optimizer"] = {"name": "lbfgs"}
+    return t

@@ -67,7 +67,6 @@ last update's point is evaluated too).
 
 from __future__ import annotations
 
-from . import schedule  # noqa: F401  (registers kanayama_pi_schedule)
 from .gradients import FORWARD_MAX_GAINS, SEGMENT_STEPS, gradient_mode, make_value_and_grad
 from .ledger import Ledger
 from .loop import TuneState, evaluate, init_state, make_optimizer, make_update, tune

@@ -10,9 +10,9 @@ it is kanayama_pi exactly. Resolution: the rates v_c', omega_c' that the inner l
 are the `jax.jvp` of (2.6) at the step's gains, dk/dt not included (a schedule of a few knots
 over seconds changes the gains slowly against the loop's 20 rad/s).
 
-Registered when `nwmr_jax.tune` is imported (every tune spec reads it); elsewhere
-`--plugin nwmr_jax.tune.schedule`. The built-in schemes' compiled programs do not change:
-this module only adds a scheme.
+A plugin, not a built-in scheme: a tune spec loads it with `plugin = "nwmr_jax.tune.schedule"`
+(other commands with `--plugin nwmr_jax.tune.schedule`), so the built-in registry, the key
+reference and every built-in scheme's compiled program stay as they are.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from ..controllers import OuterLaw
 from ..controllers.kinematic import KanayamaGains
 from ..controllers.pid import PI, PIGains
 from ..params import group, leaf
-from ..schemes import SCHEMES, register
+from ..schemes import register
 from ..schemes.cascade import cascade
 from ..schemes.common import KANAYAMA
 
@@ -93,15 +93,14 @@ class KanayamaPIScheduleGains:
     inner: PIGains = group(PIGains, "inner loop: PI on the velocity errors")
 
 
-if NAME not in SCHEMES:  # a second import (a plugin given twice) registers nothing
-    register(
-        cascade(
-            SCHEDULE,
-            PI,
-            name=NAME,
-            gains=KanayamaPIScheduleGains,
-            outer_key="schedule",
-            doc="kanayama_pi with k_x, k_y, k_theta piecewise linear in time (8 knots each, "
-            "24 gains: the many-gain tune spec)",
-        )
+register(
+    cascade(
+        SCHEDULE,
+        PI,
+        name=NAME,
+        gains=KanayamaPIScheduleGains,
+        outer_key="schedule",
+        doc="kanayama_pi with k_x, k_y, k_theta piecewise linear in time (8 knots each, 24 "
+        "gains: the many-gain tune spec)",
     )
+)

@@ -168,6 +168,8 @@ class TuneSettings:
 
 SPEC_KEYS = {
     "base": "the base scenario file, relative to the spec file",
+    "plugin": "plugin module(s) or .py file(s) (relative to the spec) registering the scheme, "
+    "loaded before the spec is read, as `--plugin` does",
     "scheme": "the scheme whose gains are tuned (default: the base config's scheme)",
     "override": "a table merged into the base scenario (e.g. override.sim.horizon = 20)",
     "gain": "array of tuned gains ([[gain]]): key, optional low and high",
@@ -259,8 +261,32 @@ def load_spec(path: str | Path) -> TuneSpec:
     return spec
 
 
+def _plugins(raw: Any, source: str, root: Path | str) -> None:
+    """Load the spec's `plugin` modules or files (each registers schemes), once per process."""
+    import sys
+
+    from ..plugins import load_plugin
+
+    items = [raw] if isinstance(raw, str) else raw
+    if not isinstance(items, list) or not all(isinstance(p, str) and p for p in items):
+        raise ConfigError(
+            f"{source}: plugin = {raw!r}: must be a module name or a .py file, or a list of them"
+        )
+    for p in items:
+        is_file = p.endswith(".py")
+        if not is_file and p in sys.modules:  # imported, and so registered, before
+            continue
+        try:
+            load_plugin(Path(root) / p if is_file else p)
+        except ConfigError as exc:
+            why = str(exc).split(": ", 1)[-1]
+            raise ConfigError(f"{source}: plugin = {p!r}: {why}") from None
+
+
 def spec_from_table(table: dict, source: str, root: Path | str = ".") -> TuneSpec:
     check_keys(table, SPEC_KEYS, "", source)
+    if "plugin" in table:
+        _plugins(table["plugin"], source, root)
     scheme = table.get("scheme")
     if scheme is not None and (not isinstance(scheme, str) or scheme not in SCHEMES):
         raise ConfigError(
