@@ -374,3 +374,22 @@ def _schedule_table(spec):
     t["gain"] = [{"key": "gains.schedule.k_x_3"}]
     t["optimizer"] = {"name": "lbfgs"}
     return t
+
+
+def test_default_method_follows_the_number_of_gains(spec):
+    """optimizer.name = "auto" (the default): cmaes with its polish for 7 gains, lbfgs for 24
+    (the race's winners, docs/tuning.md); a cmaes-only key under auto names what auto chose."""
+    from nwmr_jax.specs import ConfigError
+
+    table = {k: v for k, v in spec.table.items() if k != "optimizer"}
+    assert T.spec_from_table(table, "t.toml").optimizer == "cmaes"
+    many = _schedule_table(spec)
+    many["gain"] = [{"key": f"gains.schedule.{n}_{i}"} for n in ("k_x", "k_y", "k_theta")
+                    for i in range(8)]  # fmt: skip
+    many["plugin"] = "nwmr_jax.tune.schedule"
+    many["optimizer"] = {}
+    assert T.spec_from_table(many, "t.toml").optimizer == "lbfgs"
+    many["optimizer"] = {"polish": 0.3}
+    with pytest.raises(ConfigError, match=r"only for name = 'cmaes' \(name is 'auto': 'lbfgs' "
+                       r"for 24 gains\)"):  # fmt: skip
+        T.spec_from_table(many, "t.toml")

@@ -16,10 +16,10 @@ paths ("gains.kinematic.k_x", "gains.inner.kp_v"), an objective and the optimize
     pos_ise = 1.0
     effort = 1e-5
     [optimizer]
-    name = "adam"
-    learning_rate = 0.05
-    steps = 50
-    clip = 1.0
+    name = "auto"                              # cmaes up to 10 gains, lbfgs for more
+    budget = 600                               # forward-equivalents, the whole tune
+    steps = 300                                # history rows, the whole tune
+    seed = 0                                   # the search's seed (not the draws')
     [[draw]]                                   # the sweep draw syntax (sweep_spec.py)
     key = "initial.dy"
     dist = "uniform"
@@ -46,12 +46,17 @@ moved inwards by one normal-float step), so every value, also at z = +-1e4, is a
 value; a start on a bound (log or logit infinite) is rejected. A learning rate is thus a step
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
-Optimizers (docs/tuning.md): the gradient methods adam / sgd / rmsprop, with gradients by
-forward mode or checkpointed reverse mode (`gradients.py`, `optimizer.gradient`), and CMA-ES
-(`cmaes.py`, a generation as one jitted batch; `optimizer.polish` adam steps after it).
-Every method stops on `optimizer.steps` or on convergence (`optimizer.tol` over
-`optimizer.window`), and every tune ends with the held-out check (`heldout.py`:
-`heldout_draws` fresh draws at the tune and the base horizon, start vs tuned, paired).
+Optimizers (docs/tuning.md): "auto" (the default: the winner of `nwmr bench --tune`'s race
+by the number of gains), CMA-ES (`cmaes.py`, a generation as one jitted batch, IPOP restarts
+with `optimizer.restarts`, then the L-BFGS polish on `optimizer.polish` of the budget),
+L-BFGS (`lbfgs.py`: optax's direction, a host line search that accepts only decreases), and
+adam / sgd / rmsprop, with gradients by forward mode or checkpointed reverse mode
+(`gradients.py`, `optimizer.gradient`). One `ledger.Ledger` counts a tune's cost across its
+phases in forward-equivalents (a candidate's objective 1, a gradient its measured cost) and
+caps it: `optimizer.budget` and `optimizer.steps` are the whole tune's. Every method stops on
+those caps or on convergence (`optimizer.tol` over `optimizer.window`), and every tune ends
+with the held-out check (`heldout.py`: `heldout_draws` fresh draws at the tune and the base
+horizon, start vs tuned, paired).
 
 The gradient loop: the jitted value and gradient of the batched objective in physical gains
 is compiled once (the batch axis sharded over the local devices, padded to a multiple of

@@ -41,7 +41,7 @@ from .gradients import make_value_and_grad
 from .ledger import cpu_times, measure_gradient_cost
 from .loop import tune
 from .objective import make_batch, make_objective, make_value
-from .spec import TuneSpec, spec_from_table
+from .spec import TuneSpec, auto_optimizer, spec_from_table
 
 COST_SPECS = ("kanayama_pi", "gismc")
 RACE_SPECS = ("kanayama_pi", "gismc", "mfc_ipid", "fuzzy_ifo_smc_eso", "kanayama_pi_schedule")
@@ -242,6 +242,35 @@ def summary(rows: list[dict]) -> list[dict]:
     return out
 
 
+def default_method(n_gains: int) -> str:
+    """The race's label of what the default (optimizer.name = "auto") runs for `n_gains`."""
+    return "cmaes + polish" if auto_optimizer(n_gains) == "cmaes" else "lbfgs"
+
+
+def targets(table: list[dict]) -> list[dict]:
+    """Per spec and budget: the default's mean against the best mean (issue 22's target:
+    best or within 0.1 %), and whether a gradient method beat every gradient-free one."""
+    out = []
+    for w in winners(table):
+        rows = [r for r in table if (r["spec"], r["budget"]) == (w["spec"], w["budget"])]
+        d = next(r for r in rows if r["method"] == default_method(r["gains"]))
+        grad = min(r["mean"] for r in rows if r["method"] in GRADIENT_METHODS)
+        free = min(r["mean"] for r in rows if r["method"] not in GRADIENT_METHODS)
+        out.append(
+            {
+                "spec": w["spec"],
+                "gains": w["gains"],
+                "budget": w["budget"],
+                "best": w["method"],
+                "default": d["method"],
+                "default_gap_pct": d["gap_pct"],
+                "met": d["gap_pct"] <= 0.1,
+                "gradient_beats_free": grad < free,
+            }
+        )
+    return out
+
+
 def winners(table: list[dict]) -> list[dict]:
     """Per spec and budget: the method of the best mean."""
     best = {}
@@ -250,6 +279,9 @@ def winners(table: list[dict]) -> list[dict]:
         if k not in best or r["mean"] < best[k]["mean"]:
             best[k] = r
     return list(best.values())
+
+
+GRADIENT_METHODS = ("lbfgs", "adam")  # the polish uses gradients too, after CMA-ES
 
 
 def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
@@ -282,10 +314,25 @@ def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
         for r in table:
             win = tops[(r["spec"], r["budget"])] == r["method"]
             mean = f"**{r['mean']:.6g}**" if win else f"{r['mean']:.6g}"
+            method = r["method"] + (
+                " (default)" if r["method"] == default_method(r["gains"]) else ""
+            )
             lines.append(
                 f"| {r['spec']} ({r['gains']}, {r['gradient_cost']:.1f}x) | {r['budget']} | "
-                f"{r['method']} | {r['runs']} | {r['initial']:.6g} | {mean} | {r['min']:.6g} | "
+                f"{method} | {r['runs']} | {r['initial']:.6g} | {mean} | {r['min']:.6g} | "
                 f"{r['max']:.6g} | {r['gap_pct']:+.2f} % | {r['wall_s']:.1f} |"
+            )
+        lines += [
+            "",
+            "| spec | budget | best mean | the default | its gap | within 0.1 % | a gradient "
+            "method beats every gradient-free one |",
+            "| --- | ---: | --- | --- | ---: | --- | --- |",
+        ]
+        for t in targets(table):
+            lines.append(
+                f"| {t['spec']} | {t['budget']} | {t['best']} | {t['default']} | "
+                f"{t['default_gap_pct']:+.2f} % | {'yes' if t['met'] else 'no'} | "
+                f"{'yes' if t['gradient_beats_free'] else 'no'} |"
             )
     return "\n".join(lines)
 
