@@ -25,6 +25,8 @@ def tune_figures(spec, tuned_cfg, hist: pd.DataFrame) -> Iterator[tuple[str, Any
 
 
 START, TUNED = style.color(0), style.color(1)  # the start and the tuned gains, everywhere
+# every legend below its axes: none covers a curve, a limit line or a bar
+BELOW = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.2), "ncol": 2, "fontsize": 7}
 
 
 def phase_starts(hist: pd.DataFrame) -> list[tuple[float, str]]:
@@ -68,7 +70,7 @@ def history_figure(spec, hist: pd.DataFrame):
             a.set_yscale("log")
         title = " + ".join(f"{w:g} {m}" for m, w in spec.objective.items())
         a.set(xlabel="step", ylabel="J", title=f"J = {title}")
-        a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=7)
+        a.legend(**{**BELOW, "ncol": 3})
         for i, k in enumerate(spec.keys):
             x0 = hist[k].iloc[0]
             b.plot(hist.step, hist[k] / x0 if x0 else hist[k], color=style.color(i), label=k)
@@ -77,7 +79,7 @@ def history_figure(spec, hist: pd.DataFrame):
         if (hist[list(spec.keys)] > 0).all().all():
             b.set_yscale("log")
         if len(spec.keys) <= 12:
-            b.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=7)
+            b.legend(**{**BELOW, "ncol": 3})
         fig.suptitle(f"{spec.config.spec.scheme}: {spec.source} ({spec.n_total} draw(s))")
     return fig
 
@@ -96,24 +98,24 @@ def compare_figure(spec, tuned_cfg, hist: pd.DataFrame):
     l1, unit1, l2, unit2 = INPUT_LABELS[info.inputs]
     runs = ((before, START, "start gains"), (after, TUNED, "tuned gains"))
     with style.context():
-        fig, ax = style.figure(2, 3, width=15, height=8)
+        fig, ax = style.figure(2, 3, width=15, height=9)
         a = ax[0, 0]
         a.plot(before.x_ref, before.y_ref, "--", color=style.REFERENCE, lw=1, label="reference")
         for df, c, lab in runs:
             a.plot(df.x, df.y, color=c, lw=1, label=lab)
         a.set(xlabel="x [m]", ylabel="y [m]", title="path (base scenario)")
         a.set_aspect("equal", adjustable="datalim")
-        a.legend(loc="best")
+        a.legend(**BELOW)
         a = ax[0, 1]
         for df, c, lab in runs:
             a.semilogy(df.t, np.hypot(df.x_e, df.y_e) + 1e-12, color=c, lw=1, label=lab)
         a.set(xlabel="t [s]", ylabel="|(x_e, y_e)| [m]", title="position error")
-        a.legend(loc="best")
+        a.legend(**BELOW)
         a = ax[0, 2]
         for df, c, lab in runs:
             a.plot(df.t, df.theta_e, color=c, lw=1, label=lab)
         a.set(xlabel="t [s]", ylabel=r"$\theta_e$ [rad]", title="heading error")
-        a.legend(loc="best")
+        a.legend(**BELOW)
         for a, col, lab, unit, lim in (
             (ax[1, 0], "u1", l1, unit1, info.limits[0]),
             (ax[1, 1], "u2", l2, unit2, info.limits[1]),
@@ -123,7 +125,7 @@ def compare_figure(spec, tuned_cfg, hist: pd.DataFrame):
             a.axhline(lim, color=style.LIMIT, ls="--", lw=1.0, label=f"limit +-{lim:g} {unit}")
             a.axhline(-lim, color=style.LIMIT, ls="--", lw=1.0)
             a.set(xlabel="t [s]", ylabel=f"{lab} [{unit}]", title=f"input {col} (after saturation)")
-            a.legend(loc="best")
+            a.legend(**BELOW)
         a = ax[1, 2]
         ok = hist[hist.accepted.astype(bool)]
         best = ok.loc[ok.objective.idxmin()]
@@ -137,7 +139,7 @@ def compare_figure(spec, tuned_cfg, hist: pd.DataFrame):
         a.set_xticks(pos, [f"{w[m]:g} {m}" for m in terms])
         a.set(ylabel="contribution to J (weight x metric)",
               title=f"objective terms, mean over {spec.n_total} draw(s)")  # fmt: skip
-        a.legend(loc="best")
+        a.legend(**BELOW)
         horizon = spec.config.spec.horizon
         fig.suptitle(f"{spec.config.spec.scheme}: {spec.source} (base scenario, {horizon:g} s)")
     return fig
