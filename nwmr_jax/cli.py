@@ -177,11 +177,16 @@ def _parser() -> argparse.ArgumentParser:
     rpt.set_defaults(func=cmd_report)
 
     tu = sub.add_parser(
-        "tune", help="tune a scheme's gains (CMA-ES, then adam on autodiff gradients)"
+        "tune", help="tune a scheme's gains (CMA-ES and L-BFGS on autodiff gradients)"
     )
     tu.add_argument("spec", help="tune spec TOML file (see tunes/)")
     tu.add_argument("--out", metavar="DIR", help="output folder (default: results/<spec name>)")
-    tu.add_argument("--steps", type=int, metavar="N", help="optimizer steps (overrides the spec's)")
+    tu.add_argument(
+        "--steps",
+        type=int,
+        metavar="N",
+        help="steps of the whole tune, polish included (overrides optimizer.steps)",
+    )
     tu.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     tu.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     tu.add_argument("--no-report", action="store_true", help="skip report.html")
