@@ -342,13 +342,26 @@ def test_loop_stops_after_max_retries(spec):
 # --- a short tuning run end to end ---------------------------------------------------------
 
 
-def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(tmp_path, spec, compiled):
+def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(
+    tmp_path, spec, compiled, capsys
+):
     path = tmp_path / "tiny.toml"
     path.write_text(SPEC)
     out = tmp_path / "out"
     assert main(["tune", str(path), "--out", str(out), "--x64", "--no-progress"]) == 0
     man = json.loads((out / "manifest.json").read_text())
     hist = pd.read_csv(out / "history.csv")
+    # the cost: 5 gradients at the cost measured on this run, counted in every row and the
+    # manifest, and printed
+    cost = man["cost"]
+    assert (
+        cost["gradients"] == 5 and cost["candidates"] == 0 and cost["gradient_cost_x_forward"] >= 1
+    )
+    assert hist.forward_equivalents.iloc[-1] == pytest.approx(cost["forward_equivalents"])
+    assert cost["forward_equivalents"] == pytest.approx(5 * cost["gradient_cost_x_forward"])
+    printed = capsys.readouterr().out
+    assert f"spent {cost['forward_equivalents']:.0f} forward-equivalents (adam " in printed
+    assert "0 rejected (non-finite) candidate(s)" in printed
     assert list(hist.columns[: 2 + len(KEYS) + 1]) == ["step", "objective", *KEYS, "grad_norm"]
     assert len(hist) == 5 and hist.accepted.all()
     assert man["stop_reason"] == "steps" and man["gradient_mode"] == "forward"
@@ -402,6 +415,18 @@ def test_toml_writer_round_trips_every_shipped_config():
         assert tomllib.loads(T.dumps_toml(table)) == table, f
     odd = {"a b": 1, "x": {"y": [1.5, -math.inf], "z": {"w": 'q"uote'}}, "t": [{"k": True}]}
     assert tomllib.loads(T.dumps_toml(odd)) == odd
+
+
+def test_every_shipped_tune_spec_loads_and_is_in_the_race():
+    """tunes/*.toml: each loads (the many-gain one through its plugin), and `nwmr bench
+    --tune` races every one of them."""
+    from nwmr_jax.tune.bench import RACE_SPECS
+
+    names = sorted(p.stem for p in (ROOT / "tunes").glob("*.toml"))
+    assert names == sorted(RACE_SPECS)
+    gains = {n: len(T.load_spec(ROOT / "tunes" / f"{n}.toml").gains) for n in names}
+    assert gains == {"fuzzy_ifo_smc_eso": 10, "gismc": 4, "kanayama_pi": 7,
+                     "kanayama_pi_schedule": 24, "mfc_ipid": 6}  # fmt: skip
 
 
 def test_shipped_spec_is_valid():
