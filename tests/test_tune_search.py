@@ -137,3 +137,26 @@ def test_bench_times_interleave_the_programs_and_say_the_devices():
     assert order == ["a", "b"] * 4 and set(times) == {"a", "b"}
     info = {"cpu": "X", "usable_cores": 2, "platform": "cpu", "jax": "0", "devices": ["d0", "d1"]}
     assert "2 device(s)" in tb.markdown([], [], info)
+
+
+def test_race_summary_means_spreads_and_the_defaults_gap():
+    """The race's table from its rows: per spec, budget and method the mean and spread over
+    the seeds, the gap to the best mean, and the default's gap (the issue's 0.1 % target)."""
+    from nwmr_jax.tune import bench as tb
+
+    def row(method, seed, best, gains=7):
+        return {"spec": "kanayama_pi", "gains": gains, "method": method, "seed": seed,
+                "budget": 200, "best": best, "initial": 1.0, "wall_s": 1.0,
+                "gradient_cost": 3.0}  # fmt: skip
+
+    rows = [row("cmaes", s, b) for s, b in enumerate((1.0, 1.2, 1.1))]
+    rows += [row(tb.default_method(7), s, b) for s, b in enumerate((1.002, 1.0, 1.001))]
+    rows += [row("adam", None, 1.5)]
+    table = {r["method"]: r for r in tb.summary(rows)}
+    assert table["cmaes"]["mean"] == pytest.approx(1.1) and table["cmaes"]["max"] == 1.2
+    d = table[tb.default_method(7)]
+    assert d["mean"] == pytest.approx(1.001) and d["gap_pct"] == 0.0 and d["runs"] == 3
+    assert table["cmaes"]["gap_pct"] == pytest.approx(100 * 0.099 / 1.001)
+    (t,) = tb.targets(list(table.values()))
+    assert t["met"] and t["best"] == tb.default_method(7)
+    assert t["gradient_beats_free"] == (tb.default_method(7) in tb.GRADIENT_METHODS)
