@@ -376,20 +376,14 @@ def _schedule_table(spec):
     return t
 
 
-def test_default_method_follows_the_number_of_gains(spec):
-    """optimizer.name = "auto" (the default): cmaes with its polish for 7 gains, lbfgs for 24
-    (the race's winners, docs/tuning.md); a cmaes-only key under auto names what auto chose."""
-    from nwmr_jax.specs import ConfigError
-
+def test_default_method_is_the_races_winner(spec):
+    """No optimizer.name: L-BFGS (the best mean of the race over the shipped specs,
+    docs/tuning.md), for few gains and many."""
     table = {k: v for k, v in spec.table.items() if k != "optimizer"}
-    assert T.spec_from_table(table, "t.toml").optimizer == "cmaes"
+    assert T.spec_from_table(table, "t.toml").optimizer == "lbfgs"
     many = _schedule_table(spec)
     many["gain"] = [{"key": f"gains.schedule.{n}_{i}"} for n in ("k_x", "k_y", "k_theta")
                     for i in range(8)]  # fmt: skip
     many["plugin"] = "nwmr_jax.tune.schedule"
     many["optimizer"] = {}
     assert T.spec_from_table(many, "t.toml").optimizer == "lbfgs"
-    many["optimizer"] = {"polish": 0.3}
-    with pytest.raises(ConfigError, match=r"only for name = 'cmaes' \(name is 'auto': 'lbfgs' "
-                       r"for 24 gains\)"):  # fmt: skip
-        T.spec_from_table(many, "t.toml")

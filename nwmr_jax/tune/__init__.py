@@ -16,7 +16,7 @@ paths ("gains.kinematic.k_x", "gains.inner.kp_v"), an objective and the optimize
     pos_ise = 1.0
     effort = 1e-5
     [optimizer]
-    name = "auto"                              # cmaes up to 10 gains, lbfgs for more
+    name = "lbfgs"                             # the default; or cmaes, adam, sgd, rmsprop
     budget = 600                               # forward-equivalents, the whole tune
     steps = 300                                # history rows, the whole tune
     seed = 0                                   # the search's seed (not the draws')
@@ -46,11 +46,11 @@ moved inwards by one normal-float step), so every value, also at z = +-1e4, is a
 value; a start on a bound (log or logit infinite) is rejected. A learning rate is thus a step
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
-Optimizers (docs/tuning.md): "auto" (the default: the winner of `nwmr bench --tune`'s race
-by the number of gains), CMA-ES (`cmaes.py`, a generation as one jitted batch, IPOP restarts
+Optimizers (docs/tuning.md): L-BFGS (the default: the best mean of `nwmr bench --tune`'s
+race over the shipped specs), CMA-ES (`cmaes.py`, a generation as one jitted batch, IPOP restarts
 with `optimizer.restarts`, then the L-BFGS polish on `optimizer.polish` of the budget),
-L-BFGS (`lbfgs.py`: optax's direction, a host line search that accepts only decreases), and
-adam / sgd / rmsprop, with gradients by forward mode or checkpointed reverse mode
+L-BFGS itself (`lbfgs.py`: optax's direction, a host line search that accepts only
+decreases), and adam / sgd / rmsprop, with gradients by forward mode or checkpointed reverse mode
 (`gradients.py`, `optimizer.gradient`). One `ledger.Ledger` counts a tune's cost across its
 phases in forward-equivalents (a candidate's objective 1, a gradient its measured cost) and
 caps it: `optimizer.budget` and `optimizer.steps` are the whole tune's. Every method stops on

@@ -41,7 +41,7 @@ from .gradients import make_value_and_grad
 from .ledger import cpu_times, measure_gradient_cost
 from .loop import tune
 from .objective import make_batch, make_objective, make_value
-from .spec import TuneSpec, auto_optimizer, spec_from_table
+from .spec import DEFAULT_OPTIMIZER, TuneSpec, spec_from_table
 
 COST_SPECS = ("kanayama_pi", "gismc")
 RACE_SPECS = ("kanayama_pi", "gismc", "mfc_ipid", "fuzzy_ifo_smc_eso", "kanayama_pi_schedule")
@@ -243,8 +243,8 @@ def summary(rows: list[dict]) -> list[dict]:
 
 
 def default_method(n_gains: int) -> str:
-    """The race's label of what the default (optimizer.name = "auto") runs for `n_gains`."""
-    return "cmaes + polish" if auto_optimizer(n_gains) == "cmaes" else "lbfgs"
+    """The race's label of the default method (`spec.DEFAULT_OPTIMIZER`) for `n_gains`."""
+    return "cmaes + polish" if DEFAULT_OPTIMIZER == "cmaes" else DEFAULT_OPTIMIZER
 
 
 def targets(table: list[dict]) -> list[dict]:

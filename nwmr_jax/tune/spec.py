@@ -34,7 +34,6 @@ OPTIMIZERS = {
     "rmsprop": "optax.rmsprop(learning_rate)",
     "cmaes": "CMA-ES (the cmaes library) in the same coordinates, a generation as one batch",
     "lbfgs": "L-BFGS (optax's direction) with a backtracking line search on the host",
-    "auto": "cmaes (with its polish) up to 10 gains, lbfgs for more (the race's winners)",
 }
 GRADIENTS = {
     "auto": "forward up to 10 gains, else reverse",
@@ -55,17 +54,11 @@ INTEGRAL_SUFFIXES = ("_ise", "_iae", "_mse", "_mae", "_rmse", "_est_rms")
 MAX_BATCH = 4096
 
 
-# the default method follows the race (`nwmr bench --tune`, docs/tuning.md): up to
-# AUTO_CMAES_GAINS gains (forward-mode gradients, whose cost grows with the gains) CMA-ES with
-# the L-BFGS polish; above (reverse mode, a cost flat in the gains, while CMA-ES needs ~n^2
-# evaluations to learn its covariance) L-BFGS from the start
-DEFAULT_OPTIMIZER = "auto"
-AUTO_CMAES_GAINS = 10
-
-
-def auto_optimizer(n_gains: int) -> str:
-    """What optimizer.name = "auto" (the default) runs for `n_gains` tuned gains."""
-    return "cmaes" if n_gains <= AUTO_CMAES_GAINS else "lbfgs"
+# the default method follows the race (`nwmr bench --tune`, docs/tuning.md): L-BFGS had the
+# best mean over the shipped specs at budgets of 200 and 600 forward-equivalents (it won on
+# the smooth ones, kanayama_pi, mfc_ipid and the 24-gain schedule; CMA-ES on gismc and
+# fuzzy_ifo_smc_eso, where L-BFGS stalls)
+DEFAULT_OPTIMIZER = "lbfgs"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,8 +186,8 @@ GAIN_KEYS = {
     "high": "upper end of the tuning box (default: the key's upper bound)",
 }
 OPTIMIZER_KEYS = {
-    "name": "auto (default: cmaes up to 10 gains, lbfgs for more), cmaes (CMA-ES, then the "
-    "L-BFGS polish), lbfgs, adam, sgd or rmsprop",
+    "name": "lbfgs (the default: L-BFGS with a line search), cmaes (CMA-ES, then the L-BFGS "
+    "polish), adam, sgd or rmsprop",
     "gradient": "auto, forward or reverse (gradient methods and cmaes' polish)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(OptimizerSettings)},
 }
@@ -329,7 +322,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> TuneSpe
     cfg = sweep.configs[sweep.schemes[0]]
     gains = _gains(table, cfg, sweep, source)
     objective = _objective(table.get("objective"), cfg, source)
-    name, gradient, opt = _optimizer(table.get("optimizer", {}), source, len(gains))
+    name, gradient, opt = _optimizer(table.get("optimizer", {}), source)
     seed = settings.get("seed", TuneSettings.seed)
     heldout_seed = settings.get("heldout_seed", -1)
     heldout_seed = (seed + 1) % 2**31 if heldout_seed < 0 else heldout_seed
@@ -499,7 +492,7 @@ def _objective(raw: Any, cfg: RunConfig, source: str) -> dict[str, float]:
     return out
 
 
-def _optimizer(raw: Any, source: str, n_gains: int) -> tuple[str, str, OptimizerSettings]:
+def _optimizer(raw: Any, source: str) -> tuple[str, str, OptimizerSettings]:
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: optimizer = {raw!r}: must be a table of keys")
     check_keys(raw, OPTIMIZER_KEYS, "optimizer", source)
@@ -509,10 +502,6 @@ def _optimizer(raw: Any, source: str, n_gains: int) -> tuple[str, str, Optimizer
             f"{source}: optimizer.name = {name!r}: unknown optimizer"
             f"{suggest(name, OPTIMIZERS)}; allowed: {', '.join(OPTIMIZERS)}"
         )
-    shown = repr(name)
-    if name == "auto":
-        name = auto_optimizer(n_gains)
-        shown = f"'auto': {name!r} for {n_gains} gains"
     gradient = raw.get("gradient", "auto")
     if not isinstance(gradient, str) or gradient not in GRADIENTS:
         raise ConfigError(
@@ -523,7 +512,7 @@ def _optimizer(raw: Any, source: str, n_gains: int) -> tuple[str, str, Optimizer
         if key in raw and name not in names:
             raise ConfigError(
                 f"{source}: optimizer.{key}: only for name = "
-                f"{' or '.join(repr(n) for n in names)} (name is {shown})"
+                f"{' or '.join(repr(n) for n in names)} (name is {name!r})"
             )
     kwargs = {}
     for f in dataclasses.fields(OptimizerSettings):
