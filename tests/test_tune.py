@@ -70,6 +70,25 @@ SPEC = (
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _no_plugin_left_registered():
+    """The schedule plugin a spec loads is unregistered after this module, so the registry
+    (and the key reference other tests compare with the docs) is as it was before."""
+    import sys
+
+    from nwmr_jax import plugins
+    from nwmr_jax.schemes import CHECKS, SCHEMES
+
+    before, checks = dict(SCHEMES), dict(CHECKS)
+    yield
+    SCHEMES.clear()
+    SCHEMES.update(before)
+    CHECKS.clear()
+    CHECKS.update(checks)
+    sys.modules.pop("nwmr_jax.tune.schedule", None)
+    plugins._LOADED.pop("nwmr_jax.tune.schedule", None)
+
+
 @pytest.fixture(scope="module")
 def spec(tmp_path_factory) -> T.TuneSpec:
     path = tmp_path_factory.mktemp("spec") / "tiny.toml"
