@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import platform
+import sys
 import time
 from pathlib import Path
 
@@ -339,8 +341,6 @@ def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
 
 def machine() -> dict:
     """The machine, as `nwmr bench` prints it (the CPU's model name, usable cores, devices)."""
-    import platform
-
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -362,8 +362,6 @@ def machine() -> dict:
 def tunes_root() -> Path:
     """The folder above tunes/: beside the package in a clone or an editable install, else
     where `pip install .` puts the specs (`<prefix>/share/nwmr_jax`)."""
-    import sys
-
     beside = Path(__file__).resolve().parents[2]
     if (beside / "tunes").is_dir():
         return beside

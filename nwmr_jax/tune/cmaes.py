@@ -32,6 +32,7 @@ run), `population`, the number rejected, and the running cost (`ledger.Ledger`).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 
 import jax
@@ -97,9 +98,7 @@ def search(
     ledger: the tune's running cost (default: a new one with the spec's caps). reserve:
     (forward-equivalents, rows) the search leaves for a later phase (the polish).
     """
-    import time
-
-    from cmaes import CMA
+    from cmaes import CMA  # deferred: only a cmaes tune needs it
 
     dtype = float_dtype()
     s = spec.settings

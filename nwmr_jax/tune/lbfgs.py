@@ -58,7 +58,7 @@ def minimize(
     it, charges it and keeps the best); refuse() -> "" if one more trial may be paid, else
     the reason ("budget", "steps").
     """
-    import optax
+    import optax  # deferred, as loop.make_optimizer does: only a gradient phase needs it
 
     tx = optax.scale_by_lbfgs(memory_size=MEMORY)
     update = jax.jit(tx.update)

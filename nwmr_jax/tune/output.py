@@ -8,6 +8,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import tomli_w
 
 from .. import config as _cfg
 from ..dtype import float_dtype
@@ -157,8 +158,6 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
 def dumps_toml(table: dict) -> str:
     """A TOML document of `table` (tomli-w: nested tables, arrays of tables, numbers, strings,
     bools; `tomllib.loads` reads it back as the same table)."""
-    import tomli_w
-
     return tomli_w.dumps(table)
 
 

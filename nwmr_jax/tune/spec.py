@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,7 @@ import jax
 from ..batch import metric_order
 from ..config import RunConfig
 from ..params import allowed_range, in_range, leaf
+from ..plugins import load_plugin
 from ..schemes import SCHEMES
 from ..sim import make_rollout
 from ..specs import (
@@ -265,10 +267,6 @@ def load_spec(path: str | Path) -> TuneSpec:
 
 def _plugins(raw: Any, source: str, root: Path | str) -> None:
     """Load the spec's `plugin` modules or files (each registers schemes), once per process."""
-    import sys
-
-    from ..plugins import load_plugin
-
     items = [raw] if isinstance(raw, str) else raw
     if not isinstance(items, list) or not all(isinstance(p, str) and p for p in items):
         raise ConfigError(
