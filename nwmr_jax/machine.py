@@ -30,4 +30,5 @@ def machine() -> dict:
         "devices": [str(d) for d in jax.local_devices()],
         "jax": jax.__version__,
         "python": platform.python_version(),
+        "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),  # 1, 5 and 15 min
     }

@@ -79,9 +79,11 @@ def test_cmaes_rejects_diverged_candidates(spec):
 
 
 def test_cmaes_lowers_a_small_spec_and_polish_continues_it(spec):
-    """4 generations of 6 candidates x 3 draws (one jitted batch each), then 2 adam steps."""
+    """4 generations of 6 candidates x 3 draws (one jitted batch each), then 3 L-BFGS trials
+    (the polish's share of the 7 steps: ceil(0.4 x 7) = 3)."""
     s = dataclasses.replace(
-        spec.with_overrides(steps=4, tol=0.0, population=6, polish=2), optimizer="cmaes"
+        spec.with_overrides(steps=7, tol=0.0, population=6, polish=0.4, gradient_cost=3.0),
+        optimizer="cmaes",
     )
     assert population_size(dataclasses.replace(s, settings=spec.settings)) == 4 + int(
         3 * math.log(7)
@@ -90,7 +92,7 @@ def test_cmaes_lowers_a_small_spec_and_polish_continues_it(spec):
     hist = pd.DataFrame(r["history"])
     assert list(hist.phase) == ["cmaes"] * 5 + ["polish"] * 3
     assert r["best"]["objective"] < 0.97 * r["initial"]["objective"]
-    assert r["stop_reason"] == "steps; polish: steps"
+    assert r["stop_reason"] == "cmaes: steps; polish: steps"
     # the generation's values are the objective's: re-evaluate the best gains one at a time
     vg = T.make_value_and_grad(spec, T.make_batch(spec))
     x = jnp.asarray([r["best"][k] for k in spec.keys], jnp.float64)
@@ -135,3 +137,26 @@ def test_bench_times_interleave_the_programs_and_say_the_devices():
     assert order == ["a", "b"] * 4 and set(times) == {"a", "b"}
     info = {"cpu": "X", "usable_cores": 2, "platform": "cpu", "jax": "0", "devices": ["d0", "d1"]}
     assert "2 device(s)" in tb.markdown([], [], info)
+
+
+def test_race_summary_means_spreads_and_the_defaults_gap():
+    """The race's table from its rows: per spec, budget and method the mean and spread over
+    the seeds, the gap to the best mean, and the default's gap (the issue's 0.1 % target)."""
+    from nwmr_jax.tune import bench as tb
+
+    def row(method, seed, best, gains=7):
+        return {"spec": "kanayama_pi", "gains": gains, "method": method, "seed": seed,
+                "budget": 200, "best": best, "initial": 1.0, "wall_s": 1.0,
+                "gradient_cost": 3.0}  # fmt: skip
+
+    rows = [row("cmaes", s, b) for s, b in enumerate((1.0, 1.2, 1.1))]
+    rows += [row(tb.default_method(7), s, b) for s, b in enumerate((1.002, 1.0, 1.001))]
+    rows += [row("adam", None, 1.5)]
+    table = {r["method"]: r for r in tb.summary(rows)}
+    assert table["cmaes"]["mean"] == pytest.approx(1.1) and table["cmaes"]["max"] == 1.2
+    d = table[tb.default_method(7)]
+    assert d["mean"] == pytest.approx(1.001) and d["gap_pct"] == 0.0 and d["runs"] == 3
+    assert table["cmaes"]["gap_pct"] == pytest.approx(100 * 0.099 / 1.001)
+    (t,) = tb.targets(list(table.values()))
+    assert t["met"] and t["best"] == tb.default_method(7)
+    assert t["gradient_beats_free"] == (tb.default_method(7) in tb.GRADIENT_METHODS)

@@ -9,7 +9,7 @@ from ..specs import ConfigError
 from . import common
 
 NAME = "tune"
-HELP = "tune a scheme's gains (CMA-ES, then adam on autodiff gradients)"
+HELP = "tune a scheme's gains (CMA-ES and L-BFGS on autodiff gradients)"
 FILES = (
     "tuned.toml",
     "history.csv",
@@ -24,7 +24,12 @@ FILES = (
 def add_arguments(p) -> None:
     p.add_argument("spec", help="tune spec TOML file (see tunes/)")
     common.add_out(p, "results/<spec name>")
-    p.add_argument("--steps", type=int, metavar="N", help="optimizer steps (overrides the spec's)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        metavar="N",
+        help="steps of the whole tune, polish included (overrides optimizer.steps)",
+    )
     common.add_seed(p, "the training draws (overrides the spec's seed)")
     common.add_set(p, "tune spec")
     common.add_devices(
@@ -115,6 +120,7 @@ def _tune(args, tune, spec, out: Path) -> int:
         f"(best at step {man['best_step']}; stopped: {man['stop_reason']}) in "
         f"{man['wall_s']:.1f} s (compile {man['compile_s']:.1f} s); wrote {out}/"
     )
+    print(tune.spent_line(man))
     held = man["heldout"]
     for r in held["rows"]:
         if r["quantity"] == "objective" or len(held["rows"]) <= 8:
