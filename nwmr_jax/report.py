@@ -94,7 +94,7 @@ def build(out: Path) -> str:
 
 
 def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
-    from .study import study_from_manifest
+    from .study import NOT_COMPARABLE, study_from_manifest, with_units
     from .style import scheme_colors
 
     study = study_from_manifest(man)
@@ -121,7 +121,7 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
     parts.append("<h2>Summary</h2>")
     s = pd.read_csv(out / "summary.csv")
     used.add("summary.csv")
-    s.insert(2, "unit", [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()])
+    s = with_units(s, study)
     cols = ["scheme", "metric", "unit", "n_draws", "n_diverged", "failure_rate", "mean",
             "mean_ci_low", "mean_ci_high", "std", "p5", "p50", "p95", "p99", "cvar95"]  # fmt: skip
     s = s[[c for c in cols if c in s]]
@@ -131,8 +131,8 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
     if p_path.is_file() and len(study.schemes) >= 2:
         used.add("paired.csv")
         p = pd.read_csv(p_path).astype(object)
-        p.insert(3, "unit", [_pair_unit(study, r) for r in p.itertuples()])
-        blank = p["unit"] == "not comparable"  # a difference of two units is no number
+        p = with_units(p, study)
+        blank = p["unit"].str.startswith(NOT_COMPARABLE)  # a difference of two units: no number
         p.loc[blank, [c for c in p.columns if c.startswith(("win_rate", "mean_", "median_"))]] = ""
         parts.append("<h2>Paired comparison</h2>")
         parts.append(

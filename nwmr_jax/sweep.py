@@ -45,6 +45,7 @@ from .progress import bar as progress_bar
 from .requirements import describe as describe_requirements
 from .schemes import SCHEMES
 from .specs import ConfigError, warn
+from .study import study_from_manifest, with_units
 from .sweep_spec import SweepSpec, describe, from_any, noise_keys, noise_values, resolve
 
 DATA_FILES = ("draws.parquet", "summary.csv", "paired.csv", "sensitivity.csv")
@@ -523,16 +524,19 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
         },
         "t_settle": float(cfg0.scenario.metrics.t_settle),
         "drawn_units": {k: resolve(cfg0.scenario, k, k, spec.source)["unit"] for k in keys},
+        "drawn_docs": {k: resolve(cfg0.scenario, k, k, spec.source)["doc"] for k in keys},
+        "plants": {n: SCHEMES[c.spec.scheme].plant for n, c in spec.configs.items()},
         "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
         "detection": None,
         "requirements": describe_requirements(spec.requirements),
         "overrides": spec.overrides,
     }
     det, det_summary, manifest["detection"] = detection_tables(spec, df)
+    study = study_from_manifest(manifest)  # the unit column of every per-metric table
     result = SweepResult(
         draws=df,
-        summary=st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
-        paired=st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
+        summary=with_units(st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed), study),
+        paired=with_units(st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed), study),
         sensitivity=st.sensitivity(df, schemes, keys),
         manifest=manifest,
         detection=det,

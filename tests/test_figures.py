@@ -421,7 +421,8 @@ def test_summary_and_paired_tables_fit_their_names(sweep_dir, capsys):
     from nwmr_jax.summary import sweep_table as _summary_table
 
     for table in (_summary_table(sweep_dir, METRICS), _paired_table(sweep_dir, METRICS)):
-        lines = [x for x in table.splitlines() if x and not x.startswith(("-", "paired"))]
+        lines = [x for x in table.splitlines() if x and not x.startswith(("-", "paired", "note"))]
+        lines = [x for x in lines if not x.startswith("  ")]  # the note's continuation
         head = lines[0]
         col = head.index("metric")
         for line in lines[1:]:
@@ -430,6 +431,21 @@ def test_summary_and_paired_tables_fit_their_names(sweep_dir, capsys):
     pt = _paired_table(sweep_dir, METRICS)
     assert re.search(r"^kanayama_pi - kanayama +effort +not comparable", pt, re.M)
     assert "not comparable: V^2 s vs (m/s)^2 s + (rad/s)^2 s" in pt
+    note = pt.split("\nnote: ", 1)[1].replace("\n  ", " ")  # kanayama drives another plant
+    assert note.startswith("the schemes drive different plants (kanayama_pi: dc_servo inputs;")
+
+
+def test_bootstrap_zero_prints_no_interval(tmp_path):
+    """With bootstrap = 0 no interval is computed: the printed table says so, never nan."""
+    from nwmr_jax.summary import paired_table
+
+    df = _draws(60)
+    write_csv(stats.paired(df, SCHEMES, DRAWN, 0), tmp_path / "paired.csv")
+    write_json({"schemes": SCHEMES, "inputs": INPUTS, "n_total": 60}, tmp_path / "manifest.json")
+    table = paired_table(tmp_path, ["pos_rmse", "pos_max"])
+    rows = [x for x in table.splitlines() if x.startswith(("kanayama", "fuzzy"))]
+    assert len(rows) == 6 and all(x.count("(no interval)") == 2 for x in rows), table
+    assert "nan" not in table
 
 
 def test_sweep_cli_writes_paired_figures_and_report(tmp_path, capsys):
@@ -456,6 +472,19 @@ def test_sweep_cli_writes_paired_figures_and_report(tmp_path, capsys):
     man = json.loads((out / "manifest.json").read_text())
     assert man["inputs"] == {"kanayama_pi": "dc_servo", "kanayama": "kinematic"}
     assert man["drawn_units"]["faults.0.t_on"] == "s" and man["drawn_units"]["initial.dy"] == "m"
+    assert man["drawn_docs"]["faults.0.t_on"] == "time the fault starts"
+    assert man["plants"] == {"kanayama_pi": "velocity", "kanayama": "kinematic"}
+    summary = pd.read_csv(out / "summary.csv")  # the unit column, as the printed table has it
+    assert list(summary.columns[:3]) == ["scheme", "metric", "unit"]
+    for r in summary.itertuples():
+        assert r.unit == met.unit(r.metric, man["inputs"][r.scheme]), r
+    pair = pd.read_csv(out / "paired.csv").set_index("metric")
+    assert list(pair.columns[:3]) == ["scheme_a", "scheme_b", "unit"]
+    assert pair.unit["pos_rmse"] == "m" and pair.unit["theta_e_ise"] == "rad^2 s"
+    assert pair.unit["effort"] == "not comparable: V^2 s vs (m/s)^2 s + (rad/s)^2 s"
+    assert "note: the schemes drive different plants (kanayama_pi: velocity plant (dc_servo" in (
+        printed
+    )
     page = _parse(out / "report.html")
     assert len(page.imgs) == len(list(out.glob("*.png")))
     (out / "report.html").unlink()

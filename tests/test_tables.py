@@ -59,16 +59,21 @@ def test_metrics_table_columns_line_up(com):
     m = {f"{s}_{k}": vals[(i + j) % 6] for i, s in enumerate(metrics.signals(com))
          for j, k in enumerate(metrics.STATS)}  # fmt: skip
     m.update(effort=12.5, diverged=False)
-    lines = summary.run_table(m).splitlines()
+    lines = summary.run_table(m, t_settle=5.0, inputs="dc_servo").splitlines()
     head, rule, rows = lines[0], lines[1], lines[2 : 2 + len(metrics.signals(com))]
     assert set(rule) == {"-"} and len(rule) == len(head)
-    for k in metrics.STATS:  # each value ends where its header ends
-        end = head.index(k) + len(k)
+    assert head.split()[:2] == ["signal", "u"]
+    for k, u in zip(metrics.STATS, ("u^2", "u", "u", "u s", "u^2 s", "u"), strict=True):
+        start = head.index(f"{k} [{u}]")  # the unit of each statistic in the signal's unit u
+        end = start + len(f"{k} [{u}]") + (k == "max")  # max is marked: over t >= t_settle
         for s, row in zip(metrics.signals(com), rows, strict=True):
             cell = f"{m[f'{s}_{k}']:.5g}"
             assert row[end - len(cell) : end] == cell, (s, k, row)
             assert row[end : end + 1] in ("", " ")
-    assert lines[-1] == "effort = 12.5   diverged = False"
+            assert row.split()[:2] == [s, metrics.SIGNAL_UNITS[s]]
+    assert "max [u]*" in head
+    assert lines[-2] == "* max over t >= t_settle = 5 s (metrics.t_settle)"
+    assert lines[-1] == "effort = 12.5 V^2 s   diverged = False"
 
 
 def test_tune_gain_table_fits_the_longest_key():

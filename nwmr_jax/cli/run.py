@@ -81,7 +81,11 @@ def _run(args, cfg, out: Path) -> int:
 
         title = f"{cfg.spec.scheme}: {args.config} ({cfg.spec.horizon:g} s)"
         save_figure(run_figure(traj, run_info(cfg, title)), out / "run.png")
-    print(summary.run_table(metrics))
+    from ..metrics import input_kind
+    from ..schemes import get_scheme
+
+    inputs = input_kind(get_scheme(cfg.spec.scheme).plant, cfg.scenario.model)
+    print(summary.run_table(metrics, float(cfg.scenario.metrics.t_settle), inputs))
     if cfg.spec.detection is not None:
         for n in cfg.spec.detection.estimates:
             print(
