@@ -26,10 +26,11 @@ def sweep_figure_set(res, metrics=None, bins: int | None = None) -> list[tuple[s
     if det and res.detection is not None:
         by = det["by"]
         for est in dict.fromkeys(e for es in det["estimates"].values() for e in es):
-            figs.append(
-                (f"roc_{est}.png", plots.roc_figure(res.detection, res.detection_summary, est, by))
+            fig = plots.roc_figure(res.detection, res.detection_summary, est, by, study)
+            figs.append((f"roc_{est}.png", fig))
+            fig = plots.delay_figure(
+                res.draws, res.detection, res.detection_summary, est, by, study
             )
-            fig = plots.delay_figure(res.draws, res.detection, res.detection_summary, est, by)
             figs.append((f"delay_{est}.png", fig))
     return figs
 

@@ -4,8 +4,11 @@ core; no backend is chosen here (the CLI chooses Agg).
 
 Honest axes: every metric axis carries its unit (`metrics.unit`), metrics in different units
 (effort of different plants) are drawn in separate panels, never on one axis, and a pair of
-schemes whose metric is in different units is never differenced. Titles carry the study (spec
-name, draws, horizon); the settled maxima say they are taken after t_settle.
+schemes whose metric is in different units is never differenced (the forest plot says so; no
+empty figure is drawn for it). Titles carry the study (spec name, draws, horizon) and are
+wrapped to the figure's width; the settled maxima say they are taken after t_settle; a drawn
+parameter is labelled by its description and unit. Legends that would cover data sit in a
+row of their own below their panel.
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ def sweep_figures(
 ) -> Iterator[tuple[str, Any]]:
     """(file name, Figure) of every figure of a sweep, one at a time: per metric
     `dist_<m>.png`, `vs_<m>.png` (when something is drawn) and, with two or more schemes,
-    `paired_<m>.png`; then the forest plot `paired.png`."""
+    `paired_<m>.png` (unless no pair is comparable on m: the forest plot says so); then the
+    forest plot `paired.png`."""
     from .stats import most_influential
 
     for m in metrics:
@@ -48,7 +52,7 @@ def sweep_figures(
         p = most_influential(sens, m)
         if p is not None:
             yield f"vs_{m}.png", vs_figure(draws, sens, study, m, p)
-        if len(study.schemes) >= 2:
+        if len(study.schemes) >= 2 and comparable_pairs(paired, study, m):
             yield f"paired_{m}.png", paired_figure(draws, paired, study, m, bins)
     if len(study.schemes) >= 2:
         yield "paired.png", forest_figure(paired, study, metrics)
@@ -85,7 +89,7 @@ def dist_figure(draws: pd.DataFrame, study: Study, metric: str, bins: int = 40):
             h.legend(loc="best")
             e.set(xlabel=xl, ylabel="fraction of draws <= x", title=f"ECDF of {metric}")
             e.set_ylim(0, 1.02)
-        fig.suptitle(study.title(f"distribution of {metric}"))
+        style.suptitle(fig, study.title(f"distribution of {metric}"))
     return fig
 
 
@@ -105,11 +109,10 @@ def vs_figure(draws: pd.DataFrame, sens: pd.DataFrame, study: Study, metric: str
                 r = sens[(sens.scheme == s) & (sens.parameter == param) & (sens.metric == metric)]
                 rho = f", rho = {r.spearman.iloc[0]:.2f}" if len(r) else ""
                 a.scatter(d[param], d[metric], s=4, alpha=0.4, color=colors[s], label=f"{s}{rho}")
-            unit = study.drawn_units.get(param)
-            a.set(xlabel=with_unit(param, unit or ("1" if unit == "" else None)),
-                  ylabel=study.label(metric, schemes[0]))  # fmt: skip
+            xl = style.wrap(study.drawn_label(param), 6.0, style.RC["axes.labelsize"])
+            a.set(xlabel=xl, ylabel=study.label(metric, schemes[0]))
             a.legend(loc="best", markerscale=3)
-        fig.suptitle(study.title(f"{metric} vs its most influential draw"))
+        style.suptitle(fig, study.title(f"{metric} vs its most influential draw"))
     return fig
 
 
@@ -121,45 +124,54 @@ def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:.3g}"
 
 
+def _ci(lo: float, hi: float) -> str:
+    """A CI for a legend: "[lo, hi]", or "(no interval)" where none was computed."""
+    return f"[{_fmt(lo)}, {_fmt(hi)}]" if np.isfinite(lo) and np.isfinite(hi) else "(no interval)"
+
+
 def pair_rows(paired: pd.DataFrame, metric: str) -> pd.DataFrame:
     return paired[paired["metric"] == metric]
+
+
+def comparable_pairs(paired: pd.DataFrame, study: Study, metric: str) -> list[tuple[str, str]]:
+    """The pairs (A, B) of `paired` whose `metric` is in one unit for A and B."""
+    rows = pair_rows(paired, metric)
+    return [
+        (a, b)
+        for a, b in zip(rows.scheme_a, rows.scheme_b, strict=True)
+        if study.comparable(metric, a, b)
+    ]
 
 
 def paired_figure(
     draws: pd.DataFrame, paired: pd.DataFrame, study: Study, metric: str, bins: int = 40
 ):
-    """Per pair (A, B): the distribution of the per-draw difference A - B of `metric` (the
-    draws both survived), its mean and median with their CIs and the win rate from
-    `paired.csv`, zero marked. The differences are the data of the line with gid
-    "differences:A|B" (a rug under the histogram), the mean / median lines have gids
-    "mean:A|B", "median:A|B" and the CI spans "mean_ci:A|B", "median_ci:A|B"."""
+    """Per pair (A, B) whose `metric` is in one unit: the distribution of the per-draw
+    difference A - B (the draws both survived), its mean and median with their CIs and the
+    win rate from `paired.csv`, zero marked; the legend in a row of its own under each panel.
+    The differences are the data of the line with gid "differences:A|B" (a rug under the
+    histogram), the mean / median lines have gids "mean:A|B", "median:A|B" and the CI spans
+    "mean_ci:A|B", "median_ci:A|B". Pairs in different units are left out (the forest plot
+    names them)."""
     from matplotlib.ticker import MaxNLocator
 
     from .stats import paired_differences
 
+    keep = set(comparable_pairs(paired, study, metric))
     rows = pair_rows(paired, metric)
+    rows = rows[[(a, b) in keep for a, b in zip(rows.scheme_a, rows.scheme_b, strict=True)]]
     colors = style.scheme_colors(study.schemes)
     n = max(1, len(rows))
     cols = min(n, 3)
     nrows = -(-n // cols)
+    width = max(6.0, 4.6 * cols)
     with style.context():
-        fig, ax = style.figure(nrows, cols, width=max(6.0, 4.6 * cols), height=3.8 * nrows)
-        flat = list(ax.flat)
-        for a, r in zip(flat, rows.itertuples(), strict=False):
+        fig, ax, legs = style.figure_with_legends(nrows, cols, width, 3.4, 1.0)
+        flat = [a for r in ax for a in r]
+        flat_legs = [a for r in legs for a in r]
+        for a, leg, r in zip(flat, flat_legs, rows.itertuples(), strict=False):
             A, B = r.scheme_a, r.scheme_b
             tag = f"{A}|{B}"
-            a.set_title(f"{A} - {B}")
-            if not study.comparable(metric, A, B):
-                a.text(
-                    0.5,
-                    0.5,
-                    f"not comparable:\n{A}: {study.unit(metric, A)}\n{B}: {study.unit(metric, B)}",
-                    ha="center",
-                    va="center",
-                    transform=a.transAxes,
-                )
-                a.set_axis_off()
-                continue
             d = paired_differences(draws, A, B, metric)
             c = colors[A]
             if len(d):
@@ -167,12 +179,11 @@ def paired_figure(
             y0 = a.get_ylim()[1] * -0.02
             a.plot(d, np.full(len(d), y0), "|", color=c, ms=6, alpha=0.5, gid=f"differences:{tag}")
             a.axvline(0.0, color="k", lw=1.0, gid=f"zero:{tag}", label="0 (no difference)")
-            ci = f"[{_fmt(r.mean_diff_ci_low)}, {_fmt(r.mean_diff_ci_high)}]"
-            mlab = f"mean {_fmt(r.mean_diff)} {ci}"
-            a.axvspan(
-                r.mean_diff_ci_low, r.mean_diff_ci_high, color=c, alpha=0.25, gid=f"mean_ci:{tag}"
-            )
-            a.axvline(r.mean_diff, color=c, lw=1.8, gid=f"mean:{tag}", label=mlab)
+            lo, hi = r.mean_diff_ci_low, r.mean_diff_ci_high
+            if np.isfinite(lo) and np.isfinite(hi):
+                a.axvspan(lo, hi, color=c, alpha=0.25, gid=f"mean_ci:{tag}")
+            a.axvline(r.mean_diff, color=c, lw=1.8, gid=f"mean:{tag}",
+                      label=f"mean {_fmt(r.mean_diff)} {_ci(lo, hi)}")  # fmt: skip
             lo, hi = (
                 getattr(r, "median_diff_ci_low", np.nan),
                 getattr(r, "median_diff_ci_high", np.nan),
@@ -180,21 +191,21 @@ def paired_figure(
             if np.isfinite(lo) and np.isfinite(hi):
                 a.axvspan(lo, hi, color="0.5", alpha=0.25, gid=f"median_ci:{tag}")
             a.axvline(r.median_diff, color="0.25", lw=1.4, ls="--", gid=f"median:{tag}",
-                      label=f"median {_fmt(r.median_diff)} [{_fmt(lo)}, {_fmt(hi)}]")  # fmt: skip
+                      label=f"median {_fmt(r.median_diff)} {_ci(lo, hi)}")  # fmt: skip
             win = (
                 f"win rate P({A} < {B}) = {r.win_rate_a:.3f} "
-                f"[{_fmt(r.win_rate_ci_low)}, {_fmt(r.win_rate_ci_high)}]"
+                f"{_ci(r.win_rate_ci_low, r.win_rate_ci_high)}"
             )
             a.plot([], [], " ", label=win)
-            a.set_ylim(top=a.get_ylim()[1] * 1.6)  # headroom: the legend above the bars
             a.set_title(f"{A} - {B}\n(< 0: {A} better)")
             a.set(xlabel=f"difference of {study.label(metric, A)}", ylabel="draws")
             a.xaxis.set_major_locator(MaxNLocator(6))
             a.xaxis.set_major_formatter(_ticks())  # no offset text to collide with the label
-            a.legend(loc="best", fontsize=7)
-        for a in flat[len(rows) :]:
+            handles, labels = a.get_legend_handles_labels()
+            leg.legend(handles, labels, loc="upper center", fontsize=7, frameon=False)
+        for a in flat[len(rows) :] + flat_legs[len(rows) :]:
             a.remove()
-        fig.suptitle(study.title(f"paired differences of {metric}"))
+        style.suptitle(fig, study.title(f"paired differences of {metric}"))
     return fig
 
 
@@ -245,7 +256,13 @@ def forest_figure(paired: pd.DataFrame, study: Study, metrics: list[str]):
                     va="center",
                     fontsize=7,
                 )
-            note = "not comparable (units differ): " + ", ".join(skipped) if skipped else ""
+            note = ""
+            if skipped:
+                units = "; ".join(
+                    f"{x}: {study.unit(m, x)}"
+                    for x in dict.fromkeys(y for p in skipped for y in p.split(" - "))
+                )
+                note = f"not comparable, the units differ ({units}): " + ", ".join(skipped)
             note = textwrap.fill(note, 70)
             if not ps:
                 a.text(0.5, 0.5, note, ha="center", va="center",
@@ -262,7 +279,7 @@ def forest_figure(paired: pd.DataFrame, study: Study, metrics: list[str]):
             a.set(xlabel=xl + (f"\n{note}" if note else ""), title=m)
         for a in flat[k:]:
             a.remove()
-        fig.suptitle(study.title("mean paired difference A - B with CI (< 0: A better)"))
+        style.suptitle(fig, study.title("mean paired difference A - B with CI (< 0: A better)"))
     return fig
 
 
@@ -491,53 +508,119 @@ def _op(ops: pd.DataFrame, by, cell, estimate: str):
     return ops[sel].iloc[0]
 
 
-def roc_figure(table: pd.DataFrame, ops: pd.DataFrame, estimate: str, by=()):
-    """ROC of the alarm on `estimate`: p_d against p_fa over the threshold grid, one curve per
-    scheme (and cell of the `by` grid axes), AUC in the legend, the operating point at the
-    target p_fa marked with a star; linear axes left, log p_fa right (p_fa = 0 drawn at half
-    a draw, 0.5 / n_draws)."""
+def _alarm(estimate: str) -> tuple[str, str | None]:
+    """What the alarm on `estimate` is, in words, and the unit of its threshold c."""
+    return f"|{estimate}_hat| > c", met.ESTIMATE_UNITS.get(estimate)
+
+
+def _detection_title(study: Study | None, what: str) -> str:
+    return study.title(what) if study is not None else what
+
+
+def roc_figure(
+    table: pd.DataFrame, ops: pd.DataFrame, estimate: str, by=(), study: Study | None = None
+):
+    """ROC of the alarm on `estimate` over the threshold grid, one curve per scheme (and cell
+    of the `by` grid axes): p_d against p_fa on linear axes, the same on a log p_fa axis
+    (where p_fa = 0, no false alarm in n draws, is drawn as a hollow marker at the tick "0",
+    a quarter of a draw left of the smallest p_fa a cell can measure, 1/n), and p_d and p_fa
+    against the threshold c in the unit of the estimate. The operating point (the smallest
+    grid c with p_fa <= the target) is a star; the legend, under the panels, gives each
+    curve's AUC and operating point."""
+    from matplotlib.lines import Line2D
+
     t = table[table["estimate"] == estimate]
     target = float(ops["target_pfa"].iloc[0])
+    alarm, unit = _alarm(estimate)
+    n_max = max(int(t["n_draws"].max()) if len(t) else 1, 1)
+    zero = 0.25 / n_max  # where p_fa = 0 is drawn on the log axis
     with style.context():
-        fig, ax = style.figure(1, 2, width=12, height=5.5)
-        axes = ax[0]
-        _roc_panels(axes, t, ops, estimate, by, target)
+        fig, ax, legs = style.figure_with_legends(1, 3, 15.0, 4.6, 1.5, shared=True)
+        lin, log, thr = ax[0]
+        for i, (cell, label, g) in enumerate(_cells(t, by)):
+            op = _op(ops, by, cell, estimate)
+            col = style.color(i)
+            x, y, c = (g[k].to_numpy(float) for k in ("p_fa", "p_d", "threshold"))
+            have = op.threshold == op.threshold  # not NaN: the grid reaches the target
+            at = (
+                f"at the target: c = {op.threshold:.3g}{f' {unit}' if unit else ''}, "
+                f"p_fa {op.p_fa:.3f}, p_d {op.p_d:.2f}"
+                if have
+                else "no grid threshold reaches the target"
+            )
+            lin.plot(x, y, "o-", ms=3, color=col, label=f"{label}: AUC {op.auc:.3f}; {at}")
+            pos = x > 0
+            log.plot(np.where(pos, x, zero), y, "-", color=col)
+            log.plot(x[pos], y[pos], "o", ms=3, color=col)
+            log.plot(np.full((~pos).sum(), zero), y[~pos], "o", ms=4, mfc="none", color=col)
+            thr.plot(c, y, "-", color=col)
+            thr.plot(c, x, "--", color=col)
+            if have:
+                lin.plot(op.p_fa, op.p_d, "*", ms=14, color=col, mec="k")
+                log.plot(max(op.p_fa, zero), op.p_d, "*", ms=14, color=col, mec="k")
+                thr.plot(op.threshold, op.p_d, "*", ms=14, color=col, mec="k")
+        for a in (lin, log):
+            a.axvline(target, color="0.4", ls=":", lw=1)
+            a.set(xlabel="false-alarm probability p_fa", ylabel="detection probability p_d")
+            a.set(ylim=(-0.02, 1.02))
+        lin.set(xlim=(-0.02, 1.02), title="ROC")
+        log.set(xscale="log", xlim=(zero / 1.6, 1.3), title="ROC, log p_fa")
+        decades = 10.0 ** np.arange(np.ceil(np.log10(1.0 / n_max)), 1)
+        log.set_xticks([zero, *decades], ["0", *(f"{d:g}" for d in decades)])
+        log.xaxis.set_minor_locator(_no_ticks())
+        thr.axhline(target, color="0.4", ls=":", lw=1)
+        thr.set(xscale="log", ylim=(-0.02, 1.02), title="p_d and p_fa against the threshold")
+        thr.set(xlabel=with_unit("threshold c", unit), ylabel="probability")
+        keys = [
+            Line2D([], [], color="0.4", ls=":", label=f"target p_fa = {target:g}"),
+            Line2D([], [], ls="none", marker="*", ms=10, color="0.6", mec="k",
+                   label="operating point: the smallest c with p_fa <= target"),  # fmt: skip
+            Line2D([], [], ls="none", marker="o", mfc="none", color="0.3",
+                   label=f"p_fa = 0 (no false alarm in n <= {n_max} draws), log axis"),
+            Line2D([], [], color="0.3", ls="-", label="p_d (right panel)"),
+            Line2D([], [], color="0.3", ls="--", label="p_fa (right panel)"),
+        ]  # fmt: skip
+        handles, labels = lin.get_legend_handles_labels()
+        leg = legs[0][0]
+        leg.add_artist(leg.legend(handles, labels, loc="upper left", fontsize=7, frameon=False))
+        leg.legend(handles=keys, loc="upper right", fontsize=7, frameon=False)
+        style.suptitle(fig, _detection_title(study, f"ROC of the alarm {alarm}"))
     return fig
 
 
-def _roc_panels(axes, t, ops, estimate, by, target) -> None:
-    for i, (cell, label, g) in enumerate(_cells(t, by)):
-        op = _op(ops, by, cell, estimate)
-        floor = 0.5 / max(int(g["n_draws"].max()), 1)
-        for a, lo in zip(axes, (None, floor), strict=True):
-            x = g["p_fa"].to_numpy(float)
-            x = x if lo is None else np.maximum(x, lo)
-            lab = f"{label}, AUC {op.auc:.3f}" if lo is None else None
-            a.plot(x, g["p_d"], "o-", ms=3, color=style.color(i), label=lab)
-            if op.threshold == op.threshold:  # not NaN
-                xo = op.p_fa if lo is None else max(op.p_fa, lo)
-                a.plot(xo, op.p_d, "*", ms=14, color=style.color(i), mec="k")
-    for a in axes:
-        a.axvline(target, color="0.4", ls="--", lw=1, label=f"target p_fa = {target:g}")
-        a.set(xlabel="false-alarm probability p_fa", ylabel="detection probability p_d")
-        a.set(ylim=(-0.02, 1.02))
-    axes[0].set(xlim=(-0.02, 1.02), title=f"ROC of the alarm on |{estimate}|")
-    axes[1].set(xscale="log", xlim=(None, 1.05), title="the same, log p_fa")
-    axes[0].legend(loc="lower right", fontsize=7)
+def _no_ticks():
+    from matplotlib.ticker import NullLocator
+
+    return NullLocator()
 
 
-def delay_figure(draws: pd.DataFrame, table: pd.DataFrame, ops: pd.DataFrame, estimate: str, by=()):
+def delay_figure(
+    draws: pd.DataFrame,
+    table: pd.DataFrame,
+    ops: pd.DataFrame,
+    estimate: str,
+    by=(),
+    study: Study | None = None,
+):
     """ECDF of the detection delay at each operating point over the draws with a fault (so a
-    curve ends at its p_d); the threshold index is the operating point's row in `table`."""
+    curve ends at its p_d); the threshold index is the operating point's row in `table`. The
+    legend, under the panel, gives each curve's threshold (in the estimate's unit) and p_d."""
+    alarm, _ = _alarm(estimate)
     with style.context():
-        fig, ax = style.figure(1, 1, width=6.5, height=4.5)
-        _delay_panel(ax[0, 0], draws, table, ops, estimate, by)
+        fig, ax, legs = style.figure_with_legends(1, 1, 7.5, 4.2, 1.3)
+        _delay_panel(ax[0][0], draws, table, ops, estimate, by)
+        handles, labels = ax[0][0].get_legend_handles_labels()
+        legs[0][0].legend(handles, labels, loc="upper center", fontsize=7, frameon=False)
+        style.suptitle(
+            fig, _detection_title(study, f"delay of the alarm {alarm} at p_fa <= target")
+        )
     return fig
 
 
 def _delay_panel(a, draws, table, ops, estimate, by) -> None:
     ok = draws[~draws["diverged"].astype(bool)]
     t = table[table["estimate"] == estimate]
+    _, unit = _alarm(estimate)
     for i, (cell, label, g) in enumerate(_cells(t, by)):
         op = _op(ops, by, cell, estimate)
         if op.threshold != op.threshold:
@@ -552,8 +635,8 @@ def _delay_panel(a, draws, table, ops, estimate, by) -> None:
         delay = np.sort(delay[np.isfinite(delay) & (delay <= window)])
         if len(d) and len(delay):
             y = np.arange(1, len(delay) + 1) / len(d)
-            lab = f"{label}: threshold {op.threshold:.3g}, p_d {op.p_d:.2f}"
+            c = f"{op.threshold:.3g}{f' {unit}' if unit else ''}"
+            lab = f"{label}: threshold c = {c}, p_d {op.p_d:.2f}"
             a.step(delay, y, where="post", color=style.color(i), label=lab)
     a.set(xlabel="detection delay [s]", ylabel="fraction of faulty draws detected <= x")
-    a.set(ylim=(0, 1.02), title=f"delay of the alarm on |{estimate}| at p_fa <= target")
-    a.legend(loc="lower right", fontsize=7)
+    a.set(ylim=(0, 1.02), title=f"ECDF of the delay, at each operating point ({estimate})")

@@ -10,6 +10,7 @@ study: histogram, ECDF, scatter, paired and forest plots. Figures are created he
 from __future__ import annotations
 
 import contextlib
+import textwrap
 from collections.abc import Iterable, Iterator
 
 from matplotlib.figure import Figure
@@ -76,3 +77,45 @@ def figure(rows: int = 1, cols: int = 1, width: float = WIDTH, height: float | N
     fig = Figure(figsize=(width, height or PANEL_HEIGHT * rows), layout="constrained")
     ax = fig.subplots(rows, cols, squeeze=False)
     return fig, ax
+
+
+CHAR_EM = 0.55  # the mean width of a character of the default sans font, in em (a bound)
+
+
+def wrap(text: str, width_in: float, fontsize: float) -> str:
+    """`text` broken into lines (at spaces, each line kept) that fit `width_in` inches at
+    `fontsize` points, so that a title or label is never clipped at the canvas' edges."""
+    chars = max(12, int(0.94 * width_in * 72.0 / (CHAR_EM * fontsize)))
+    lines = []
+    for line in text.splitlines():
+        if len(line) > chars and "  (" in line:  # a title: what, then the study on its own
+            what, _, study = line.partition("  (")
+            lines += [textwrap.fill(what, chars), textwrap.fill(f"({study}", chars)]
+        else:
+            lines.append(textwrap.fill(line, chars))
+    return "\n".join(lines)
+
+
+def suptitle(fig: Figure, text: str) -> None:
+    """The figure's title, wrapped to its width."""
+    fig.suptitle(wrap(text, fig.get_figwidth(), RC["figure.titlesize"]))
+
+
+def figure_with_legends(
+    rows: int, cols: int, width: float, height: float, legend_height: float, shared: bool = False
+) -> tuple[Figure, list, list]:
+    """A constrained-layout Figure with a rows x cols grid of panels, each row with a row of
+    its own below it for legends (empty axes, axis off), so that a legend never covers data:
+    one legend axes under each panel, or with `shared` one under each row of panels; (fig,
+    panels, legend axes), nested lists by row."""
+    fig = Figure(figsize=(width, (height + legend_height) * rows), layout="constrained")
+    gs = fig.add_gridspec(2 * rows, cols, height_ratios=[height, legend_height] * rows)
+    panels = [[fig.add_subplot(gs[2 * r, c]) for c in range(cols)] for r in range(rows)]
+    if shared:
+        legends = [[fig.add_subplot(gs[2 * r + 1, :])] for r in range(rows)]
+    else:
+        legends = [[fig.add_subplot(gs[2 * r + 1, c]) for c in range(cols)] for r in range(rows)]
+    for row in legends:
+        for a in row:
+            a.set_axis_off()
+    return fig, panels, legends

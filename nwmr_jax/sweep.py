@@ -527,6 +527,7 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
         "drawn_docs": {k: resolve(cfg0.scenario, k, k, spec.source)["doc"] for k in keys},
         "plants": {n: SCHEMES[c.spec.scheme].plant for n, c in spec.configs.items()},
         "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
+        "noise": {n: noise_settings(c.scenario.sensors) for n, c in spec.configs.items()},
         "detection": None,
         "requirements": describe_requirements(spec.requirements),
         "overrides": spec.overrides,
@@ -570,7 +571,36 @@ def detection_tables(spec: SweepSpec, df):
     target = next(c.spec.detection.target_pfa for n, c in spec.configs.items() if n in grids)
     ops = st.operating_points(table, target, by)
     entry = {"target_pfa": target, "by": by, "estimates": {n: list(g) for n, g in grids.items()}}
+    entry["alarms"] = {n: alarm_settings(c) for n, c in spec.configs.items() if n in grids}
     return table, ops, entry
+
+
+def noise_settings(sensors) -> dict[str, float]:
+    """The numbers of a scheme's measurement model (`sensors.SensorParams`, not the seeds),
+    for the manifest: what the report's study table says about the noise."""
+    return {
+        f.name: float(getattr(sensors, f.name))
+        for f in dataclasses.fields(sensors)
+        if f.name not in ("seed", "draw")
+    }
+
+
+def alarm_settings(cfg) -> dict[str, dict]:
+    """Per watched estimate of a config with [detection]: hold, window (None: unbounded) and
+    t_start in s, and the ROC threshold grid (low, high, n), for the manifest."""
+    det = cfg.spec.detection
+    out = {}
+    for est, grid, p in zip(det.estimates, det.grids, cfg.scenario.detection, strict=True):
+        window = float(p.window)
+        out[est] = {
+            "hold": float(p.hold),
+            "window": window if math.isfinite(window) else None,
+            "t_start": float(p.t_start),
+            "low": float(min(grid)),
+            "high": float(max(grid)),
+            "n": len(grid),
+        }
+    return out
 
 
 def versions(own: str) -> dict:

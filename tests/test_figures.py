@@ -9,6 +9,7 @@ that `nwmr sweep` writes the paired figures and the report.
 from __future__ import annotations
 
 import base64
+import html
 import html.parser
 import json
 import math
@@ -209,8 +210,10 @@ def test_paired_figure_plots_paired_csv(sweep_dir):
             )
             assert arts[f"median:{tag}"][1].get_xdata()[0] == pytest.approx(r.median_diff)
             assert arts[f"zero:{tag}"][1].get_xdata()[0] == 0.0
-            legend = [t.get_text() for t in ax.get_legend().get_texts()]
-            assert f"= {r.win_rate_a:.3f} " in " ".join(legend)
+            legends = [a.get_legend() for a in fig.axes if a.get_legend()]  # under the panels
+            legend = [t.get_text() for leg in legends for t in leg.get_texts()]
+            win = f"P({r.scheme_a} < {r.scheme_b}) = {r.win_rate_a:.3f} "
+            assert any(x.startswith(f"win rate {win}") for x in legend), legend
 
 
 def test_forest_plot_draws_every_comparable_pair(sweep_dir):
@@ -338,20 +341,53 @@ def test_report_of_a_sweep(sweep_dir):
         assert base64.b64decode(src.split(",", 1)[1]) == p.read_bytes()
     cells = set(page.cells)
     s = pd.read_csv(sweep_dir / "summary.csv")
-    for r in s.itertuples():
-        for v in (r.mean, r.p50, r.p95, r.cvar95, r.mean_ci_low):
+    for r in s.itertuples():  # an interval is one cell: "mean [low, high]"
+        assert report.interval(r.mean, r.mean_ci_low, r.mean_ci_high) in cells
+        assert report.interval(r.cvar95, r.cvar95_ci_low, r.cvar95_ci_high) in cells
+        for v in (r.p50, r.p95):
             assert report.fmt(float(v)) in cells
     p = pd.read_csv(sweep_dir / "paired.csv")
     for r in p.itertuples():
         if r.metric == "effort" and INPUTS[r.scheme_a] != INPUTS[r.scheme_b]:
             continue  # not comparable: left blank
-        assert report.fmt(float(r.win_rate_a)) in cells
-        assert report.fmt(float(r.mean_diff)) in cells
+        assert report.interval(r.win_rate_a, r.win_rate_ci_low, r.win_rate_ci_high) in cells
+        assert report.interval(r.mean_diff, r.mean_diff_ci_low, r.mean_diff_ci_high) in cells
+    assert "not comparable: V^2 s vs (m/s)^2 s + (rad/s)^2 s" in cells
     text = " ".join(page.text)
     assert "Detection" in text and {"0.125", "0.25", "0.5"} <= cells
     for fact in ("12345678", "float32", "cpu:0", "12.5", "faults.0.w_a", "V^2 s"):
         assert fact in text, fact
     assert "http://" not in (sweep_dir / "report.html").read_text().replace("http://www.w3", "")
+
+
+def _sections(path) -> dict[str, str]:
+    """Section title -> its HTML, from a report's <section> elements."""
+    text = path.read_text()
+    found = re.findall(r'<section id="([^"]+)"><h2>([^<]+)</h2>(.*?)</section>', text, re.S)
+    return {html.unescape(title): body for _, title, body in found}
+
+
+def test_report_has_contents_captions_and_figures_beside_their_tables(sweep_dir):
+    text = (sweep_dir / "report.html").read_text()
+    sections = _sections(sweep_dir / "report.html")
+    titles = list(sections)
+    assert titles[:5] == ["Study", "Detection", "Summary", "Paired comparison", "Sensitivity"]
+    toc = re.search(r'<nav class="toc">(.*?)</nav>', text, re.S).group(1)
+    for t in titles:  # the table of contents links every section
+        anchor = re.search(rf'<section id="([^"]+)"><h2>{re.escape(html.escape(t))}</h2>', text)
+        assert f'href="#{anchor.group(1)}"' in toc, t
+    figures = re.findall(r'<img alt="([^"]+)"[^>]*><figcaption><b>([^<]+)</b>: ([^<]+)<', text)
+    assert {f for f, _, _ in figures} == {p.name for p in sweep_dir.glob("*.png")}
+    for name, head, caption in figures:  # every figure says what it shows, not its name only
+        assert head == name and len(caption.split()) >= 12, (name, caption)
+    where = {name: t for t, body in sections.items() for name in re.findall(r'alt="([^"]+)"', body)}
+    for m in METRICS:
+        assert where[f"dist_{m}.png"] == "Summary"
+    assert where["paired.png"] == where["paired_pos_rmse.png"] == "Paired comparison"
+    paired = sections["Paired comparison"]  # the forest plot first, then one per metric
+    assert paired.index('alt="paired.png"') < paired.index('alt="paired_pos_rmse.png"')
+    assert paired.index("<table") < paired.index("<figure")  # the table, then its figures
+    assert "drive different plants" in paired
 
 
 def test_report_of_a_tune_and_a_reproduce_folder(tmp_path):
@@ -581,3 +617,276 @@ def test_input_limits_per_plant():
     kin = plots.run_info(config.from_table(table, "kinematic"))
     assert kin.inputs == "kinematic"
     assert kin.limits == (float(cfg.scenario.limits.v_max), float(cfg.scenario.limits.w_max))
+
+
+# --- layout: no text outside the canvas, no legend over data (issue 21) -------------------
+#
+# Checked on the drawn figure (the Agg renderer at the saved dpi, after constrained layout):
+# every visible, non-empty text artist's box lies inside the canvas; and no point of any data
+# artist drawn inside an axes (line vertices and the segments between them, markers, scatter
+# points, the outlines of unfilled patches, the boxes of bars and shaded spans) lies inside a
+# legend's box. What matplotlib cannot tell (text drawn over data, a legend over an image) is
+# not checked.
+
+
+def _drawn(fig):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from nwmr_jax.style import DPI
+
+    fig.set_dpi(DPI)
+    FigureCanvasAgg(fig).draw()
+    return fig.canvas.get_renderer()
+
+
+def _texts_outside(fig, renderer) -> list[str]:
+    from matplotlib.text import Text
+
+    w, h = fig.canvas.get_width_height()
+    hidden = set()  # the labels of ticks outside the view limits: an axis does not draw them
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            lo, hi = sorted(axis.get_view_interval())
+            eps = 1e-9 * max(abs(lo), abs(hi), 1e-300)
+            for tick in [*axis.get_major_ticks(), *axis.get_minor_ticks()]:
+                loc = tick.get_loc()
+                if loc is None or not lo - eps <= loc <= hi + eps:
+                    hidden.update((id(tick.label1), id(tick.label2)))
+    out = []
+    for t in fig.findobj(Text):
+        if not t.get_visible() or not t.get_text().strip() or id(t) in hidden:
+            continue
+        if t.get_clip_on() and t.get_clip_box() is not None:
+            continue  # clipped to its axes: drawn only inside them
+        b = t.get_window_extent(renderer)
+        if b.x0 < -1 or b.y0 < -1 or b.x1 > w + 1 or b.y1 > h + 1:
+            out.append(f"text {t.get_text()!r} at {b.bounds} outside the {w} x {h} canvas")
+    return out
+
+
+def _segment_points(xy: np.ndarray, n: int = 12) -> np.ndarray:
+    """The vertices of a polyline and n points on each segment between them."""
+    if len(xy) < 2:
+        return xy
+    s = np.linspace(0.0, 1.0, n, endpoint=False)[None, :, None]
+    a, b = xy[:-1, None, :], xy[1:, None, :]
+    return np.concatenate([(a + s * (b - a)).reshape(-1, 2), xy[-1:]])
+
+
+def _data_points(ax, renderer):
+    """(what, display points, boxes) of the data an axes draws, inside its area."""
+    from matplotlib.collections import LineCollection, PathCollection, PolyCollection
+
+    found = []
+    for ln in ax.lines:
+        xy = ln.get_transform().transform(np.asarray(ln.get_xydata(), float))
+        if ln.get_linestyle() not in ("None", "none", "", " "):
+            xy = _segment_points(xy)
+        found.append((f"line {ln.get_label()!r}", xy, []))
+    for p in ax.patches:
+        if p.get_fill():
+            found.append((f"patch {p.get_label()!r}", np.empty((0, 2)), [p.get_window_extent()]))
+        else:
+            path = p.get_transform().transform_path(p.get_path())
+            found.append((f"outline {p.get_label()!r}", _segment_points(path.vertices), []))
+    for c in ax.collections:
+        if isinstance(c, PathCollection):
+            xy = c.get_offset_transform().transform(np.asarray(c.get_offsets(), float))
+            found.append((f"points {c.get_label()!r}", xy, []))
+        elif isinstance(c, LineCollection):
+            for seg in c.get_segments():
+                xy = c.get_transform().transform(np.asarray(seg, float))
+                found.append((f"segments {c.get_label()!r}", _segment_points(xy), []))
+        elif isinstance(c, PolyCollection):
+            found.append((f"area {c.get_label()!r}", np.empty((0, 2)), [c.get_window_extent()]))
+    area = ax.get_window_extent(renderer)
+    out = []
+    for what, xy, boxes in found:
+        xy = xy[np.isfinite(xy).all(axis=1)] if len(xy) else xy
+        inside = (
+            (xy[:, 0] >= area.x0) & (xy[:, 0] <= area.x1)
+            & (xy[:, 1] >= area.y0) & (xy[:, 1] <= area.y1)
+        ) if len(xy) else np.zeros(0, bool)  # fmt: skip
+        clipped = [b for b in (x.intersection(x, area) for x in boxes) if b is not None]
+        out.append((what, xy[inside], clipped))
+    return out
+
+
+def _legends_over_data(fig, renderer) -> list[str]:
+    legends = [*fig.legends, *(a.get_legend() for a in fig.axes if a.get_legend())]
+    out = []
+    for leg in legends:
+        box = leg.get_window_extent(renderer).padded(-1.0)
+        for ax in fig.axes:
+            for what, xy, boxes in _data_points(ax, renderer):
+                inside = (
+                    (xy[:, 0] > box.x0) & (xy[:, 0] < box.x1)
+                    & (xy[:, 1] > box.y0) & (xy[:, 1] < box.y1)
+                ) if len(xy) else np.zeros(0, bool)  # fmt: skip
+                over = [b for b in boxes if b.intersection(b, box) is not None]
+                over = [b for b in over if b.intersection(b, box).width > 1]
+                over = [b for b in over if b.intersection(b, box).height > 1]
+                if inside.any() or over:
+                    title = ax.get_title().splitlines()[0] if ax.get_title() else "an axes"
+                    out.append(f"the legend covers {what} in {title!r}")
+    return out
+
+
+def layout_defects(fig) -> list[str]:
+    """What is wrong with the layout of `fig`, one line each (empty: nothing matplotlib can
+    see)."""
+    renderer = _drawn(fig)
+    return _texts_outside(fig, renderer) + _legends_over_data(fig, renderer)
+
+
+def test_layout_check_finds_clipped_text_and_covered_data():
+    """The check itself: a title wider than its figure and a legend over a line are found,
+    the same figure laid out well is clean."""
+    from nwmr_jax import style
+
+    with style.context():
+        fig, ax = style.figure(1, 1, width=3.0, height=2.5)
+        a = ax[0, 0]
+        a.plot([0, 1], [1, 1], label="flat at the top")
+        a.plot([0, 1], [0, 0.5], label="low")
+        a.legend(loc="upper center")
+        fig.suptitle("a title that is much wider than this small figure can hold, both ends")
+    found = layout_defects(fig)
+    assert any(f.startswith("text 'a title") for f in found), found
+    assert any("covers line 'flat at the top'" in f for f in found), found
+    assert not any("covers line 'low'" in f for f in found), found
+    with style.context():
+        fig, ax = style.figure(1, 1, width=4.0, height=3.5)
+        a = ax[0, 0]
+        a.plot([0, 1], [1, 1], label="flat at the top")
+        a.bar([0.5], [0.4], width=0.2, label="a bar")
+        a.legend(loc="upper left", bbox_to_anchor=(0.0, -0.25))
+        fig.suptitle("short")
+    assert layout_defects(fig) == []
+    with style.context():
+        fig, ax = style.figure(1, 1, width=3.0, height=2.5)
+        ax[0, 0].bar([0.5], [1.0], width=0.9, label="a bar")
+        ax[0, 0].legend(loc="center")
+    assert any("the legend covers patch" in f for f in layout_defects(fig))
+
+
+QUICKSTART = ["kanayama_pi", "kanayama"]  # the quick start's schemes: two plants
+DOCS = {"faults.0.w_a": "Delta_omega: constant fraction a of omega (2.7)"}
+
+
+def _result(schemes, draws, manifest, detection=None, detection_summary=None, n_boot=50):
+    """A SweepResult of synthetic draws, as `run_sweep` returns one."""
+    from nwmr_jax.sweep import SweepResult
+
+    drawn = manifest["drawn"]
+    study = study_from_manifest(manifest)
+    return SweepResult(
+        draws,
+        stats.summary(draws, schemes, drawn, n_boot),
+        stats.paired(draws, schemes, drawn, n_boot),
+        stats.sensitivity(draws, schemes, drawn),
+        manifest | {"schemes": schemes, "inputs": {s: study.inputs[s] for s in schemes}},
+        detection,
+        detection_summary,
+    )
+
+
+def _manifest(**extra) -> dict:
+    return {
+        "spec": "sweeps/synthetic.toml",
+        "schemes": SCHEMES,
+        "drawn": DRAWN,
+        "n_total": 300,
+        "dt": 0.001,
+        "n_steps": 20000,
+        "inputs": INPUTS,
+        "t_settle": 5.0,
+        "drawn_units": {"faults.0.w_a": ""},
+        "drawn_docs": DOCS,
+        "plants": {
+            "kanayama_pi": "velocity",
+            "fuzzy_ifo_smc_eso": "velocity",
+            "kanayama": "kinematic",
+        },  # fmt: skip
+        "plots": {"metrics": METRICS, "bins": 30},
+    } | extra
+
+
+DETECTION_SCHEMES = ["kanayama_pi_fo", "kanayama_pi_ifo"]
+THRESHOLDS = tuple(np.geomspace(0.005, 0.5, 12))
+
+
+def _detection_draws(n: int = 120, seed: int = 4) -> pd.DataFrame:
+    """Draws of a detection sweep: a grid of noise levels, a third of the draws fault-free,
+    the first alarm before and after the onset per threshold from a peak of the noise and of
+    the fault's estimate (so the large thresholds never false-alarm: p_fa = 0 on the log
+    axis)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for j, s in enumerate(DETECTION_SCHEMES):
+        for i, scale in enumerate((0.5, 1.0, 2.0)):
+            a = rng.choice([0.0, 0.05, 0.1, 0.2], n)
+            onset = np.where(a > 0, rng.uniform(4.0, 10.0, n), np.inf)
+            noise = 0.01 * scale * rng.exponential(1.0, n)
+            signal = a * (1.0 + 0.5 * j) + noise
+            d = {"draw": i * n + np.arange(n), "scheme": s, "faults.0.v_a": a,
+                 "sensors.std_scale": scale,
+                 "pos_rmse": 0.03 + 0.01 * a + 0.001 * rng.standard_normal(n),
+                 "theta_e_rmse": 0.03 + 0.002 * rng.standard_normal(n),
+                 "diverged": False, "det_onset": onset, "det_dv_window": 2.0}  # fmt: skip
+            for k, c in enumerate(THRESHOLDS):
+                d[f"roc_dv_tb_{k:02d}"] = np.where(noise > c, 1.0, np.inf)
+                delay = 0.05 + 0.02 * c / np.maximum(signal, 1e-9) * rng.exponential(1.0, n)
+                d[f"roc_dv_ta_{k:02d}"] = np.where((a > 0) & (signal > c), onset + delay, np.inf)
+            rows.append(pd.DataFrame(d))
+    return pd.concat(rows, ignore_index=True)
+
+
+def _detection_result():
+    by = ["sensors.std_scale"]
+    df = _detection_draws()
+    grids = {s: {"dv": THRESHOLDS} for s in DETECTION_SCHEMES}
+    table = stats.detection(df, grids, 0.95, by)
+    ops = stats.operating_points(table, 0.01, by)
+    man = _manifest(
+        spec="sweeps/ch2_detection.toml",
+        drawn=["faults.0.v_a", "sensors.std_scale"],
+        n_total=360,
+        inputs=dict.fromkeys(DETECTION_SCHEMES, "dc_servo"),
+        plants=dict.fromkeys(DETECTION_SCHEMES, "velocity"),
+        drawn_units={"faults.0.v_a": "", "sensors.std_scale": ""},
+        drawn_docs={
+            "faults.0.v_a": "Delta_v: constant fraction a of v (2.7)",
+            "sensors.std_scale": "multiplies every noise std",
+        },  # fmt: skip
+        plots={"metrics": ["pos_rmse", "theta_e_rmse"], "bins": 30},
+        detection={"target_pfa": 0.01, "by": by, "estimates": {s: ["dv"] for s in grids}},
+    )
+    return _result(DETECTION_SCHEMES, df, man, table, ops, n_boot=0)  # bootstrap = 0
+
+
+def _sweep_sets():
+    df = _draws()
+    return {
+        "quickstart": _result(QUICKSTART, df[df.scheme.isin(QUICKSTART)], _manifest()),
+        "three schemes": _result(SCHEMES, df, _manifest()),
+        "detection": _detection_result(),
+    }
+
+
+@pytest.mark.parametrize("which", ["quickstart", "three schemes", "detection"])
+def test_sweep_figures_have_no_layout_defects(which):
+    """Every figure a sweep writes (figures.sweep_figure_set: what `nwmr sweep`, `nwmr plot`
+    and SweepResult.figures draw) on synthetic studies shaped like the quick start (two
+    schemes on two plants: effort not comparable), a three-scheme sweep and a detection sweep
+    (bootstrap = 0, p_fa = 0 points): no text outside the canvas, no legend over data."""
+    from nwmr_jax.figures import sweep_figure_set
+
+    res = _sweep_sets()[which]
+    figs = sweep_figure_set(res)
+    names = [n for n, _ in figs]
+    assert "paired.png" in names and len(names) >= 9, names
+    if which == "detection":
+        assert {"roc_dv.png", "delay_dv.png"} <= set(names)
+    found = [f"{name}: {d}" for name, fig in figs for d in layout_defects(fig)]
+    assert found == [], "\n".join(found)
