@@ -890,3 +890,81 @@ def test_sweep_figures_have_no_layout_defects(which):
         assert {"roc_dv.png", "delay_dv.png"} <= set(names)
     found = [f"{name}: {d}" for name, fig in figs for d in layout_defects(fig)]
     assert found == [], "\n".join(found)
+
+
+TUNE_SPEC = """
+base = "{base}"
+scheme = "kanayama_pi"
+n_draws = 2
+[override]
+sim = {{ dt = 0.005, horizon = 1.0 }}
+metrics = {{ t_settle = 0.5 }}
+faults = [{{ t_on = 0.3, w_a = 0.2 }}]
+disturbances = [{{ t_on = 0.5, v_amp = 1.0 }}]
+[[gain]]
+key = "gains.kinematic.k_x"
+[[gain]]
+key = "gains.kinematic.k_y"
+[[gain]]
+key = "gains.inner.kp_v"
+[objective]
+pos_ise = 1.0
+theta_e_ise = 0.1
+effort = 1e-5
+[optimizer]
+name = "cmaes"
+steps = 6
+polish = 4
+[[draw]]
+key = "faults.0.w_a"
+dist = "uniform"
+low = 0.1
+high = 0.5
+"""
+
+
+def _tune_history(keys: list[str], terms: list[str]) -> pd.DataFrame:
+    """A history.csv as a tune writes it: CMA-ES generations, then polish steps (no mean)."""
+    rng = np.random.default_rng(2)
+    n = 12
+    j = 0.09 * np.exp(-np.arange(n) / 4) + 0.06 + 0.002 * rng.standard_normal(n)
+    hist = {"step": np.arange(n), "phase": ["cmaes"] * 7 + ["polish"] * 5, "objective": j,
+            "mean": np.where(np.arange(n) < 7, j * 1.2, np.nan)}  # fmt: skip
+    for i, k in enumerate(keys):
+        hist[k] = (1 + i) * np.exp(0.1 * i * np.arange(n) * rng.uniform(-1, 1))
+    hist["accepted"] = True
+    for t in terms:
+        hist[f"term.{t}"] = j * rng.uniform(0.5, 2.0)
+    return pd.DataFrame(hist)
+
+
+@pytest.fixture(scope="module")
+def tune_figs(tmp_path_factory):
+    """The figures a tune writes (history.png, compare.png) on a tiny spec (2 draws, 1 s)."""
+    from pathlib import Path
+
+    from nwmr_jax import tune as T
+    from nwmr_jax.tune.plots import tune_figures
+
+    base = (Path(__file__).resolve().parent.parent / "configs" / "figure8_faults.toml").as_posix()
+    path = tmp_path_factory.mktemp("tune") / "t.toml"
+    path.write_text(TUNE_SPEC.format(base=base))
+    spec = T.load_spec(path)
+    hist = _tune_history(list(spec.keys), list(spec.objective))
+    return dict(tune_figures(spec, spec.config, hist))
+
+
+def test_tune_figures_have_no_text_outside_the_canvas(tune_figs):
+    assert set(tune_figs) == {"history.png", "compare.png"}
+    found = [f"{n}: {d}" for n, fig in tune_figs.items() for d in _texts_outside(fig, _drawn(fig))]
+    assert found == [], "\n".join(found)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="tune/plots.py (the tuning issue's): compare.png's legend covers the u2 limit line "
+    "and history.png's legends can cover its curves; remove this mark when they are fixed",
+)
+def test_tune_figures_legends_cover_no_data(tune_figs):
+    found = [f"{n}: {d}" for n, fig in tune_figs.items() for d in layout_defects(fig)]
+    assert found == [], "\n".join(found)
