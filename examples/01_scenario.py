@@ -3,7 +3,8 @@
 #
 # Build the scenario of a scheme in Python (its default gains filled in), change a few keys by
 # their dotted names, run it once and draw it. Every key, type and range is checked as in a
-# config file (`nwmr keys` lists them). Run from the repository root.
+# config file (`nwmr keys` lists them). Runs from any directory (figures go to
+# results/examples/ under it, or to $NWMR_EXAMPLES_OUT).
 
 # %%
 import os

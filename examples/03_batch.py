@@ -35,7 +35,11 @@ print("draws:", W.size, " worst pos_rmse:", rmse.max().round(4))
 # %%
 fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
 im = ax.pcolormesh(np.log2(k_y), w_a, rmse, shading="nearest")
-ax.set(xlabel="log2 gains.kinematic.k_y [1/m^2]", ylabel="faults.0.w_a", title="pos_rmse")
+ax.set(
+    xlabel="lateral gain, log2 of gains.kinematic.k_y [1/m^2]",
+    ylabel="fraction of omega lost, faults.0.w_a [1]",
+    title=f"pos_rmse over {W.size} draws (8 s)",
+)
 fig.colorbar(im, label="pos_rmse [m]")
 OUT.mkdir(parents=True, exist_ok=True)
 fig.savefig(OUT / "03_batch.png", dpi=100)

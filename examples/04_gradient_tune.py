@@ -4,7 +4,8 @@
 # The closed loop is differentiable in every leaf: `with_leaf` turns a gain into an argument
 # of a JAX function, and `jax.grad` / `jax.jvp` go through the whole rollout. Then a few
 # optimizer steps of `nw.tune` on a robust objective (the mean over drawn faults).
-# Run from the repository root (the tune spec's base is a committed config).
+# The tune spec's base is a committed config (`nw.shipped_dir`: wherever nwmr_jax is
+# installed), so this runs from any directory.
 
 # %%
 import os
@@ -40,7 +41,7 @@ print(f"d pos_ise / d k_y = {float(g):.6g}  (central difference {float(fd):.6g})
 # %%
 spec = nw.load_tune_spec(
     {
-        "base": "configs/figure8_faults.toml",
+        "base": str(nw.shipped_dir("configs") / "figure8_faults.toml"),
         "scheme": "kanayama_pi",
         "n_draws": 4,
         "override": {"sim": {"horizon": 8.0}},

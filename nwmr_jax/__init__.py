@@ -67,6 +67,8 @@ _EXPORTS = {
     "tracking_error": "robot",
     # errors
     "ConfigError": "specs",
+    # the committed scenario files, sweep and tune specs, wherever nwmr_jax is installed
+    "shipped_dir": "shipped",
     # figures
     "run_figure": "plots",
     "sweep_figures": "plots",
@@ -104,6 +106,7 @@ __all__ = [
     "run_figure",
     "run_sweep",
     "scenario",
+    "shipped_dir",
     "sim_spec",
     "simulate",
     "sweep_figures",
@@ -142,6 +145,7 @@ if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __geta
     from .schemes import register as register
     from .schemes import unregister as unregister
     from .schemes.cascade import cascade as cascade
+    from .shipped import shipped_dir as shipped_dir
     from .sim import Scenario as Scenario
     from .sim import SimSpec as SimSpec
     from .sim import make_rollout as make_rollout

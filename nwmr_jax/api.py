@@ -31,13 +31,14 @@ from .batch import batch_axes, batched_scenario
 from .compare import load as load_spec
 from .compare import planned
 from .dtype import float_dtype
+from .metrics import MetricParams
 from .params import allowed_range, in_range
 from .plugins import load_entry_points
 from .results import signals_frame
 from .schemes import SCHEMES, Scheme, get_scheme
 from .sensors import spec_for
 from .sim import Scenario, SimSpec, make_rollout
-from .specs import ConfigError, check_value, merge, suggest
+from .specs import ConfigError, check_value, merge, unknown_scheme, warn
 from .tune import spec as _tune_spec
 
 DEFAULT_SCHEME = _config.DEFAULT_SCHEME
@@ -293,7 +294,9 @@ def simulate(
     `spec` is a `SimSpec`, or the scheme (a name or a `Scheme`) with `dt`, `horizon`,
     `substeps`, `record_every` as keywords; without it, the scheme is the registered one whose
     gains `p` holds. A `RunConfig` (`load_config`) brings its own spec. The scenario is checked
-    against the spec as a config is (the scheme's checks, `metrics.t_settle < horizon`). The
+    against the spec as a config is (the scheme's checks, `metrics.t_settle < horizon`); the
+    default t_settle (5 s) at or after a short horizon is moved to half the horizon with a
+    warning, as `nwmr run` does for a config that does not set it. The
     jitted rollout is kept per spec and scheme, so a second call with new numbers does not
     compile again.
 
@@ -322,10 +325,30 @@ def simulate(
             f"{source}: gains: a {type(p.gains).__name__}; scheme {s.name!r} takes "
             f"{s.gains.__name__} (scenario({s.name!r}) fills them in)"
         )
+    p = _settle(p, spec, source)
     _config.check_scenario(p, spec, s, source)
     m, sig = _recorded(spec, s)(p)
     metrics = {k: np.asarray(v).item() for k, v in m.items()}
     return Result(metrics, signals_frame(sig), spec, p)
+
+
+def _settle(p: Scenario, spec: SimSpec, source: str) -> Scenario:
+    """`p` with the default `metrics.t_settle` moved below a short horizon (half of it), with
+    a warning, as a config file's is (`config.advisories`); a t_settle other than the
+    default is the user's and is checked, not moved. (A scenario does not record whether
+    its t_settle was set: one set to the default value is moved too, and the warning says
+    so.)"""
+    default = MetricParams().t_settle
+    t = p.metrics.t_settle
+    if isinstance(t, jax.core.Tracer) or float(np.max(t)) < spec.horizon or np.any(t != default):
+        return p
+    new = spec.horizon / 2
+    warn(
+        f"{source}: metrics.t_settle: the default {default:g} s is not below the horizon "
+        f"{spec.horizon:g} s; using {new:g} s (half the horizon); set metrics.t_settle below "
+        "the horizon to choose another"
+    )
+    return dataclasses.replace(p, metrics=dataclasses.replace(p.metrics, t_settle=new))
 
 
 _ROLLOUTS: collections.OrderedDict = collections.OrderedDict()
@@ -352,10 +375,7 @@ def _resolve_scheme(scheme: Any, source: str) -> Scheme:
     if isinstance(scheme, Scheme):
         return scheme
     if not isinstance(scheme, str) or scheme not in SCHEMES:
-        raise ConfigError(
-            f"{source}: scheme = {scheme!r}: unknown scheme{suggest(scheme, SCHEMES)}; "
-            f"allowed: {', '.join(sorted(SCHEMES))}"
-        )
+        raise ConfigError(f"{source}: scheme = {scheme!r}: {unknown_scheme(scheme, SCHEMES)}")
     return get_scheme(scheme)
 
 

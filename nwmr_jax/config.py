@@ -46,6 +46,7 @@ from .specs import (
     fmt,
     read_toml,
     suggest,
+    unknown_scheme,
     warn,
     with_settings,
 )
@@ -139,8 +140,7 @@ def from_table(
     scheme_name = table.get("scheme", DEFAULT_SCHEME) if scheme is None else scheme.name
     if scheme is None and (not isinstance(scheme_name, str) or scheme_name not in SCHEMES):
         raise ConfigError(
-            f"{source}: scheme = {scheme_name!r}: unknown scheme{suggest(scheme_name, SCHEMES)}; "
-            f"allowed: {', '.join(sorted(SCHEMES))}"
+            f"{source}: scheme = {scheme_name!r}: {unknown_scheme(scheme_name, SCHEMES)}"
         )
     scheme = SCHEMES[scheme_name] if scheme is None else scheme
     sim = build(SimSettings, table.get("sim", {}), "sim", source)
@@ -428,11 +428,17 @@ def key_reference() -> str:
     """Markdown reference of every config key: default, allowed range, unit, doc."""
     lines = ["| key | default | allowed | unit | meaning |", "| --- | --- | --- | --- | --- |"]
 
+    def cell(text) -> str:
+        # a pipe would end the cell, and `<name>` would read as an HTML tag (every cell: a
+        # plugin's scheme or gain may document itself with either)
+        return re.sub(r"<(?=[A-Za-z])", "&lt;", str(text).replace("|", "\\|"))
+
     def row(key, default, meta):
-        unit = meta.get("unit", "")
-        # a pipe would end the cell, and `<name>` would read as an HTML tag
-        doc = re.sub(r"<(?=[A-Za-z])", "&lt;", meta["doc"].replace("|", "\\|"))
-        lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {doc} |")
+        unit = cell(meta.get("unit", ""))
+        doc = cell(meta["doc"])
+        lines.append(
+            f"| `{key}` | {cell(repr(default))} | {cell(allowed_range(meta))} | {unit} | {doc} |"
+        )
 
     def walk(cls, prefix):
         for f in dataclasses.fields(cls):
@@ -447,15 +453,15 @@ def key_reference() -> str:
     )
     walk(SimSettings, "sim")
     for kind, cls in REFERENCES.items():
-        lines.append(f"| `reference.kind` = {kind!r} | | | | {cls.__doc__.splitlines()[0]} |")
+        lines.append(f"| `reference.kind` = {kind!r} | | | | {cell(cls.__doc__.splitlines()[0])} |")
         walk(cls, "reference")
     for kind, cls in MODELS.items():
-        lines.append(f"| `model.kind` = {kind!r} | | | | {cls.__doc__.splitlines()[0]} |")
+        lines.append(f"| `model.kind` = {kind!r} | | | | {cell(cls.__doc__.splitlines()[0])} |")
         walk(cls, "model")
     for name, cls in SECTION_TYPES.items():
         walk(cls, name)
     for name, s in SCHEMES.items():
-        lines.append(f"| `gains` for scheme {name!r} | | | | {s.doc} |")
+        lines.append(f"| `gains` for scheme {name!r} | | | | {cell(s.doc)} |")
         walk(s.gains, "gains")
     row("detection.target_pfa", 0.01, TARGET_PFA)
     walk(DetectorParams, "detection.NAME")

@@ -565,8 +565,11 @@ def roc_figure(
             a.set(ylim=(-0.02, 1.02))
         lin.set(xlim=(-0.02, 1.02), title="ROC")
         log.set(xscale="log", xlim=(zero / 1.6, 1.3), title="ROC, log p_fa")
-        decades = 10.0 ** np.arange(np.ceil(np.log10(1.0 / n_max)), 1)
-        log.set_xticks([zero, *decades], ["0", *(f"{d:g}" for d in decades)])
+        ticks = {float(d) for d in 10.0 ** np.arange(np.ceil(np.log10(1.0 / n_max)), 1)}
+        if 1.0 / n_max <= target < 1.0:
+            ticks.add(target)  # the target, labelled where it is not a decade
+        ticks = sorted(ticks)
+        log.set_xticks([zero, *ticks], ["0", *(f"{d:g}" for d in ticks)])
         log.xaxis.set_minor_locator(_no_ticks())
         thr.axhline(target, color="0.4", ls=":", lw=1)
         thr.set(xscale="log", ylim=(-0.02, 1.02), title="p_d and p_fa against the threshold")

@@ -84,6 +84,20 @@ def suggest(word: Any, options) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+def unknown_scheme(name: Any, registered) -> str:
+    """The text of an unknown scheme's error after "key = value: ": the closest registered
+    name, every registered one, and, for a name close to none of them (a scheme of the
+    user's own, perhaps), how a plugin is loaded."""
+    close = suggest(name, registered)
+    text = f"unknown scheme{close}; allowed: {', '.join(sorted(registered))}"
+    if not close:
+        text += (
+            "; a scheme of your own is registered by its plugin: --plugin FILE_OR_MODULE "
+            "(nwmr_jax.load_plugin in Python)"
+        )
+    return text
+
+
 def check_value(value: Any, default: Any, meta: dict, kp: str, source: str) -> Any:
     """`value` checked against the type of `default` and the range in `meta` (params.leaf)."""
     from .params import allowed_range, in_range  # not at import: the CLI sets XLA_FLAGS first

@@ -64,7 +64,12 @@ FIGURE_PATTERNS = (
 
 @dataclasses.dataclass
 class SweepResult:
-    """A finished sweep: one row per (draw, scheme) in `draws`, the statistics, the manifest."""
+    """A finished sweep: one row per (draw, scheme) in `draws`, the statistics, the manifest.
+
+    What `nwmr sweep` writes and draws, from Python: `figures()` (the figures as matplotlib
+    Figures), `write(out)` (the files, the figures and report.html), `report(out)` (the
+    same, returning the report's path), `SweepResult.read(out)` (a folder's result back).
+    """
 
     draws: object  # pandas.DataFrame (pandas is imported lazily)
     summary: object
@@ -113,8 +118,24 @@ class SweepResult:
             det.get("detection_summary.csv"),
         )
 
-    def write(self, out: str | Path) -> Path:
-        """Write the result files into `out` (staged, then moved into place, manifest last).
+    def figures(self, metrics=None, bins: int | None = None) -> list[tuple[str, object]]:
+        """Every figure of this sweep as (file name, matplotlib Figure) pairs, the ones `nwmr
+        sweep` writes (`figures.sweep_figure_set`): per metric (default: the spec's plot
+        metrics) its distribution, drawn-value and paired figures, the forest plot, and with
+        [detection] the ROC and delay figures. Nothing is saved or shown."""
+        from .figures import sweep_figure_set
+
+        return sweep_figure_set(self, metrics, bins)
+
+    def report(self, out: str | Path, figures: bool = True) -> Path:
+        """Write this result into folder `out` as `write` does (the files, the figures unless
+        `figures` is false, report.html); the path of report.html."""
+        return self.write(out, figures=figures, report=True) / "report.html"
+
+    def write(self, out: str | Path, figures: bool = True, report: bool = True) -> Path:
+        """Write the result files into `out` (staged, then moved into place, manifest last),
+        then, unless asked not to, the figures (PNG, as `nwmr sweep` draws them) and
+        report.html; returns `out`.
 
         An earlier run's results and figures are removed first, so that `out` never mixes
         two runs; the manifest records each file's SHA-256 (`outdir.verify` checks them).
@@ -142,6 +163,14 @@ class SweepResult:
                     os.replace(stage / name, out / name)
             finally:
                 shutil.rmtree(stage, ignore_errors=True)
+            if figures:
+                from .figures import write_sweep_figures
+
+                write_sweep_figures(self, out)
+            if report:
+                from .report import write_report
+
+                write_report(out)
         return out
 
 
@@ -477,7 +506,7 @@ def sweep_folder(
             wait_for_chunks(out, info["n_chunks"])
         df = merge_chunks(spec, out, info["n_chunks"])
         result = result_of(spec, df, info, t0, resume)
-        result.write(out)
+        result.write(out, figures=False, report=False)  # the CLI draws them (--no-plot)
     return result.manifest
 
 

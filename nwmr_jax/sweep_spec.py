@@ -50,6 +50,7 @@ from .specs import (
     read_toml,
     set_path,
     suggest,
+    unknown_scheme,
     warn,
     with_settings,
 )
@@ -222,10 +223,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
         raise ConfigError(f"{source}: schemes = {schemes!r}: must be a non-empty array of names")
     for i, name in enumerate(schemes):
         if not isinstance(name, str) or name not in SCHEMES:
-            raise ConfigError(
-                f"{source}: schemes.{i} = {name!r}: unknown scheme"
-                f"{suggest(name, SCHEMES)}; allowed: {', '.join(sorted(SCHEMES))}"
-            )
+            raise ConfigError(f"{source}: schemes.{i} = {name!r}: {unknown_scheme(name, SCHEMES)}")
     if len(set(schemes)) != len(schemes):
         raise ConfigError(f"{source}: schemes = {schemes!r}: a scheme is listed twice")
     per_scheme = table.get("scheme_override", {})

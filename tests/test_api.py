@@ -189,8 +189,8 @@ def test_simulate_is_the_jitted_rollout_of_the_config():
 
 def test_simulate_checks_and_caches():
     p = nw.scenario("kanayama")
-    settle = nw.with_leaf(p, "metrics.t_settle", 5.0)
-    with pytest.raises(nw.ConfigError, match=r"metrics.t_settle = 5.0: must be below sim.horizon"):
+    settle = nw.with_leaf(p, "metrics.t_settle", 3.0)  # the user's own: checked, not moved
+    with pytest.raises(nw.ConfigError, match=r"metrics.t_settle = 3.0: must be below sim.horizon"):
         nw.simulate(settle, horizon=2.0)
     with pytest.raises(nw.ConfigError, match="scheme 'kanayama_pi' takes KanayamaPIGains"):
         nw.simulate(p, "kanayama_pi", horizon=HORIZON)
@@ -432,3 +432,138 @@ def test_simulate_compiles_in_the_scenarios_sensors():
     assert res.metrics != nw.simulate(nw.scenario("kanayama"), horizon=HORIZON).metrics
     with pytest.raises(nw.ConfigError, match="sensors.delay = 2.5: must be a whole number"):
         nw.scenario("kanayama", sensors={"delay": 2.5})
+
+
+# --- what the command line does, from Python (issue 21) -----------------------------------
+
+
+def test_simulate_moves_the_default_t_settle_below_a_short_horizon():
+    """As `nwmr run` does for a config without metrics.t_settle: the default 5 s becomes half
+    a 2 s horizon, with a warning, and pos_max is the maximum over t >= 1 s."""
+    p = nw.scenario("kanayama", {"initial.dy": 0.2})
+    with pytest.warns(
+        UserWarning, match=r"the default 5 s is not below the horizon 2 s; using 1 s"
+    ):
+        res = nw.simulate(p, horizon=2.0)
+    assert res.scenario.metrics.t_settle == 1.0
+    pos = np.hypot(res.signals.x_e, res.signals.y_e).to_numpy()
+    t = res.signals.t.to_numpy()
+    assert res.metrics["pos_max"] == pytest.approx(pos[t >= 1.0 - 1e-9].max(), rel=1e-9)
+    assert res.metrics["pos_max"] < pos.max()  # the start-up is left out
+
+
+def test_unknown_scheme_names_the_closest_or_the_plugin_flag(tmp_path):
+    with pytest.raises(nw.ConfigError) as e:
+        nw.scenario("kanayama_pii")
+    assert "(did you mean 'kanayama_pi'?)" in str(e.value) and "--plugin" not in str(e.value)
+    for call in (
+        lambda: nw.scenario("my_lab_law"),
+        lambda: nw.load_config({"scheme": "my_lab_law"}),
+        lambda: nw.load_sweep_spec({"base": str(_config_file(tmp_path, "kanayama")),
+                                    "schemes": ["my_lab_law"]}),
+    ):  # fmt: skip
+        with pytest.raises(nw.ConfigError) as e:
+            call()
+        assert "'my_lab_law': unknown scheme; allowed: " in str(e.value)
+        assert str(e.value).endswith(
+            "; a scheme of your own is registered by its plugin: --plugin FILE_OR_MODULE "
+            "(nwmr_jax.load_plugin in Python)"
+        )
+
+
+def test_keys_escapes_pipes_of_a_plugins_docs(clean_registry):
+    """A scheme or gain documented with a `|` keeps every row of `nwmr keys` five cells."""
+    import re
+
+    @nw.pytree_dataclass
+    class PipeGains:
+        k: float = nw.leaf(1.0, "gain on |e| (the norm)", gt=0, unit="1/s")
+
+    base = _feedforward_scheme("pipe_scheme")
+    nw.register(base._replace(gains=PipeGains, doc="law on |e|, a | b"))
+    ref = config.key_reference()
+    rows = [r for r in ref.splitlines() if "pipe_scheme" in r or "|e|" in r.replace("\\|", "|")]
+    assert len(rows) >= 2
+    for r in ref.splitlines():
+        cells = re.split(r"(?<!\\)\|", r)
+        assert len(cells) == 7, r  # | a | b | c | d | e |: five cells between six pipes
+    assert any("gain on \\|e\\| (the norm)" in r for r in rows)
+
+
+SPEC = {
+    "schemes": ["kanayama", "kanayama_fo"],
+    "n_draws": 6,
+    "bootstrap": 20,
+    "override": {"sim": {"horizon": 0.5, "record_every": 1}, "metrics": {"t_settle": 0.2},
+                 "faults": [{"t_on": 0.1, "w_a": 0.2}]},
+    "draw": [{"key": "initial.dy", "dist": "uniform", "low": -0.1, "high": 0.1},
+             {"key": "faults.0.w_a", "dist": "uniform", "low": 0.0, "high": 0.4}],
+    "plots": {"metrics": ["pos_rmse", "effort"], "bins": 10},
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def small_sweep():
+    """A sweep run in memory from a spec given as a table (6 draws of 0.5 s)."""
+    from pathlib import Path
+
+    base = Path(__file__).resolve().parent.parent / "configs" / "circle_kinematic.toml"
+    spec = nw.load_sweep_spec({**SPEC, "base": str(base)})
+    return nw.run_sweep(spec, progress=False)
+
+
+def test_sweep_result_figures_are_the_commands(small_sweep):
+    """`SweepResult.figures()` draws what `nwmr sweep` writes; a spec given as a table is
+    titled after its base scenario, not `<sweep>`."""
+    from matplotlib.figure import Figure
+
+    figs = small_sweep.figures()
+    names = [n for n, _ in figs]
+    assert names == [
+        "dist_pos_rmse.png", "vs_pos_rmse.png", "paired_pos_rmse.png",
+        "dist_effort.png", "vs_effort.png", "paired_effort.png", "paired.png",
+    ]  # fmt: skip
+    assert all(isinstance(f, Figure) for _, f in figs)
+    title = dict(figs)["paired.png"]._suptitle.get_text()
+    assert "circle_kinematic sweep: 6 draws, 0.5 s horizon" in title.replace("\n", " ")
+    assert "<sweep" not in title
+
+
+def test_sweep_result_write_and_report(small_sweep, tmp_path):
+    """`write` writes the files, figures and report.html unless asked not to; `report` is
+    the same and returns the report; `read` gives the result back."""
+    import pandas as pd
+
+    path = small_sweep.report(tmp_path / "a")
+    assert path == tmp_path / "a" / "report.html" and path.is_file()
+    pngs = {p.name for p in (tmp_path / "a").glob("*.png")}
+    assert pngs == {n for n, _ in small_sweep.figures()}
+    text = path.read_text()
+    assert text.count("<img ") == len(pngs) and "nwmr sweep: circle_kinematic sweep" in text
+    back = nw.SweepResult.read(tmp_path / "a")
+    pd.testing.assert_frame_equal(back.draws, small_sweep.draws.reset_index(drop=True))
+    assert list(back.summary.columns[:3]) == ["scheme", "metric", "unit"]
+    out = small_sweep.write(tmp_path / "b", figures=False, report=False)
+    assert not list(out.glob("*.png")) and not (out / "report.html").exists()
+    assert (out / "summary.csv").is_file()
+
+
+def test_progress_bar_draws_its_final_line_once():
+    """The last update, a postfix after it and close() draw the final state once (tqdm drew it
+    three times); the updates before it are drawn as they come."""
+    import io
+    import time
+
+    from nwmr_jax.progress import bar
+
+    out = io.StringIO()
+    b = bar(True, 3, "sweep", "draw", file=out)
+    for _ in range(3):
+        time.sleep(0.11)  # past tqdm's mininterval (0.1 s): every update may draw
+        b.update(1)
+        b.set_postfix_str("1e6 robot-steps/s")
+    b.close()
+    lines = [x for x in out.getvalue().replace("\r", "\n").splitlines() if x.strip()]
+    assert sum("3.00/3.00" in x for x in lines) == 1, lines
+    assert "1e6 robot-steps/s" in lines[-1] and "2.00/3.00" in " ".join(lines)
+    assert bar(False, 3, "sweep", "draw") is None

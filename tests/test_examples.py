@@ -1,6 +1,7 @@
-"""The examples in examples/ run as a user runs them (a fresh process, float32, from the
-repository root), on small sizes, and write their figures; each checks its own numbers
-(04 asserts the tune did not make the objective worse)."""
+"""The examples in examples/ run as a user runs them (a fresh process, float32), from a folder
+that is not the repository's (they find the committed configs by `nw.shipped_dir`), on small
+sizes, and write their figures; each checks its own numbers (04 asserts the tune did not make
+the objective worse). .ci/run runs them from the root at full size."""
 
 from __future__ import annotations
 
@@ -24,15 +25,17 @@ def test_there_are_four_examples():
 def test_example_runs(path, tmp_path):
     env = {
         **os.environ,
-        "PYTHONPATH": str(ROOT),
+        "PYTHONPATH": str(ROOT),  # this checkout, even where another one is installed
         "NWMR_EXAMPLES_OUT": str(tmp_path),
         "NWMR_EXAMPLES_DRAWS": "32",
         "NWMR_EXAMPLES_STEPS": "3",
         "MPLBACKEND": "Agg",
         "JAX_ENABLE_X64": "0",
     }
+    elsewhere = tmp_path / "elsewhere"  # not the repository: relative paths would fail here
+    elsewhere.mkdir()
     out = subprocess.run(
-        [sys.executable, str(path)], cwd=ROOT, env=env, capture_output=True, text=True
+        [sys.executable, str(path)], cwd=elsewhere, env=env, capture_output=True, text=True
     )
     assert out.returncode == 0, out.stderr[-3000:]
     figure = FIGURES.get(path.name[:2])
