@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from . import compile_cache
 from . import config as _config
 from . import sweep_spec as _sweep_spec
 from .batch import batch_axes, batched_scenario
@@ -310,6 +311,7 @@ def simulate(
     """
     source = "simulate()"
     load_entry_points()
+    compile_cache.enable()
     if isinstance(p, _config.RunConfig):
         spec = p.spec if spec is None else spec
         p = p.scenario

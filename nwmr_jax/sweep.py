@@ -25,7 +25,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import budget, metrics, outdir
+from . import budget, compile_cache, metrics, outdir
 from .batch import batched_scenario, compile_batch, local_mesh, metric_order
 from .chunks import (
     chunk_path,
@@ -236,6 +236,7 @@ class _Runner:
                 f"{spec.source}: has a [tune] table: a tuned comparison runs with `nwmr sweep` "
                 "(or nwmr_jax.compare.run), which tunes every scheme first"
             )
+        compile_cache.enable()  # a notebook's first sweep: the CLI has turned it on already
         self.spec = spec
         self.mesh = local_mesh()
         self.chunk = chunk_size(spec, self.mesh.devices.size, chunk)
@@ -540,6 +541,7 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
         "platform": jax.default_backend(),
         "process_count": info["process_count"],
         "compile_s": info["compile_s"],
+        "compile_cache": compile_cache.status(),
         "run_s": round(info["run_s"], 3),
         "wall_s": 0.0,
         "chunks_run": info["chunks_run"],

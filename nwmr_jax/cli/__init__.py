@@ -15,6 +15,10 @@ A command module has NAME, HELP, `add_arguments(parser)` and `execute(args) -> e
 --seed, --set, --x64, --no-plot, --no-report, --no-progress, --schemes) are defined once in
 `common` and added where they make sense.
 
+The commands that compile (run, sweep, tune, reproduce) keep their compiled programs in the
+persistent compilation cache (`nwmr_jax.compile_cache`: on by default in the user's cache
+folder; `--no-compile-cache` or NWMR_COMPILE_CACHE=0 turn it off).
+
 Every command takes `--plugin FILE_OR_MODULE` (repeatable): a Python file or module
 registering schemes of your own, imported before the config is read; entry points of the
 group `nwmr_jax.schemes` are loaded for every command (`nwmr_jax.plugins`).
@@ -65,6 +69,10 @@ def main(argv: list[str] | None = None) -> int:
             import jax  # deferred: XLA_FLAGS must be set before jax starts
 
             jax.config.update("jax_enable_x64", True)
+        if hasattr(args, "no_compile_cache"):  # the commands that compile
+            from ..compile_cache import enable
+
+            enable(off=args.no_compile_cache)
         from ..plugins import load_plugins  # deferred: plugins import jax
 
         load_plugins(*(getattr(args, "plugin", None) or ()))

@@ -73,6 +73,16 @@ def add_no_plot(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plot", action="store_true", help="write no PNG figures")
 
 
+def add_no_compile_cache(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="compile everything anew, neither reading nor writing the persistent "
+        "compilation cache (default: on, in $XDG_CACHE_HOME/nwmr_jax; NWMR_COMPILE_CACHE=0 "
+        "also turns it off, NWMR_COMPILE_CACHE=DIR moves it)",
+    )
+
+
 def add_no_report(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-report", action="store_true", help="write no report.html")
 
@@ -182,3 +192,13 @@ def write_report(out: Path) -> None:
     from ..report import write_report as write  # deferred: matplotlib, pandas
 
     print(f"report: {write(out)}")
+
+
+def compile_line(compile_s: float, wall_s: float) -> str:
+    """What a summary says of compiling: its time, its share of the wall time and the
+    persistent compilation cache ("compile 8.4 s = 70 % of 12.0 s, cache on")."""
+    from ..compile_cache import status  # deferred: nothing of jax
+
+    share = f" = {100 * compile_s / wall_s:.0f} % of {wall_s:.1f} s" if wall_s > 0 else ""
+    cache = "cache off" if status() == "off" else "cache on"
+    return f"compile {compile_s:.1f} s{share}, {cache}"

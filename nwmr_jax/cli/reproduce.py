@@ -19,6 +19,7 @@ def add_arguments(p) -> None:
         "--horizon", type=float, metavar="T", help="shorten every run to T seconds (quick look)"
     )
     common.add_x64(p)
+    common.add_no_compile_cache(p)
     common.add_no_plot(p)
     common.add_no_report(p)
     common.add_plugin(p)

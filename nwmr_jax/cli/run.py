@@ -20,6 +20,7 @@ def add_arguments(p) -> None:
     common.add_set(p, "scenario file")
     common.add_seed(p, "the sensor-noise streams (sensors.seed)")
     common.add_x64(p)
+    common.add_no_compile_cache(p)
     common.add_no_plot(p)
     common.add_plugin(p)
 
@@ -95,7 +96,7 @@ def _run(args, cfg, out: Path) -> int:
             )
     print(
         f"\n{cfg.spec.scheme}: {cfg.spec.n_steps} steps of {cfg.spec.dt:g} s in "
-        f"{info['run_s']:.2f} s (compile {info['compile_s']:.2f} s), {info['dtype']}; "
+        f"{info['run_s']:.2f} s ({common.compile_line(t1 - t0, t2 - t0)}), {info['dtype']}; "
         f"wrote {out}/"
     )
     if metrics["diverged"]:

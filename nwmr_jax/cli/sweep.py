@@ -26,6 +26,7 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true", help="skip chunks already in DIR/chunks")
     common.add_devices(p)
     common.add_x64(p)
+    common.add_no_compile_cache(p)
     common.add_no_plot(p)
     common.add_no_report(p)
     common.add_no_progress(p)
@@ -77,8 +78,8 @@ def execute(args) -> int:
     print(study_summary(out, spec.plot_metrics))
     print(
         f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
-        f"({man['robot_steps_per_s']:.3g} robot-steps/s, compile "
-        f"{sum(man['compile_s'].values()):.1f} s); wrote {out}/"
+        f"({man['robot_steps_per_s']:.3g} robot-steps/s; "
+        f"{common.compile_line(sum(man['compile_s'].values()), man['wall_s'])}); wrote {out}/"
     )
     return 0
 

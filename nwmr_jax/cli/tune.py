@@ -32,6 +32,7 @@ def add_arguments(p) -> None:
         "1: a small batch's gradient is bound by the per-step cost, not the batch width",
     )
     common.add_x64(p)
+    common.add_no_compile_cache(p)
     common.add_no_plot(p)
     common.add_no_report(p)
     common.add_no_progress(p)
@@ -113,7 +114,8 @@ def _tune(args, tune, spec, out: Path) -> int:
     print(
         f"\nobjective {man['initial_objective']:.6g} -> {man['final_objective']:.6g} "
         f"(best at step {man['best_step']}; stopped: {man['stop_reason']}) in "
-        f"{man['wall_s']:.1f} s (compile {man['compile_s']:.1f} s); wrote {out}/"
+        f"{man['wall_s']:.1f} s ({common.compile_line(man['compile_s'], man['wall_s'])}); "
+        f"wrote {out}/"
     )
     held = man["heldout"]
     for r in held["rows"]:
