@@ -561,8 +561,14 @@ def tune_history(f: Folder) -> Section | None:
     h = f.csv("history.csv")
     if h is None:
         return None
-    table = _details(f"history.csv ({len(h)} steps)", _table(_blank_nan(h), "history"), True)
-    return Section("History", table, f.figures(("history.png", HISTORY_CAPTION)))
+    gains = [c for c in h.columns if c.startswith("gains.")]
+    rest = [c for c in h.columns if c not in gains]
+    parts = [_details(f"history.csv: the objective per step ({len(h)} steps)",
+                      _table(_blank_nan(h[rest]), "history"), True)]  # fmt: skip
+    if gains and "step" in h:  # a second table: a row of 20 columns does not fit a page
+        g = _blank_nan(h[["step", *gains]]).rename(columns=lambda c: c.removeprefix("gains."))
+        parts.append(_details("history.csv: the gains per step", _table(g, "history_gains")))
+    return Section("History", "\n".join(parts), f.figures(("history.png", HISTORY_CAPTION)))
 
 
 def _blank_nan(df: pd.DataFrame) -> pd.DataFrame:
@@ -790,7 +796,10 @@ def _anchor(title: str) -> str:
 
 
 def _kv(d: dict) -> str:
-    rows = "".join(f"<tr><th>{_e(k)}</th><td>{_e(fmt(v))}</td></tr>" for k, v in d.items())
+    """A table of facts, one per row; a fact the manifest does not have (None) is left out."""
+    rows = "".join(
+        f"<tr><th>{_e(k)}</th><td>{_e(fmt(v))}</td></tr>" for k, v in d.items() if v is not None
+    )
     return f'<table class="kv">{rows}</table>'
 
 

@@ -405,6 +405,20 @@ def test_report_of_a_tune_and_a_reproduce_folder(tmp_path):
     text = " ".join(page.text)
     assert "History" in text and "Held-out draws" in text and "gains.k1" in text
     assert {"0.7125", "0.636", "2.5", "float64"} <= set(page.cells) | set(page.text)
+    # heldout.csv as a tune writes it: the change in % as the printed summary has it; a
+    # polish step's missing CMA-ES mean is blank, not nan
+    held = pd.DataFrame({"horizon_s": [15.0], "quantity": ["objective"], "n_draws": [256],
+                         "start_mean": [0.0961], "tuned_mean": [0.0701], "change": [-0.2705],
+                         "mean_diff": [-0.026], "mean_diff_ci_low": [-0.027],
+                         "mean_diff_ci_high": [-0.0252], "win_rate": [1.0],
+                         "win_rate_ci_low": [1.0], "win_rate_ci_high": [1.0],
+                         "start_diverged": [0], "tuned_diverged": [0]})  # fmt: skip
+    write_csv(held, tune / "heldout.csv")
+    hist["phase"], hist["mean"] = ["cmaes", "cmaes", "polish"], [0.95, 0.8, np.nan]
+    write_csv(hist, tune / "history.csv")
+    page = _parse(report.write_report(tune))
+    assert {"-27.1 %", "-0.026 [-0.027, -0.0252]", "0 / 0"} <= set(page.cells)
+    assert "nan" not in page.cells
     rep = tmp_path / "rep"
     write_csv(
         pd.DataFrame({"scheme": ["B-SMC"], "IAE": [0.3042], "IAE_printed": [0.31]}), rep / "t.csv"
