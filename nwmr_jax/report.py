@@ -417,11 +417,9 @@ def sweep_paired(f: Folder) -> Section | None:
     p = with_units(p, f.study)
     plot = list((f.man.get("plots") or {}).get("metrics") or [])
     rows = []
-    skipped = []
     for r in p.to_dict("records"):
         row = {"A - B": f"{r['scheme_a']} - {r['scheme_b']}", "metric": r["metric"]}
         if str(r["unit"]).startswith(NOT_COMPARABLE):
-            skipped.append(f"{r['metric']} of {row['A - B']}")
             row["unit"] = r["unit"]  # the units of A and B, in words: no difference to show
             row.update(dict.fromkeys(PAIRED_NUMBERS, ""))
         else:
@@ -451,11 +449,12 @@ def sweep_paired(f: Folder) -> Section | None:
     figs = [("paired.png", FOREST_CAPTION)]
     figs += [(f"paired_{m}.png", PAIRED_CAPTION.format(m=m)) for m in plot]
     shown = f.figures(*figs)
-    missing = [m for m in plot if m in set(p.metric) and not (f.out / f"paired_{m}.png").is_file()]
-    if missing and any(s.split(" of ")[0] in missing for s in skipped):
+    apart = p["unit"].astype(str).str.startswith(NOT_COMPARABLE)
+    never = [m for m in plot if m in set(p.metric) and apart[p.metric == m].all()]
+    if never:
         text.append(
             "<p>No paired figure is drawn for "
-            + ", ".join(f"<code>{_e(m)}</code>" for m in missing)
+            + ", ".join(f"<code>{_e(m)}</code>" for m in never)
             + ": no pair of schemes has it in one unit.</p>"
         )
     return Section("Paired comparison", "\n".join(text), shown)

@@ -100,17 +100,25 @@ def paired_table(out: Path, metrics) -> str:
     p = with_units(pd.read_csv(out / "paired.csv"), study)
     p = p[p.metric.isin(list(metrics))]
     pairs = [f"{r.scheme_a} - {r.scheme_b}" for r in p.itertuples()]
-    wp = max([4, *(len(x) for x in pairs)]) + 2
-    wm = max([6, *(len(x) for x in p.metric)]) + 2
-    head = f"{'A - B':<{wp}}{'metric':<{wm}}{'win rate A [CI]':<24}{'mean A - B [CI]':<36}unit"
-    rows = ["paired comparison (< 0 and win rate > 0.5: A better)", head, "-" * len(head)]
-    for r, pair in zip(p.itertuples(), pairs, strict=True):
+    cells = []
+    for r in p.itertuples():
         if r.unit.startswith(NOT_COMPARABLE):
-            rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{r.unit}")
+            cells.append(None)
             continue
         win = f"{r.win_rate_a:.3f} {interval(r.win_rate_ci_low, r.win_rate_ci_high, '.3f')}"
         diff = f"{r.mean_diff:.4g} {interval(r.mean_diff_ci_low, r.mean_diff_ci_high)}"
-        rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{win:<24}{diff:<36}{r.unit}".rstrip())
+        cells.append((win, diff))
+    wp = max([4, *(len(x) for x in pairs)]) + 2
+    wm = max([6, *(len(x) for x in p.metric)]) + 2
+    ww = max([15, *(len(c[0]) for c in cells if c)]) + 2
+    wd = max([15, *(len(c[1]) for c in cells if c)]) + 2
+    head = f"{'A - B':<{wp}}{'metric':<{wm}}{'win rate A [CI]':<{ww}}{'mean A - B [CI]':<{wd}}unit"
+    rows = ["paired comparison (< 0 and win rate > 0.5: A better)", head, "-" * len(head)]
+    for r, pair, c in zip(p.itertuples(), pairs, cells, strict=True):
+        if c is None:
+            rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{r.unit}")
+            continue
+        rows.append(f"{pair:<{wp}}{r.metric:<{wm}}{c[0]:<{ww}}{c[1]:<{wd}}{r.unit}".rstrip())
     note = study.plants_note()
     if note:
         rows.append(textwrap.fill(f"note: {note}", 100, subsequent_indent="  "))
