@@ -35,8 +35,9 @@ print("draws:", W.size, " worst pos_rmse:", rmse.max().round(4))
 # %%
 fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
 im = ax.pcolormesh(np.log2(k_y), w_a, rmse, shading="nearest")
+ax.set_xticks(np.log2(k_y[::2]), [f"{k:.3g}" for k in k_y[::2]])  # k_y on a log axis
 ax.set(
-    xlabel="lateral gain, log2 of gains.kinematic.k_y [1/m^2]",
+    xlabel="lateral gain gains.kinematic.k_y [1/m^2] (log scale)",
     ylabel="fraction of omega lost, faults.0.w_a [1]",
     title=f"pos_rmse over {W.size} draws (8 s)",
 )
