@@ -86,7 +86,7 @@ def test_in_memory_run_equals_the_file_based_sweep(spec_file, reference, tmp_pat
     pd.testing.assert_frame_equal(got.draws, reference.draws, check_exact=True)
     assert len(reference.draws) == 12 and man["n_total"] == 12
     assert set(man["files"]) == set(sw.DATA_FILES)
-    reference.write(tmp_path / "mem")  # the same writer: identical statistics files
+    reference.write(tmp_path / "mem", figures=False, report=False)  # the same writer
     for f in ("summary.csv", "paired.csv", "sensitivity.csv"):
         assert (tmp_path / "mem" / f).read_text() == (tmp_path / "o" / f).read_text()
     assert not (tmp_path / "o" / outdir.LOCK).exists()  # released
