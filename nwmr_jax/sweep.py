@@ -27,7 +27,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import budget, metrics, outdir
+from . import budget, compile_cache, metrics, outdir
 from .batching import batched_scenario, compile_batch, local_mesh, metric_order
 from .chunks import (
     chunk_path,
@@ -47,6 +47,7 @@ from .progress import bar as progress_bar
 from .requirements import describe as describe_requirements
 from .schemes import SCHEMES
 from .specs import ConfigError, warn
+from .study import study_from_manifest, with_units
 from .sweep_spec import SweepSpec, describe, from_any, noise_keys, noise_values, resolve
 
 DATA_FILES = ("draws.parquet", "summary.csv", "paired.csv", "sensitivity.csv")
@@ -84,6 +85,10 @@ class SweepResult:
     (`robust.curves`, `robust.margins`). The methods `curves`, `curve_pairs`, `margins`,
     `cell_paired`, `curve_figure`, `margin_figure` and `headline` give them from a notebook,
     recomputed from the draws where other settings are asked for.
+
+    What `nwmr sweep` writes and draws, from Python: `figures()` (the figures as matplotlib
+    Figures), `write(out)` (the files, the figures and report.html), `report(out)` (the
+    same, returning the report's path), `SweepResult.read(out)` (a folder's result back).
     """
 
     draws: object  # pandas.DataFrame (pandas is imported lazily)
@@ -139,8 +144,24 @@ class SweepResult:
             *(rob.get(f) for f in ROBUST_FILES),
         )
 
-    def write(self, out: str | Path) -> Path:
-        """Write the result files into `out` (staged, then moved into place, manifest last).
+    def figures(self, metrics=None, bins: int | None = None) -> list[tuple[str, object]]:
+        """Every figure of this sweep as (file name, matplotlib Figure) pairs, the ones `nwmr
+        sweep` writes (`figures.sweep_figure_set`): per metric (default: the spec's plot
+        metrics) its distribution, drawn-value and paired figures, the forest plot, and with
+        [detection] the ROC and delay figures. Nothing is saved or shown."""
+        from .figures import sweep_figure_set
+
+        return sweep_figure_set(self, metrics, bins)
+
+    def report(self, out: str | Path, figures: bool = True) -> Path:
+        """Write this result into folder `out` as `write` does (the files, the figures unless
+        `figures` is false, report.html); the path of report.html."""
+        return self.write(out, figures=figures, report=True) / "report.html"
+
+    def write(self, out: str | Path, figures: bool = True, report: bool = True) -> Path:
+        """Write the result files into `out` (staged, then moved into place, manifest last),
+        then, unless asked not to, the figures (PNG, as `nwmr sweep` draws them) and
+        report.html; returns `out`.
 
         An earlier run's results and figures are removed first, so that `out` never mixes
         two runs; the manifest records each file's SHA-256 (`outdir.verify` checks them).
@@ -172,6 +193,14 @@ class SweepResult:
                     os.replace(stage / name, out / name)
             finally:
                 shutil.rmtree(stage, ignore_errors=True)
+            if figures:
+                from .figures import write_sweep_figures
+
+                write_sweep_figures(self, out)
+            if report:
+                from .report import write_report
+
+                write_report(out)
         return out
 
     def _robust_tables(self) -> tuple:
@@ -412,6 +441,7 @@ class _Runner:
                 f"{spec.source}: has a [tune] table: a tuned comparison runs with `nwmr sweep` "
                 "(or nwmr_jax.compare.run), which tunes every scheme first"
             )
+        compile_cache.enable()  # a notebook's first sweep: the CLI has turned it on already
         self.spec = spec
         self.mesh = local_mesh()
         self.chunk = chunk_size(spec, self.mesh.devices.size, chunk)
@@ -682,7 +712,7 @@ def sweep_folder(
             wait_for_chunks(out, info["n_chunks"])
         df = merge_chunks(spec, out, info["n_chunks"])
         result = result_of(spec, df, info, t0, resume)
-        result.write(out)
+        result.write(out, figures=False, report=False)  # the CLI draws them (--no-plot)
     return result.manifest
 
 
@@ -716,6 +746,7 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
         "platform": jax.default_backend(),
         "process_count": info["process_count"],
         "compile_s": info["compile_s"],
+        "compile_cache": compile_cache.status(),
         "run_s": round(info["run_s"], 3),
         "wall_s": 0.0,
         "chunks_run": info["chunks_run"],
@@ -729,7 +760,10 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
         },
         "t_settle": float(cfg0.scenario.metrics.t_settle),
         "drawn_units": {k: resolve(cfg0.scenario, k, k, spec.source)["unit"] for k in keys},
+        "drawn_docs": {k: resolve(cfg0.scenario, k, k, spec.source)["doc"] for k in keys},
+        "plants": {n: SCHEMES[c.spec.scheme].plant for n, c in spec.configs.items()},
         "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
+        "noise": {n: noise_settings(c.scenario.sensors) for n, c in spec.configs.items()},
         "detection": None,
         "requirements": describe_requirements(spec.requirements),
         "overrides": spec.overrides,
@@ -739,10 +773,11 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
     by = manifest["grid_keys"]
     t1 = time.perf_counter()
     args = (schemes, keys, s.bootstrap, s.confidence, s.seed)
+    study = study_from_manifest(manifest)  # the unit column of every per-metric table
     result = SweepResult(
         draws=df,
-        summary=st.by_cell(st.summary, df, by, *args),
-        paired=st.by_cell(st.paired, df, by, *args),
+        summary=with_units(st.by_cell(st.summary, df, by, *args), study),
+        paired=with_units(st.by_cell(st.paired, df, by, *args), study),
         sensitivity=st.sensitivity(df, schemes, keys),
         manifest=manifest,
         detection=det,
@@ -831,7 +866,36 @@ def detection_tables(spec: SweepSpec, df):
     target = next(c.spec.detection.target_pfa for n, c in spec.configs.items() if n in grids)
     ops = st.operating_points(table, target, by)
     entry = {"target_pfa": target, "by": by, "estimates": {n: list(g) for n, g in grids.items()}}
+    entry["alarms"] = {n: alarm_settings(c) for n, c in spec.configs.items() if n in grids}
     return table, ops, entry
+
+
+def noise_settings(sensors) -> dict[str, float]:
+    """The numbers of a scheme's measurement model (`sensors.SensorParams`, not the seeds),
+    for the manifest: what the report's study table says about the noise."""
+    return {
+        f.name: float(getattr(sensors, f.name))
+        for f in dataclasses.fields(sensors)
+        if f.name not in ("seed", "draw")
+    }
+
+
+def alarm_settings(cfg) -> dict[str, dict]:
+    """Per watched estimate of a config with [detection]: hold, window (None: unbounded) and
+    t_start in s, and the ROC threshold grid (low, high, n), for the manifest."""
+    det = cfg.spec.detection
+    out = {}
+    for est, grid, p in zip(det.estimates, det.grids, cfg.scenario.detection, strict=True):
+        window = float(p.window)
+        out[est] = {
+            "hold": float(p.hold),
+            "window": window if math.isfinite(window) else None,
+            "t_start": float(p.t_start),
+            "low": float(min(grid)),
+            "high": float(max(grid)),
+            "n": len(grid),
+        }
+    return out
 
 
 def versions(own: str) -> dict:

@@ -342,10 +342,9 @@ def test_printed_summary_and_report_open_with_the_headline(sweeps, capsys):
     body = page.split("<body>", 1)[1]
     assert body.index("<h2>Headline</h2>") < body.index("<h2>Study</h2>")
     assert body.index("Tolerance margins (margins.csv)") < body.index("<h2>Study</h2>")
-    figs = body.index("<h2>Degradation curves and tolerance margins</h2>")
-    assert figs < body.index("<h2>Study</h2>")
     for name in ("margins.png", "curve_pos_rmse.png", "curve_pos_max.png"):
-        assert body.count(f'alt="{name}"') == 1  # placed once, with its caption
+        assert body.count(f'alt="{name}"') == 1  # placed once, with its caption, in the
+        assert body.index(f'alt="{name}"') < body.index("<h2>Study</h2>")  # headline section
     assert "<b>curve_pos_max.png</b>: Degradation of pos_max" in body
 
 

@@ -20,6 +20,7 @@ def add_arguments(p) -> None:
     common.add_set(p, "scenario file")
     common.add_seed(p, "the sensor-noise streams (sensors.seed)")
     common.add_x64(p)
+    common.add_no_compile_cache(p)
     common.add_no_plot(p)
     common.add_plugin(p)
 
@@ -81,7 +82,11 @@ def _run(args, cfg, out: Path) -> int:
 
         title = f"{cfg.spec.scheme}: {args.config} ({cfg.spec.horizon:g} s)"
         save_figure(run_figure(traj, run_info(cfg, title)), out / "run.png")
-    print(summary.run_table(metrics))
+    from ..metrics import input_kind
+    from ..schemes import get_scheme
+
+    inputs = input_kind(get_scheme(cfg.spec.scheme).plant, cfg.scenario.model)
+    print(summary.run_table(metrics, float(cfg.scenario.metrics.t_settle), inputs))
     if cfg.spec.detection is not None:
         for n in cfg.spec.detection.estimates:
             print(
@@ -91,7 +96,7 @@ def _run(args, cfg, out: Path) -> int:
             )
     print(
         f"\n{cfg.spec.scheme}: {cfg.spec.n_steps} steps of {cfg.spec.dt:g} s in "
-        f"{info['run_s']:.2f} s (compile {info['compile_s']:.2f} s), {info['dtype']}; "
+        f"{info['run_s']:.2f} s ({common.compile_line(t1 - t0, t2 - t0)}), {info['dtype']}; "
         f"wrote {out}/"
     )
     if metrics["diverged"]:
