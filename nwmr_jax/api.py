@@ -30,6 +30,7 @@ from . import sweep_spec as _sweep_spec
 from .batch import batch_axes, batched_scenario
 from .compare import load as load_spec
 from .compare import planned
+from .diverged import masked
 from .dtype import float_dtype
 from .params import allowed_range, in_range
 from .plugins import load_entry_points
@@ -324,7 +325,8 @@ def simulate(
         )
     _config.check_scenario(p, spec, s, source)
     m, sig = _recorded(spec, s)(p)
-    metrics = {k: np.asarray(v).item() for k, v in m.items()}
+    # a diverged run has no metric values: NaN, never its frozen partial sums (diverged.py)
+    metrics = masked({k: np.asarray(v).item() for k, v in m.items()})
     return Result(metrics, signals_frame(sig), spec, p)
 
 

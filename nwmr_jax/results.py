@@ -5,7 +5,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -15,18 +17,28 @@ import pandas as pd
 
 
 def atomic_write(path: str | Path, write: Callable[[str], None]) -> Path:
-    """Call `write(tmp_path)`, then rename the finished file to `path`."""
+    """Call `write(tmp_path)`, then rename the finished file to `path`.
+
+    Nothing half-written is left: on any failure the temporary file is removed and `path`
+    keeps what it held. An OS error (a full disk, a read-only folder) is raised again as an
+    `OSError` naming `path` itself (not the temporary name), so that the one-line error of
+    the command line names the file that could not be written.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    except BaseException as exc:
+        if tmp is not None:
+            with contextlib.suppress(OSError):  # best effort: the original error matters
+                os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename in (None, tmp, str(path.parent)):
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
         raise
     return path
 
@@ -34,22 +46,28 @@ def atomic_write(path: str | Path, write: Callable[[str], None]) -> Path:
 @contextlib.contextmanager
 def signals_deferred():
     """Hold SIGINT and SIGTERM back (delivered when the block ends): files written in the
-    block are all written or none, whatever the moment of an interrupt. A no-op where
-    signal masks do not exist or off the main thread (signals reach the main thread)."""
-    import signal
-    import threading
+    block are all written or none, whatever the moment of an interrupt. A no-op off the main
+    thread (Python runs signal handlers there only).
 
-    sigs = {signal.SIGINT, signal.SIGTERM}
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not (
-        threading.main_thread()
-    ):
+    The handlers are swapped for one that only records the signal, and the recorded signals
+    are raised again, in order, once the old handlers are back. A signal mask
+    (`pthread_sigmask`) would not do: it holds a signal back from the calling thread only,
+    and the kernel hands a process-directed signal to any other thread (XLA's), whose C
+    handler then lets Python run the handler in the block all the same.
+    """
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    pending: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.signal(s, lambda signum, frame: pending.append(signum)) for s in held}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(pending):
+            signal.raise_signal(s)  # runs the restored handler now, in this thread
 
 
 def _umask() -> int:

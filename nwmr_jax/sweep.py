@@ -39,6 +39,7 @@ from .chunks import (
     state_path,
     wait_for_chunks,
 )
+from .diverged import masked
 from .draws import DrawTable
 from .dtype import float_dtype
 from .progress import bar as progress_bar
@@ -77,21 +78,29 @@ class SweepResult:
     def read(cls, out: str | Path) -> SweepResult:
         """The result files of sweep folder `out`; `ConfigError` (one line) when a file is
         missing, cannot be read or is not the one its manifest was written with."""
-        import json
-
         import pandas as pd
 
         out = Path(out)
-        for f in ("manifest.json", *DATA_FILES):
+        if not (out / "manifest.json").is_file():
+            raise ConfigError(
+                f"{out}: has no manifest.json; is it the --out folder of `nwmr sweep`?"
+            )
+        manifest = outdir.read_manifest(out)
+        if outdir.study_kind(out, manifest) == "comparison":
+            raise ConfigError(
+                f"{out}: is a tuned comparison; read its sweeps {out}/default and {out}/tuned"
+            )
+        if not {"schemes", "drawn", "plots"} <= set(manifest):
+            raise ConfigError(f"{out}/manifest.json: cannot be read (not a sweep manifest)")
+        outdir.verify(out, manifest)  # every file it lists, before any is trusted
+        for f in DATA_FILES:
             if not (out / f).is_file():
                 raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
-        try:
-            manifest = json.loads((out / "manifest.json").read_text())
-            if not isinstance(manifest, dict) or not {"schemes", "drawn", "plots"} <= set(manifest):
-                raise ValueError("not a sweep manifest")
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"{out}/manifest.json: cannot be read ({exc})") from None
-        outdir.verify(out, manifest)
+            if f not in manifest.get("files", {}):
+                raise ConfigError(
+                    f"{out}: manifest.json lists no checksum of {f} (written by another "
+                    "version or by hand); run the sweep again"
+                )
         frames = {}
         for f in DATA_FILES:
             try:
@@ -101,7 +110,15 @@ class SweepResult:
                 raise ConfigError(
                     f"{out}/{f}: cannot be read ({type(exc).__name__}); run the sweep again"
                 ) from None
-        det = {f: pd.read_csv(out / f) for f in DETECTION_FILES if (out / f).is_file()}
+        det = {}
+        for f in DETECTION_FILES:
+            if f in manifest.get("files", {}):  # verified above; a stray copy is not read
+                try:
+                    det[f] = pd.read_csv(out / f)
+                except Exception as exc:  # noqa: BLE001 - pandas raises many kinds
+                    raise ConfigError(
+                        f"{out}/{f}: cannot be read ({type(exc).__name__}); run the sweep again"
+                    ) from None
         return cls(
             frames["draws.parquet"],
             frames["summary.csv"],
@@ -122,6 +139,8 @@ class SweepResult:
 
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr sweep"):
+            # whatever study was in `out` goes (its chunks stay: they may be this sweep's)
+            outdir.claim(out, "sweep", keep=("chunks",))
             outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
             stage = out / f".staging-{os.getpid()}"
             shutil.rmtree(stage, ignore_errors=True)
@@ -242,6 +261,7 @@ class _Runner:
             t0 = time.perf_counter()
             m = self.compiled[name](p)
             m = {k: np.asarray(m[k])[: hi - lo] for k in metric_order(m)}
+            m = masked(m)  # a diverged draw's metrics are NaN, not its frozen sums
             self.run_s += time.perf_counter() - t0
             cols = {"draw": idx[: hi - lo], "scheme": name}
             cols.update({k: v[: hi - lo] for k, v in vals.items()})
@@ -401,6 +421,8 @@ def _read_state(path: Path) -> dict:
 def _chunk_ok(out: Path, i: int, sums: dict[str, str]) -> bool:
     path = chunk_path(out, i)
     if not path.exists():
+        if str(i) in sums:  # finished once, then deleted
+            warn(f"{path}: missing, though chunks/sweep.json has its checksum; recomputing it")
         return False
     if str(i) not in sums:
         warn(f"{path}: no checksum in chunks/sweep.json (cut off while written?); recomputing it")
@@ -464,6 +486,9 @@ def sweep_folder(
         if first:
             if resume:
                 check_resume(spec, out, chunk)  # before anything of the old run is removed
+            # whatever study was in `out` goes, before the first chunk (run_chunks keeps or
+            # clears chunks/ itself: --resume reuses them)
+            outdir.claim(out, "sweep", keep=("chunks",))
             outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
         t0 = time.perf_counter()
         info = run_chunks(spec, out, chunk, resume, progress, stop_after)

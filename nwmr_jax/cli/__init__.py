@@ -27,10 +27,14 @@ A bad config prints one line, `error: <file>: <key> = <value>: <problem>; allowe
 exits with status 2 and writes nothing. Every command checks its output folder (and takes
 its lock) and what it will need in memory before it compiles anything. Ctrl-C (SIGINT) or
 SIGTERM prints one line saying what was kept and how to go on, and exits with status 130.
+An OS error while writing (a full disk, a read-only folder) prints one line naming the file
+and what was kept, and exits with status 1; a closed stdout (`nwmr keys | head`) ends the
+command quietly.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import sys
@@ -38,10 +42,11 @@ import threading
 import warnings
 
 from ..specs import ConfigError, NwmrWarning
-from .common import EXIT_CONFIG, EXIT_INTERRUPTED, ON_INTERRUPT, set_cpu_devices
+from .common import EXIT_CONFIG, EXIT_INTERRUPTED, EXIT_OS, ON_INTERRUPT, set_cpu_devices
 from .registry import parser
 
-__all__ = ["EXIT_CONFIG", "EXIT_INTERRUPTED", "main", "parser", "set_cpu_devices"]
+__all__ = ["EXIT_CONFIG", "EXIT_INTERRUPTED", "EXIT_OS", "entry", "main", "parser"]
+__all__ += ["set_cpu_devices"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,13 +73,17 @@ def main(argv: list[str] | None = None) -> int:
         from ..plugins import load_plugins  # deferred: plugins import jax
 
         load_plugins(*(getattr(args, "plugin", None) or ()))
-        return args.func(args)
+        status = args.func(args)
+        sys.stdout.flush()  # a full or closed stdout fails here, inside the one-line handlers
+        return status
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     except KeyboardInterrupt:
         print(f"\ninterrupted: {ON_INTERRUPT['note']}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:
+        return _os_error(exc)
     finally:
         for sig, handler in old_handlers.items():
             signal.signal(sig, handler)
@@ -85,6 +94,72 @@ def main(argv: list[str] | None = None) -> int:
 
 
 _REDELIVER: list = []
+
+
+def entry() -> None:
+    """The `nwmr` console script (and `python -m nwmr_jax.cli`): `main`, then exit.
+
+    After an interrupt the process ends with `os._exit`, its lock released and its output
+    flushed, without Python's shutdown. The interrupt can land while XLA compiles: jaxlib's
+    wait for the compile (which runs on XLA's own thread pool) is interruptible, so the
+    KeyboardInterrupt unwinds `main` while the compile goes on; at exit jax's atexit handler
+    (`clear_backends`) then destroys the CPU client under that compile, whose thread dies in
+    `PjRtLoadedExecutable::Create` (SIGSEGV, exit -11, after the interrupt line). Nothing
+    is left to clean up in Python by then: the lock and the staging folders are released by
+    `main`'s own `with` and `finally` blocks.
+    """
+    status = main()
+    if status == EXIT_INTERRUPTED:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed or full stream: nothing more to say
+                pass
+        os._exit(status)
+    sys.exit(status)
+
+
+def _os_error(exc: OSError) -> int:
+    """One line for an OS error (none for a reader that left the pipe): the file, the
+    reason, a way out, and what was kept (the command's interrupt note says that too)."""
+    if isinstance(exc, BrokenPipeError) or exc.errno == errno.EPIPE:
+        _quiet_stdout()  # the reader of stdout is gone (`nwmr keys | head`): nothing to say
+        return EXIT_OS
+    # every file nwmr writes names itself in its OSError (`results.atomic_write`, open());
+    # one without a name comes from printing to stdout (`nwmr list > /dev/full`)
+    name = exc.filename if exc.filename is not None else "<stdout>"
+    if name == "<stdout>":
+        _quiet_stdout()
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    what = "cannot write" if exc.errno in _HINTS else "failed"
+    kept = ON_INTERRUPT["note"]
+    parts = [
+        f"error: {name}: {what} ({reason})",
+        "" if name == "<stdout>" else _HINTS.get(exc.errno, ""),
+        "" if kept == "nothing was written" else kept,
+    ]
+    print("; ".join(p for p in parts if p).replace("\n", " "), file=sys.stderr)
+    return EXIT_OS
+
+
+_HINTS = {
+    errno.ENOSPC: "the disk is full: free some space or use another --out",
+    errno.EDQUOT: "the disk quota is used up: free some space or use another --out",
+    errno.EROFS: "the file system is read-only: use another --out",
+    errno.EFBIG: "the file is too large for this file system: use another --out",
+    errno.EIO: "the device failed: use another --out",
+}
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that Python's final flush of what is still buffered for
+    a full or closed stdout raises nothing more at exit."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # no real stdout (a test's capture)
+        pass
 
 
 def _interrupt(signum, frame):

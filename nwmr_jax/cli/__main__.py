@@ -1,7 +1,5 @@
 """`python -m nwmr_jax.cli`: the `nwmr` command."""
 
-import sys
+from . import entry
 
-from . import main
-
-sys.exit(main())
+entry()

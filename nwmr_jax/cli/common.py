@@ -18,6 +18,7 @@ from pathlib import Path
 from ..outdir import Lock, prepare
 from ..specs import ConfigError, parse_setting, warn
 
+EXIT_OS = 1  # an OS error: a full disk, a read-only folder, a closed or full stdout
 EXIT_CONFIG = 2
 EXIT_INTERRUPTED = 130
 MAX_DEVICES = 4096

@@ -46,12 +46,15 @@ def _run(args, cfg, out: Path) -> int:
     import numpy as np
 
     from .. import summary
+    from ..diverged import masked
     from ..dtype import float_dtype
-    from ..outdir import remove_stale
+    from ..outdir import claim
     from ..results import signals_frame, write_json, write_parquet
     from ..sim import make_rollout
 
-    remove_stale(out, FILES)  # an earlier run's files never sit beside this run's
+    claim(out, "run")  # an earlier study's files never sit beside this run's
+    again = " ".join(["nwmr run", str(args.config), *_flags(args), "--out", str(out)])
+    common.on_interrupt(f"{out} holds no run (an earlier one was removed); run again: {again}")
 
     rollout = jax.jit(make_rollout(cfg.spec, record=True))
     t0 = time.perf_counter()
@@ -61,7 +64,8 @@ def _run(args, cfg, out: Path) -> int:
     jax.block_until_ready(m)
     t2 = time.perf_counter()
     traj = signals_frame(sig)
-    metrics = {k: np.asarray(v).item() for k, v in m.items()}
+    # a diverged run has no metric values: NaN, never its frozen partial sums (diverged.py)
+    metrics = masked({k: np.asarray(v).item() for k, v in m.items()})
     info = {
         "config": str(args.config),
         "scheme": cfg.spec.scheme,
@@ -75,6 +79,7 @@ def _run(args, cfg, out: Path) -> int:
     }
     write_parquet(traj, out / "trajectory.parquet")
     write_json({"metrics": metrics, "run": info}, out / "metrics.json")
+    common.on_interrupt(f"the run is in {out} (trajectory.parquet, metrics.json); the figure not")
     if not args.no_plot:
         from ..plots import run_figure, run_info
         from ..results import save_figure
@@ -95,5 +100,18 @@ def _run(args, cfg, out: Path) -> int:
         f"wrote {out}/"
     )
     if metrics["diverged"]:
-        print("warning: the run diverged (non-finite or out-of-bounds state)", file=sys.stderr)
+        print(
+            "warning: the run diverged (non-finite or out-of-bounds state); its metrics are NaN",
+            file=sys.stderr,
+        )
     return 0
+
+
+def _flags(args) -> list[str]:
+    """The flags of this command line that running it again needs."""
+    out = [f for s in args.settings or () for f in ("--set", f"'{s}'")]
+    if args.seed is not None:
+        out += ["--seed", str(args.seed)]
+    if args.x64:
+        out.append("--x64")
+    return out

@@ -73,18 +73,34 @@ def execute(args) -> int:
 
 
 def _tune(args, tune, spec, out: Path) -> int:
-    from ..outdir import remove_stale
+    from ..outdir import claim
     from ..summary import gain_table
 
-    remove_stale(out, FILES)  # an earlier tune's files never sit beside this tune's
-    kept = {"step": None}
+    claim(out, "tune")  # an earlier study's files never sit beside this tune's
+    common.on_interrupt(f"no gains were written yet ({out} holds no tune); run it again")
+    kept = {"step": None, "warned": False}
 
     def on_accept(step, best, history):
         try:
             tune.write_tuned(spec, best, history, out)
-        except OSError as exc:  # keep tuning; the gains are printed instead
+        except OSError as exc:  # keep tuning; the best gains go into the interrupt/error line
             gains = ", ".join(f"{k} = {best[k]:.6g}" for k in spec.keys)
-            print(f"warning: cannot write {out}/tuned.toml ({exc}); best: {gains}", file=sys.stderr)
+            if not kept["warned"]:
+                print(
+                    f"warning: {exc.filename or out / 'tuned.toml'}: cannot write "
+                    f"({exc.strerror or exc}); tuning goes on, the best gains are printed",
+                    file=sys.stderr,
+                )
+                kept["warned"] = True
+            where = (
+                f"{out}/tuned.toml holds step {kept['step']}'s"
+                if kept["step"] is not None
+                else "none is on disk"
+            )
+            common.on_interrupt(
+                f"the best gains so far (step {step}; {where}): {gains}; go on from them "
+                "with these gains in the base config"
+            )
             return
         kept["step"] = step
         common.on_interrupt(
@@ -94,6 +110,8 @@ def _tune(args, tune, spec, out: Path) -> int:
 
     try:
         result = tune.tune(spec, progress=not args.no_progress, on_accept=on_accept)
+    except (ConfigError, OSError, KeyboardInterrupt):
+        raise  # one line from cli.main, with what was kept (the interrupt note)
     except Exception:
         if kept["step"] is not None:
             print(

@@ -24,6 +24,7 @@ def run_config(
     import jax
 
     from .. import config as cfgmod
+    from ..diverged import masked
     from ..results import signals_frame
     from ..sim import make_rollout
 
@@ -61,7 +62,7 @@ def run_config(
         _COMPILED[spec] = jax.jit(make_rollout(spec, record=True))
     print(f"  {path.name} as {spec.scheme}: {spec.n_steps} steps ...", file=sys.stderr, flush=True)
     m, sig = _COMPILED[spec](cfg.scenario)
-    metrics = {k: float(np.asarray(v)) for k, v in m.items()}
+    metrics = masked({k: float(np.asarray(v)) for k, v in m.items()})  # diverged: NaN
     return cfg, spec, metrics, signals_frame(sig)
 
 

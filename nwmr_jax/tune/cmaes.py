@@ -113,7 +113,11 @@ def search(
             "n_diverged": int(np.asarray(n_div)[i]),
             "evaluations": evals,
             "wall_s": time.perf_counter() - t_run,
-            **{f"term.{m}": float(np.asarray(v)[i]) for m, v in terms.items()},
+            # a diverged candidate's terms are its frozen sums: NaN (the step is rejected)
+            **{
+                f"term.{m}": math.nan if int(np.asarray(n_div)[i]) else float(np.asarray(v)[i])
+                for m, v in terms.items()
+            },
         }
         rows.append(row)
         if not ok.any():

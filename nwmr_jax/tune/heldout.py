@@ -23,6 +23,7 @@ import pandas as pd
 
 from .. import stats
 from ..batch import batched_scenario, compile_batch, local_mesh
+from ..diverged import masked
 from ..draws import DrawTable
 from ..sweep_spec import noise_keys, noise_values, with_noise
 from .param import set_gains
@@ -52,7 +53,8 @@ def per_draw(cfg, keys, x, sweep, mesh) -> pd.DataFrame:
     on = {k: jax.device_put(v, row) for k, v in vals.items()}
     p = batched_scenario(set_gains(cfg.scenario, keys, [float(v) for v in x]), on)
     m = compile_batch(cfg, sweep.keys + noise_keys(cfg), mesh, p)(p)
-    return pd.DataFrame({"draw": np.arange(n), **{k: np.asarray(v)[:n] for k, v in m.items()}})
+    m = masked({k: np.asarray(v)[:n] for k, v in m.items()})  # diverged: NaN, not frozen sums
+    return pd.DataFrame({"draw": np.arange(n), **m})
 
 
 def heldout(spec: TuneSpec, x_start, x_tuned, mesh=None) -> pd.DataFrame:

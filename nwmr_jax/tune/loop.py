@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -84,7 +85,7 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
     (value, (terms, n_div)), _ = vg(x, batch.values, batch.mask)
     return {
         "objective": float(value),
-        "terms": {k: float(v) for k, v in terms.items()},
+        "terms": {k[len("term.") :]: v for k, v in _terms(terms, n_div).items()},
         "n_diverged": int(n_div),
     }
 
@@ -209,7 +210,7 @@ def _descend(
             "n_diverged": int(n_div),
             "gradient_evaluations": evals,
             "wall_s": time.perf_counter() - t_run,
-            **{f"term.{m}": float(v) for m, v in terms.items()},
+            **_terms(terms, n_div),
         }
         rows.append(row)
         if ok and (best is None or row["objective"] < best["objective"]):
@@ -255,3 +256,10 @@ def _descend(
         "vg": vg,
         "batch": batch,
     }
+
+
+def _terms(terms: dict, n_div) -> dict[str, float]:
+    """The history's term.<metric> columns: each objective metric's mean over the draws, NaN
+    where a draw diverged (its frozen accumulators are no value; the step is rejected)."""
+    bad = int(n_div) > 0
+    return {f"term.{m}": math.nan if bad else float(v) for m, v in terms.items()}
