@@ -429,10 +429,13 @@ def main(args) -> int:
     if out is not None:
         import pandas as pd
 
+        from .outdir import Lock, claim
         from .results import atomic_write, write_csv, write_json
 
-        write_csv(pd.DataFrame(rows), out / "bench.csv")
-        write_json({"machine": info, "rows": rows}, out / "bench.json")
-        atomic_write(out / "bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))
+        with Lock(out, "nwmr bench"):
+            claim(out, "bench")  # an earlier study's files never sit beside the bench's
+            write_csv(pd.DataFrame(rows), out / "bench.csv")
+            write_json({"machine": info, "rows": rows}, out / "bench.json")
+            atomic_write(out / "bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))
         print(f"wrote {out}/bench.csv, bench.json, bench.md")
     return 0

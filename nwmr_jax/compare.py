@@ -36,10 +36,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from . import outdir
 from . import tune as T
 from .results import atomic_write, write_csv, write_json
 from .specs import ConfigError, check_keys, merge, set_path
-from .sweep import sweep_folder
+from .sweep import SweepResult, sweep_folder
 from .sweep_spec import read, spec_from_table, warn_notes
 from .tune import spec_from_table as tune_spec_from_table
 from .tune.cmaes import population_size
@@ -182,9 +183,11 @@ def default_spec(sweep):
 
 
 def comparison(default_dir: Path, tuned_dir: Path) -> pd.DataFrame:
-    """Per scheme and metric the default and tuned mean; per pair the two win rates."""
+    """Per scheme and metric the default and tuned mean; per pair the two win rates (from the
+    two sweeps' files, each checked against its manifest first: `SweepResult.read`)."""
     rows = []
-    sd, st = pd.read_csv(default_dir / "summary.csv"), pd.read_csv(tuned_dir / "summary.csv")
+    d_res, t_res = SweepResult.read(default_dir), SweepResult.read(tuned_dir)
+    sd, st = d_res.summary, t_res.summary
     for (_, a), (_, b) in zip(sd.iterrows(), st.iterrows(), strict=True):
         rows.append(
             {
@@ -197,7 +200,7 @@ def comparison(default_dir: Path, tuned_dir: Path) -> pd.DataFrame:
                 "change": (b["mean"] - a["mean"]) / a["mean"] if a["mean"] else math.nan,
             }
         )
-    pd_, pt = pd.read_csv(default_dir / "paired.csv"), pd.read_csv(tuned_dir / "paired.csv")
+    pd_, pt = d_res.paired, t_res.paired
     for (_, a), (_, b) in zip(pd_.iterrows(), pt.iterrows(), strict=True):
         rows.append(
             {
@@ -217,7 +220,15 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
     """Tune every scheme, run the sweep at default and tuned gains, write the comparison."""
 
     t0 = time.perf_counter()
-    out = Path(out)
+    out = outdir.prepare(out)
+    with outdir.Lock(out, f"nwmr sweep {sweep.source}"):  # the CLI's lock already (nested)
+        # the folder is this comparison's from the start: an interrupted run leaves no
+        # earlier comparison.csv, tuned_gains.toml or manifest.json beside its new sweeps
+        outdir.claim(out, "comparison")
+        return _run(sweep, out, chunk, progress, figures, t0)
+
+
+def _run(sweep, out: Path, chunk, progress: bool, figures, t0: float) -> dict:
     gains, tunes = {}, {}
     for name, spec in sweep.tune.specs.items():
         if progress:
@@ -253,7 +264,9 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
     )
 
     atomic_write(out / "tuned_gains.toml", lambda tmp: Path(tmp).write_text(text))
+    files = ("comparison.csv", "tuned_gains.toml", "default/manifest.json", "tuned/manifest.json")
     manifest = {
+        "kind": "comparison",
         "spec": sweep.source,
         "spec_table": sweep.table,
         "schemes": list(sweep.schemes),
@@ -262,6 +275,8 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
         "default": "default/manifest.json",
         "tuned": "tuned/manifest.json",
         "wall_s": round(time.perf_counter() - t0, 3),
+        # the two sweeps' manifests hold their own files' checksums: a chain of trust
+        "files": outdir.checksums(out, files),
     }
     write_json(manifest, out / "manifest.json")
     return manifest

@@ -15,8 +15,13 @@ An installed package can offer schemes without `--plugin` through an entry point
     my_lab = "my_lab.schemes"
 
 `nwmr` loads every entry point of the group at start; `nwmr_jax.load_plugins()` does the same
-in Python. A plugin that cannot be imported, fails while registering, or registers nothing is
-one line of `ConfigError` (exit status 2 on the command line), naming the plugin.
+in Python. A plugin that cannot be imported, fails while registering (an exception or a
+`sys.exit()`), or registers nothing is one line of `ConfigError` (exit status 2 on the command
+line), naming the plugin. Every scheme it registers is then traced once on a tiny default
+scenario (`contract.trace`, nothing compiled): a wrong `init`/`step` signature, a step that
+returns the wrong structure, or a traced value used as a Python number is one line naming the
+plugin, the scheme and the line of the plugin where it failed, not a JAX traceback inside the
+first compile. A plugin that fails leaves the registry as it was.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .schemes import SCHEMES, Scheme, register
+from .contract import SchemeContractError, trace
+from .schemes import CHECKS, SCHEMES, Scheme, register
 from .specs import ConfigError
 
 GROUP = "nwmr_jax.schemes"
@@ -118,21 +124,41 @@ def _import_file(path: Path, where: str) -> None:
 
 
 def _registering(where: str, load: Callable[[], Any], failed: str) -> tuple[str, ...]:
-    """Run `load`; the schemes it registered, or one line of `ConfigError` naming `where`."""
+    """Run `load`, then trace every scheme it registered (`contract.trace`); the schemes'
+    names, or one line of `ConfigError` naming `where` (and the scheme). On failure the
+    registry is as it was before, so that loading the fixed plugin again works."""
     before = dict(SCHEMES)
+    before_checks = dict(CHECKS)
     try:
-        load()
-    except ConfigError:
+        try:
+            load()
+        except ConfigError:
+            raise
+        except SystemExit as exc:  # sys.exit() in a plugin ends nothing but the plugin
+            raise ConfigError(
+                f"{where}: calls sys.exit({exc.code!r}) while it is imported; a plugin only "
+                "registers schemes (nwmr_jax.register) and returns"
+            ) from None
+        except Exception as exc:  # any failure of user code becomes one line naming the plugin
+            raise ConfigError(f"{where}: {failed} ({_one_line(exc)})") from exc
+        names = _registered_since(before)
+        if not names:
+            raise ConfigError(
+                f"{where}: registers no scheme (a plugin calls nwmr_jax.register(Scheme(...)) "
+                "when imported; an entry point may also name a Scheme or a function returning "
+                "Schemes)"
+            )
+        for name in names:
+            try:
+                trace(SCHEMES[name])
+            except SchemeContractError as exc:
+                raise ConfigError(f"{where}: {exc}") from None
+    except BaseException:
+        SCHEMES.clear()
+        SCHEMES.update(before)
+        CHECKS.clear()
+        CHECKS.update(before_checks)
         raise
-    except Exception as exc:  # any failure of user code becomes one line naming the plugin
-        raise ConfigError(f"{where}: {failed} ({_one_line(exc)})") from exc
-    names = _registered_since(before)
-    if not names:
-        raise ConfigError(
-            f"{where}: registers no scheme (a plugin calls nwmr_jax.register(Scheme(...)) "
-            "when imported; an entry point may also name a Scheme or a function returning "
-            "Schemes)"
-        )
     return names
 
 

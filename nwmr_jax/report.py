@@ -45,24 +45,122 @@ def kind_of(out: Path, man: dict | None) -> str:
 
 
 def write_report(out: str | Path) -> Path:
-    """Write `out/report.html` from the files in `out`; returns its path."""
+    """Write `out/report.html` from the files in `out`; returns its path.
+
+    Nothing is shown before it is checked: the manifest is read and every file it lists is
+    checked against its SHA-256 first (`_read_manifest`), and a file that is missing,
+    damaged or cannot be read is a one-line `ConfigError` (see "Reading" below).
+    """
     from .results import atomic_write
     from .specs import ConfigError
 
     out = Path(out)
-    found = [out / "manifest.json", *out.glob("*.csv"), *out.glob("*.png")]
+    found = [out / "manifest.json", *_csvs(out), *_pngs(out)]
     if not any(f.is_file() for f in found):
         raise ConfigError(
             f"{out}: has no manifest.json, CSV or PNG; give the --out folder of a sweep, "
             "tune or reproduce"
         )
     text = build(out)
-    return atomic_write(out / NAME, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    _warn_left_out(out)
+    # a file name that is not UTF-8 (a surrogate escape) is written as U+FFFD, not raised
+    data = text.encode("utf-8", errors="replace")
+    return atomic_write(out / NAME, lambda tmp: Path(tmp).write_bytes(data))
+
+
+# --- reading: what the report trusts (issue 20) -------------------------------------------
+#
+# A folder with a manifest that lists its files (every sweep, tune, tuned comparison and
+# reproduction) is shown from those files only, each checked against its SHA-256 before
+# anything is read, plus the figures its kind of study draws (`outdir.STUDIES`); another
+# file in the folder is not part of the study: it is left out, with a warning naming it.
+# A folder without such a manifest (an older reproduction) is shown from every CSV and PNG
+# it holds. A file that cannot be read is one line of ConfigError naming it.
 
 
 def _read_manifest(out: Path) -> dict | None:
-    p = out / "manifest.json"
-    return json.loads(p.read_text()) if p.is_file() else None
+    """The manifest of `out` (None without one), every file it lists verified."""
+    from .outdir import read_manifest, verify
+
+    man = read_manifest(out)
+    if man is not None:
+        verify(out, man)
+    return man
+
+
+def _listed(out: Path) -> tuple[dict | None, set[str] | None]:
+    """(manifest, the names it lists) of `out`; names None when it lists none."""
+    from .outdir import read_manifest
+
+    man = read_manifest(out)
+    files = man.get("files") if man is not None else None
+    return man, (set(files) | set(man.get("figures") or ()) if isinstance(files, dict) else None)
+
+
+def _csvs(out: Path) -> list[Path]:
+    """The CSV tables of the study in `out` (module docstring of this section)."""
+    _, names = _listed(out)
+    every = sorted(out.glob("*.csv"))
+    return every if names is None else [p for p in every if p.name in names]
+
+
+def _pngs(out: Path) -> list[Path]:
+    """The figures of the study in `out`: those its manifest lists and those its kind of
+    study draws after the manifest is written (a sweep's figures)."""
+    from fnmatch import fnmatch
+
+    from .outdir import STUDIES, study_kind
+
+    man, names = _listed(out)
+    every = sorted(out.glob("*.png"))
+    if names is None:
+        return every
+    fp = STUDIES.get(study_kind(out, man) or "")
+    patterns = fp.patterns if fp is not None else ()
+    return [p for p in every if p.name in names or any(fnmatch(p.name, q) for q in patterns)]
+
+
+def _warn_left_out(out: Path) -> None:
+    """A warning naming the CSVs and PNGs of `out` that are not part of its study."""
+    from .specs import warn
+
+    shown_files = {*_csvs(out), *_pngs(out)}
+    stray = [p for p in sorted([*out.glob("*.csv"), *out.glob("*.png")]) if p not in shown_files]
+    if stray:
+        shown = ", ".join(_safe(p.name) for p in stray[:4])
+        more = f" and {len(stray) - 4} more" if len(stray) > 4 else ""
+        warn(f"{out}: not in the report: {shown}{more} (manifest.json does not list them)")
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    """A CSV of the study; one line of ConfigError when it cannot be read."""
+    from .specs import ConfigError
+
+    try:
+        return pd.read_csv(path)
+    except Exception as exc:  # noqa: BLE001 - pandas raises many kinds for a bad file
+        raise ConfigError(
+            f"{_safe(str(path))}: cannot be read ({type(exc).__name__}); run the study again"
+        ) from None
+
+
+def _safe(name: str) -> str:
+    """A file name as text that can be printed and written (a non-UTF-8 byte as U+FFFD)."""
+    return name.encode("utf-8", errors="surrogateescape").decode("utf-8", errors="replace")
+
+
+def _base_file(man: dict) -> Path | None:
+    """The base scenario file a study read: the manifest's absolute `base_path`, else `base`
+    relative to the spec (as the spec was given, from the working directory); None if gone."""
+    for cand in (man.get("base_path"), man.get("base")):
+        if not cand:
+            continue
+        p = Path(str(cand))
+        if not p.is_absolute() and not p.is_file():
+            p = Path(str(man.get("spec", ""))).parent / p
+        if p.is_file():
+            return p
+    return None
 
 
 def build(out: Path) -> str:
@@ -79,7 +177,7 @@ def build(out: Path) -> str:
     else:
         body.append(f"<h2>Reproduce</h2><p>folder <code>{_e(out.name)}</code></p>")
         body += _printed_vs_ours(out)
-    rest = sorted(p for p in out.glob("*.csv") if p.name not in used)
+    rest = sorted(p for p in _csvs(out) if p.name not in used)
     if rest:
         body.append("<h2>Tables</h2>" if kind == "reproduce" else "<h2>Other tables</h2>")
         for p in rest:
@@ -119,7 +217,7 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
         parts.append(_table(_filled(man["draws"]), "draws"))
     parts += _spec_and_base(man)
     parts.append("<h2>Summary</h2>")
-    s = pd.read_csv(out / "summary.csv")
+    s = _read_csv(out / "summary.csv")
     used.add("summary.csv")
     s.insert(2, "unit", [study.unit(r.metric, r.scheme) or "" for r in s.itertuples()])
     cols = ["scheme", "metric", "unit", "n_draws", "n_diverged", "failure_rate", "mean",
@@ -130,7 +228,7 @@ def _sweep(out: Path, man: dict, used: set[str]) -> list[str]:
     p_path = out / "paired.csv"
     if p_path.is_file() and len(study.schemes) >= 2:
         used.add("paired.csv")
-        p = pd.read_csv(p_path).astype(object)
+        p = _read_csv(p_path).astype(object)
         p.insert(3, "unit", [_pair_unit(study, r) for r in p.itertuples()])
         blank = p["unit"] == "not comparable"  # a difference of two units is no number
         p.loc[blank, [c for c in p.columns if c.startswith(("win_rate", "mean_", "median_"))]] = ""
@@ -219,8 +317,8 @@ def printed_vs_ours(df: pd.DataFrame) -> pd.DataFrame | None:
 
 def _printed_vs_ours(out: Path) -> list[str]:
     parts = []
-    for path in sorted(out.glob("*.csv")):
-        t = printed_vs_ours(pd.read_csv(path))
+    for path in _csvs(out):
+        t = printed_vs_ours(_read_csv(path))
         if t is not None:
             parts.append(f"<h3>Printed vs ours: {_e(path.name)}</h3>")
             parts.append(_table(t, f"printed_{path.stem}"))
@@ -237,17 +335,17 @@ def _spec_and_base(man: dict) -> list[str]:
     if man.get("spec_table") is not None:
         parts.append("<details><summary>spec as read</summary>")
         parts.append(f"<pre>{_e(json.dumps(man['spec_table'], indent=2))}</pre></details>")
-    base = Path(str(man.get("base", "")))
-    if not base.is_absolute() and not base.is_file():  # relative to the spec file
-        base = Path(str(man.get("spec", ""))).parent / base
-    if man.get("base") and base.is_file():
+    base = _base_file(man)
+    if base is not None:
         parts.append(f"<details><summary>base scenario ({_e(base.name)})</summary>")
-        parts.append(f"<pre>{_e(base.read_text())}</pre></details>")
+        parts.append(f"<pre>{_e(base.read_text(errors='replace'))}</pre></details>")
+    elif man.get("base"):
+        parts.append(f"<p>base scenario {_e(man['base'])}: the file is no longer there</p>")
     return parts
 
 
 def _figures(out: Path, kind: str) -> list[str]:
-    pngs = sorted(out.glob("*.png"), key=lambda p: (_figure_rank(p.name), p.name))
+    pngs = sorted(_pngs(out), key=lambda p: (_figure_rank(p.name), p.name))
     if not pngs:
         return []
     parts = ["<h2>Figures</h2>"]
@@ -313,7 +411,7 @@ def _table(df: pd.DataFrame, name: str) -> str:
 
 
 def _csv_section(path: Path, open_: bool, heading: bool = True) -> str:
-    df = pd.read_csv(path)
+    df = _read_csv(path)
     note = ""
     if len(df) > MAX_ROWS:
         note = f"<p>first {MAX_ROWS} of {len(df)} rows</p>"

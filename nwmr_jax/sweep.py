@@ -514,9 +514,13 @@ def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> Swee
     keys, schemes = list(spec.keys), list(spec.schemes)
     cfg0 = spec.configs[schemes[0]]
     manifest = {
+        "kind": "sweep",  # whose folder this is (outdir.claim, nwmr report)
         "spec": spec.source,
         "spec_table": spec.table,
         "base": spec.base,
+        # where the base scenario was read from, absolute: a report made from another
+        # working directory still finds it
+        "base_path": str((Path(spec.root) / spec.base).resolve()),
         "schemes": schemes,
         "draws": describe(spec),
         "drawn": keys,

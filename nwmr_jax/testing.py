@@ -1,7 +1,9 @@
 """The scheme contract: what every registered scheme satisfies, runnable on your own.
 
-`check_scheme(scheme)` builds the scheme's default scenario (its default gains and model),
-compiles one `jit` of the forward-mode derivative of a `vmap`ped rollout over two initial
+`check_scheme(scheme)` checks its gains' docs, then traces the scheme once on a tiny scenario
+(`contract.trace`, what loading a plugin runs: its init/step signatures, the structure of what
+step returns, no traced value used as a Python number), then builds its default scenario
+(default gains and model), compiles one `jit` of the forward-mode derivative of a `vmap`ped rollout over two initial
 offsets with respect to one gain, and checks, from that single compiled function:
 
 - it compiles once: a second batch of different numbers reuses the executable;
@@ -26,11 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .contract import SchemeContractError, trace
 from .schemes import SCHEMES, Scheme, get_scheme
-
-
-class SchemeContractError(AssertionError):
-    """A scheme breaks the contract; the message names the scheme and the broken rule."""
 
 
 def gain_keys(gains_cls: type, prefix: str = "gains") -> list[str]:
@@ -90,6 +89,7 @@ def check_scheme(
     )
     if gain not in keys:
         raise SchemeContractError(f"{where}: gain {gain!r} is not one of its gains {keys}")
+    trace(s)  # signature, structure, concretisation: one line, before anything compiles
 
     p = scenario(s, {"metrics.t_settle": 0.0, **(overrides or {})})
     rollout = make_rollout(sim_spec(s, dt=dt, horizon=horizon), record=False)

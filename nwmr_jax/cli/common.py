@@ -169,14 +169,28 @@ def _count(text: str) -> bool:
 
 def out_dir(arg: str | None, source: str) -> Path:
     """The command's output folder (default results/<stem of source>), created and checked
-    writable."""
+    writable (after XLA has started: `start_backend`)."""
+    start_backend()
     return prepare(Path(arg) if arg else Path("results") / Path(source).stem)
 
 
 def lock(out: Path, command: str, held: bool = True):
     """The folder's lock for `command` (a context manager), or nothing when `held` is false
     (the other processes of a multi-process sweep: process 0 holds it)."""
+    start_backend()
     return Lock(out, command) if held else contextlib.nullcontext()
+
+
+def start_backend() -> None:
+    """Start XLA's CPU client now, if jax is loaded, before a folder is made or locked.
+
+    XLA reads XLA_FLAGS when its client starts and aborts the process on a flag it does not
+    know (`Unknown flag in XLA_FLAGS`), which no handler can catch; started lazily, at the
+    first compile, that abort left the folder and its `.nwmr.lock` behind."""
+    if "jax" in sys.modules:
+        import jax
+
+        jax.devices()
 
 
 def write_report(out: Path) -> None:

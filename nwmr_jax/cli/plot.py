@@ -33,6 +33,10 @@ def execute(args) -> int:
                 f"--metrics {m}: not a metric of {out}/draws.parquet; allowed: {', '.join(have)}"
             )
     with common.lock(out, "nwmr plot"):
+        common.on_interrupt(
+            f"the results in {out} are untouched; some figures may be missing: run nwmr plot "
+            f"{out} again"
+        )
         written = write_sweep_figures(res, out, args.metrics)
     print(f"wrote {len(written)} figures to {out}/")
     return 0

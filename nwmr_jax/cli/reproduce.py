@@ -32,9 +32,13 @@ def execute(args) -> int:
     again = f"nwmr reproduce {args.name} --out {out}" + (
         f" --horizon {args.horizon:g}" if args.horizon else ""
     )
-    common.on_interrupt(f"what was finished is in {out}; run it again with: {again}")
     with common.lock(out, f"nwmr reproduce {args.name}"):
+        common.on_interrupt(
+            f"{out} holds no finished reproduction (an earlier one was removed); run it again "
+            f"with: {again}"
+        )
         written = reproduce.run(args.name, out, args.horizon, plot=not args.no_plot)
+        common.on_interrupt(f"the reproduction is in {out} (manifest.json); the report not")
     print(f"reproduce {args.name}: wrote " + ", ".join(str(p) for p in written))
     if not args.no_report:
         common.write_report(out)

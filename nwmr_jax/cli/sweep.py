@@ -69,7 +69,10 @@ def execute(args) -> int:
         if man is None:
             print(f"process {jax.process_index()}: chunks written to {out}/chunks")
             return 0
-        common.on_interrupt(f"the results are in {out}; redraw the figures with: nwmr plot {out}")
+        common.on_interrupt(
+            f"the results are in {out} (verified by manifest.json); draw the figures with: "
+            f"nwmr plot {out}"
+        )
         if not args.no_plot:
             write_figures(out, spec.plot_metrics, spec.bins)
         if not args.no_report:
@@ -121,13 +124,16 @@ def _tuned_comparison(spec, out, args) -> int:
             f"{spec.source}: tune: a tuned comparison runs in one process without --resume"
         )
     again = " ".join(["nwmr sweep", str(args.spec), *_flags(args), "--out", str(out)])
-    common.on_interrupt(f"a tuned comparison does not resume; run it again with: {again}")
+    common.on_interrupt(
+        f"{out} holds no finished tuned comparison (one does not resume); run it again: {again}"
+    )
 
     def figures(folder, s):
         if not args.no_plot:
             write_figures(folder, s.plot_metrics, s.bins)
 
     man = compare.run(spec, out, args.chunk, not args.no_progress, figures)
+    common.on_interrupt(f"the tuned comparison is in {out} (manifest.json); the reports not")
     for name, t in man["tunes"].items():
         print(
             f"tuned {name}: objective {t['objective_start']:.6g} -> {t['objective_tuned']:.6g} "

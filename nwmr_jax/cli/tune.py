@@ -121,6 +121,7 @@ def _tune(args, tune, spec, out: Path) -> int:
             )
         raise
     man = tune.write_outputs(spec, result, out, plot=not args.no_plot)
+    common.on_interrupt(f"the tune is in {out} (verified by manifest.json); the report not")
     print(gain_table(man["gains"]))
     if man["rejected_steps"]:
         print(

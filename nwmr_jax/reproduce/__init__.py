@@ -55,16 +55,58 @@ def check(name: str, horizon: float | None) -> None:
     for stem in TARGETS[name][1]:
         if not (config_dir() / f"{stem}.toml").is_file():
             raise ConfigError(f"{config_dir() / stem}.toml: missing; reproduce needs it")
+    if horizon is not None:
+        _check_horizon(name, horizon)
+
+
+def _check_horizon(name: str, horizon: float) -> None:
+    """`ConfigError` for a --horizon shorter than one recorded sample of a target's config
+    (it would be rounded up to that one sample and run as if it were the horizon)."""
+    from ..config import SimSettings
+    from ..specs import ConfigError, read_toml
+
+    for stem in TARGETS[name][1]:
+        sim = read_toml(config_dir() / f"{stem}.toml").get("sim", {})
+        dt = float(sim.get("dt", SimSettings.dt))
+        sample = dt * int(sim.get("record_every", SimSettings.record_every))
+        if horizon < sample * (1 - 1e-9):
+            raise ConfigError(
+                f"--horizon {horizon:g}: shorter than one recorded sample of {stem}.toml "
+                f"(sim.dt x sim.record_every = {sample:g} s); allowed: >= {sample:g} s"
+            )
 
 
 def run(name: str, out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     """Check `name`'s arguments and configs, then run it (its figures only when `plot`);
-    returns the files written."""
+    returns the files written.
+
+    The folder is the reproduction's from the start (`outdir.claim`: an earlier study's
+    files are removed), and `manifest.json` (target, horizon, versions and every file's
+    SHA-256) is written last: a folder with that manifest holds one finished reproduction,
+    which `nwmr report` checks before it shows a table.
+    """
     import importlib
 
+    from .. import __version__, outdir
+    from ..results import write_json
+    from ..sweep import versions
     from .printed import explain
 
     check(name, horizon)
-    module, func = TARGETS[name][0].split(":")
-    written = getattr(importlib.import_module(module), func)(out, horizon, plot)
-    return written + explain(name, TARGETS[name][1], config_dir(), Path(out))
+    out = outdir.prepare(out)
+    with outdir.Lock(out, f"nwmr reproduce {name}"):  # the CLI's already (nested)
+        outdir.claim(out, "reproduce")
+        module, func = TARGETS[name][0].split(":")
+        written = getattr(importlib.import_module(module), func)(out, horizon, plot)
+        written = written + explain(name, TARGETS[name][1], config_dir(), out)
+        names = [Path(p).name for p in written]
+        manifest = {
+            "kind": "reproduce",
+            "target": name,
+            "configs": [f"{stem}.toml" for stem in TARGETS[name][1]],
+            "horizon": horizon,
+            "versions": versions(__version__),
+            "files": outdir.checksums(out, names),
+        }
+        write_json(manifest, out / "manifest.json")
+    return written

@@ -219,6 +219,10 @@ def main(args) -> int:
     from ..shipped import config_dir
 
     root = config_dir().parent  # tunes/ beside configs/
+    if args.out:  # checked before the bench runs, not after
+        from ..outdir import prepare
+
+        prepare(args.out)
 
     costs = gradient_costs(root)
     races = race(root)
@@ -228,12 +232,16 @@ def main(args) -> int:
     if args.out:
         import pandas as pd
 
+        from ..outdir import Lock, claim, prepare
         from ..results import atomic_write, write_csv, write_json
 
-        out = Path(args.out)
-        write_csv(pd.DataFrame(costs), out / "tune_gradients.csv")
-        write_csv(pd.DataFrame(races), out / "tune_race.csv")
-        write_json({"machine": info, "gradients": costs, "race": races}, out / "tune_bench.json")
-        atomic_write(out / "tune_bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))
+        out = prepare(args.out)
+        with Lock(out, "nwmr bench --tune"):
+            claim(out, "bench")  # an earlier study's files never sit beside the bench's
+            write_csv(pd.DataFrame(costs), out / "tune_gradients.csv")
+            write_csv(pd.DataFrame(races), out / "tune_race.csv")
+            blob = {"machine": info, "gradients": costs, "race": races}
+            write_json(blob, out / "tune_bench.json")
+            atomic_write(out / "tune_bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))
         print(f"wrote {out}/tune_gradients.csv, tune_race.csv, tune_bench.json, tune_bench.md")
     return 0

@@ -87,18 +87,24 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
 
         x0 = [init[k] for k in spec.keys]
         held = heldout(spec, x0, [gains[k] for k in spec.keys])
+    files = ["tuned.toml", "history.csv"]
     if len(held):
         write_csv(held, out / "heldout.csv")
+        files.append("heldout.csv")
     figures = []
     if plot:
         from ..results import save_figure
         from .plots import tune_figures
 
         figures = [save_figure(fig, out / name) for name, fig in tune_figures(spec, cfg, hist)]
+    from .. import outdir
+
     manifest = {
+        "kind": "tune",  # whose folder this is (outdir.claim, nwmr report)
         "spec": spec.source,
         "spec_table": spec.table,
         "base": spec.base,
+        "base_path": str((Path(spec.sweep.root) / spec.base).resolve()),
         "scheme": spec.config.spec.scheme,
         "gains": [
             {
@@ -147,6 +153,8 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "tune_s": round(result["wall_s"], 3),
         "wall_s": round(time.perf_counter() - result["t_start"], 3),
         "figures": [Path(f).name for f in figures],
+        # the SHA-256 of every file above, checked by `nwmr report` before it reads one
+        "files": outdir.checksums(out, [*files, *(Path(f).name for f in figures)]),
     }
     write_json(manifest, out / "manifest.json")
     return manifest
