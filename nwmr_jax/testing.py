@@ -3,8 +3,9 @@
 `check_scheme(scheme)` checks its gains' docs, then traces the scheme once on a tiny scenario
 (`contract.trace`, what loading a plugin runs: its init/step signatures, the structure of what
 step returns, no traced value used as a Python number), then builds its default scenario
-(default gains and model), compiles one `jit` of the forward-mode derivative of a `vmap`ped rollout over two initial
-offsets with respect to one gain, and checks, from that single compiled function:
+(default gains and model), compiles one `jit` of the forward-mode derivative of a `vmap`ped
+rollout over two initial offsets with respect to one gain, and checks, from that single
+compiled function:
 
 - it compiles once: a second batch of different numbers reuses the executable;
 - every metric is finite (a detection delay `*_delay` may be +inf: no fault is detected in
