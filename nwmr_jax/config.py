@@ -206,6 +206,14 @@ def advisories(cfg: RunConfig, skip=()) -> list[str]:
                     f"{cfg.source}: {name}.{i}.t_on = {fmt(w.t_on)}: not before sim.horizon = "
                     f"{fmt(h)}, so this window never acts"
                 )
+    if cfg.spec.detection is not None:
+        for n, dp in zip(cfg.spec.detection.estimates, cfg.scenario.detection, strict=True):
+            if dp.t_start >= h:
+                out.append(
+                    f"{cfg.source}: detection.{n}.t_start = {fmt(dp.t_start)}: not before "
+                    f"sim.horizon = {fmt(h)}, so this alarm is never armed (no alarm, no "
+                    "detection)"
+                )
     return out
 
 
@@ -287,6 +295,13 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
     return w
 
 
+# keys whose values must be whole numbers although they are float leaves (drawn as floats)
+WHOLE = {
+    "sensors.delay": "a whole number of samples",
+    "sensors.ticks": "a whole number of ticks per revolution",
+}
+
+
 def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
     """The [sensors] table: the leaves of `SensorParams` and the static `delay_max`."""
     if not isinstance(table, dict):
@@ -301,6 +316,11 @@ def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
         raise ConfigError(
             f"{source}: sensors.delay = {p.delay!r}: must be a whole number of samples; "
             f"allowed: 0, 1, ..., sensors.delay_max = {delay_max}"
+        )
+    if p.ticks != round(p.ticks):
+        raise ConfigError(
+            f"{source}: sensors.ticks = {p.ticks!r}: must be {WHOLE['sensors.ticks']}; "
+            "allowed: 0 (no encoder), 1, 2, ..."
         )
     if p.delay > delay_max:
         raise ConfigError(

@@ -63,8 +63,7 @@ def write_report(out: str | Path) -> Path:
         )
     text = build(out)
     _warn_left_out(out)
-    # a file name that is not UTF-8 (a surrogate escape) is written as U+FFFD, not raised
-    data = text.encode("utf-8", errors="replace")
+    data = _safe(text).encode("utf-8")  # a name that is not UTF-8: U+FFFD, not an error
     return atomic_write(out / NAME, lambda tmp: Path(tmp).write_bytes(data))
 
 

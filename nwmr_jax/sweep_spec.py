@@ -370,6 +370,13 @@ def resolve(scenario: Scenario, key: Any, kp: str, source: str) -> dict:
             f"{source}: {kp} = {key!r}: `{head}` is the static structure of a run and cannot "
             f"be drawn; use `override` or one sweep per value"
         )
+    if head == "detection":
+        raise ConfigError(
+            f"{source}: {kp} = {key!r}: the [detection] settings cannot be drawn; the ROC grid "
+            "(detection.<estimate>.roc_low, roc_high, roc_n) already runs every threshold of "
+            "a sweep (detection.csv: p_fa, p_d per threshold); set hold, window or t_start in "
+            "override, or one sweep per value"
+        )
     node: Any = scenario
     meta: dict | None = None
     done = []
@@ -410,6 +417,7 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
             f"it cannot be drawn"
         )
     metas = [resolve(c.scenario, key, f"{path}.key", source) for c in configs.values()]
+    whole = _cfg.WHOLE.get(key)
     dist = d.get("dist")
     if not isinstance(dist, str) or dist not in DIST_KEYS:
         raise ConfigError(
@@ -473,6 +481,11 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
         raise ConfigError(
             f"{source}: {path}: [low, high] lies more than 8 std from the mean; "
             "use a uniform distribution"
+        )
+    if whole and (dist not in ("choice", "grid") or any(v != round(v) for v in values)):
+        raise ConfigError(
+            f"{source}: {path}: {key} must be {whole}; draw it from dist = 'choice' or "
+            "'grid' with whole values"
         )
     draw = Draw(key, dist, args, values, weights)
     lo, hi = draw.support()
