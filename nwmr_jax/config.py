@@ -116,8 +116,9 @@ def load(path: str | Path, overrides: dict | None = None) -> RunConfig:
     `overrides` ({dotted key: value}, the command line's --set) are set in its table first
     and validated with it."""
     table = read_toml(path)
-    if not table and not overrides:
-        warn(f"{path}: is empty: every key takes its default (`nwmr keys` lists them)")
+    if not table:
+        but = " but those --set" if overrides else ""
+        warn(f"{path}: is empty: every key{but} takes its default (`nwmr keys` lists them)")
     if overrides:
         table = with_settings(table, overrides, str(path))
     return from_table(table, str(path))

@@ -308,9 +308,26 @@ def _clear(out: Path, keep=()) -> list[str]:
                 continue
             sub = out / d
             inner = _clear(sub) if d != "chunks" else remove_stale(sub, (), CHUNK_PATTERNS)
+            if _stale_lock(sub / LOCK):  # left by a killed run of that sub-study
+                (sub / LOCK).unlink()
+                inner.append(LOCK)
             gone += [f"{d}/{n}" for n in inner]
             _remove_empty(sub)
     return gone
+
+
+def _stale_lock(path: Path) -> bool:
+    """Whether `path` is a lock file of a process of this host that is gone (or this one)."""
+    if not path.is_file():
+        return False
+    try:
+        owner = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return True  # half-written by a process killed while locking
+    if not isinstance(owner, dict) or owner.get("host") != socket.gethostname():
+        return False
+    pid = owner.get("pid")
+    return isinstance(pid, int) and (pid == os.getpid() or not _alive(pid))
 
 
 def _remove_empty(folder: Path) -> None:

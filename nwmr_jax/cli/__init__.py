@@ -101,12 +101,12 @@ def entry() -> None:
 
     After an interrupt the process ends with `os._exit`, its lock released and its output
     flushed, without Python's shutdown. The interrupt can land while XLA compiles: jaxlib's
-    wait for the compile (which runs on XLA's own thread pool) is interruptible, so the
-    KeyboardInterrupt unwinds `main` while the compile goes on; at exit jax's atexit handler
-    (`clear_backends`) then destroys the CPU client under that compile, whose thread dies in
-    `PjRtLoadedExecutable::Create` (SIGSEGV, exit -11, after the interrupt line). Nothing
-    is left to clean up in Python by then: the lock and the staging folders are released by
-    `main`'s own `with` and `finally` blocks.
+    wait for the compile is interruptible, and the compile goes on in the CPU client's
+    thread pool. Python's shutdown then freed the client in its final garbage collection
+    (`~PjRtClient` destroys the devices, then joins the pool), and the compile ended in
+    `PjRtLoadedExecutable::Create` on a freed device: SIGSEGV (exit -11) after the interrupt
+    line. Nothing is left to clean up in Python by then: `main`'s own `with` and `finally`
+    blocks have released the lock and removed the staging folders.
     """
     status = main()
     if status == EXIT_INTERRUPTED:
