@@ -307,6 +307,31 @@ def test_sigterm_during_reproduce_exits_130_not_sigsegv(tmp_path):
     assert not (out / outdir.LOCK).exists() and not (out / "manifest.json").exists()
 
 
+def test_an_interrupt_in_a_gc_callback_is_sent_again_not_raised(monkeypatch):
+    """jax's gc callback runs at every collection; a KeyboardInterrupt raised there was
+    printed as "Exception ignored in: <function _xla_gc_callback ...>" with a traceback (seen
+    on SIGTERM during `nwmr report` and `nwmr plot`) and swallowed."""
+    import gc
+
+    from nwmr_jax import cli
+
+    sent = []
+    monkeypatch.setattr(cli, "_send_again", lambda signum, delay: sent.append((signum, delay)))
+
+    def callback(phase, info):
+        cli._interrupt(signal.SIGTERM, sys._getframe())
+
+    gc.callbacks.append(callback)
+    try:
+        gc.collect()
+    finally:
+        gc.callbacks.remove(callback)
+    assert sent and set(sent) == {(signal.SIGTERM, 0.05)}  # both phases: start and stop
+    with pytest.raises(KeyboardInterrupt):  # anywhere else it interrupts, as before
+        cli._interrupt(signal.SIGTERM, sys._getframe())
+    assert sent[-1] == (signal.SIGTERM, 1.0)
+
+
 def test_unknown_xla_flag_leaves_no_folder_and_no_lock(tmp_path):
     out = tmp_path / "x"
     env = {**_env(), "XLA_FLAGS": "--xla_no_such_flag_at_all=1"}
@@ -450,6 +475,10 @@ def test_bad_plugins_are_one_line_when_loaded(name, args, body, message, tmp_pat
 
 
 def test_silent_settings_warn_or_refuse(tmp_path):
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    with pytest.warns(NwmrWarning, match=r"empty.toml: is empty: every key but those --set"):
+        config.load(empty, {"sim.horizon": 10.0})
     with pytest.raises(ConfigError, match=r"sensors.ticks = 100.5: must be a whole number"):
         config.from_table({"scheme": "kanayama_pi", "sensors": {"ticks": 100.5}}, "c.toml")
     table = {"scheme": "kanayama_pi_fo", "sim": {"horizon": 2.0}, "metrics": {"t_settle": 1.0}}

@@ -53,7 +53,8 @@ class Run:
         return not any(b in self.err or b in self.out for b in bad)
 
     def errors(self) -> list[str]:
-        return [ln for ln in self.lines if not ln.startswith("warning: ")]
+        """stderr without warnings and progress lines (indented: `  ch2_fo.toml as ...`)."""
+        return [ln for ln in self.lines if not ln.startswith(("warning: ", "  "))]
 
     def one_error(self, *words: str) -> bool:
         e = self.errors()
@@ -867,7 +868,7 @@ case("second", "a sweep into a reproduction's folder")(
 def _(fx, tmp):
     out = fx.copy("comparison", tmp / "o")
     r = interrupt(["sweep", fx.long_tuned, "--out", out, "--seed", "9", "--no-progress"],
-                  exists(out / "default" / "chunks" / "chunk_000002.parquet"),
+                  exists(out / "default" / "chunks" / "chunk_000010.parquet"),
                   signal.SIGINT)  # fmt: skip
     left = [n for n in ("comparison.csv", "tuned_gains.toml", "manifest.json", "tuned")
             if (out / n).exists()]  # fmt: skip
@@ -879,7 +880,8 @@ def _(fx, tmp):
 def _(fx, tmp):
     out = tmp / "o"
     r = interrupt(["sweep", fx.long_tuned, "--out", out, "--no-progress"],
-                  marker("tune kanayama"), signal.SIGTERM, delay=1.0)  # fmt: skip
+                  exists(out / "default" / "chunks" / "chunk_000005.parquet"),
+                  signal.SIGTERM)  # fmt: skip
     return verdict(r.interrupted() and "--resume" not in r.lines[-1], r)
 
 
@@ -913,7 +915,8 @@ def _(fx, tmp):
 @case("second", "API: simulate of a diverged scenario gives NaN metrics, not 0")
 def _(fx, tmp):
     code = (
-        "import math, nwmr_jax as nw; p = nw.scenario('kanayama', {'initial.dx': 1e6}); "
+        "import math, nwmr_jax as nw; p = nw.scenario('kanayama', {'initial.dx': 1e6, "
+        "'metrics.t_settle': 0.1}); "
         "m = nw.simulate(p, horizon=0.2, dt=0.01).metrics; "
         "print(m['diverged'] and all(math.isnan(m[k]) for k in ('pos_rmse', 'effort')))"
     )
@@ -1249,7 +1252,7 @@ def _(fx, tmp):
     f = fx.write("det_draw.toml", DET.replace('key = "initial.dy"\ndist = "uniform"\nlow = -0.1',
                  'key = "detection.dv.threshold"\ndist = "uniform"\nlow = 0.01'))  # fmt: skip
     r = nwmr("sweep", f, "--out", tmp / "o")
-    ok = r.rc == 2 and r.one_error("detection", "ROC") and "window" not in r.errors()[0]
+    ok = r.rc == 2 and r.one_error("detection", "ROC") and "indices" not in r.errors()[0]
     return verdict(ok, r)
 
 
@@ -1329,12 +1332,17 @@ def main(argv=None) -> int:
     p.add_argument("--only", help="run the cases whose name contains this text")
     p.add_argument("--json", help="write the per-case results to this JSON file")
     p.add_argument("--keep", help="work in this folder and keep it (default: a temporary one)")
+    p.add_argument("--failed", metavar="JSON", help="run only the cases that failed in JSON")
     args = p.parse_args(argv)
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="nwmr-trust-"))
     root.mkdir(parents=True, exist_ok=True)
     fx = Fixtures(root / f"run-{int(time.time())}")
     results = []
     cases = [c for c in CASES if not args.only or args.only in c.name]
+    if args.failed:
+        failed = {r["case"] for r in json.loads(Path(args.failed).read_text())
+                  if r["status"] == "FAIL"}  # fmt: skip
+        cases = [c for c in cases if c.name in failed]
     for i, c in enumerate(cases):
         tmp = fx.root / f"case{i:03d}"
         tmp.mkdir()

@@ -35,6 +35,7 @@ command quietly.
 from __future__ import annotations
 
 import errno
+import gc
 import os
 import signal
 import sys
@@ -166,14 +167,34 @@ def _interrupt(signum, frame):
     """SIGINT and SIGTERM end a command alike: locks released, one line, exit 130.
 
     Python runs this handler between any two bytecodes, also inside a garbage-collector
-    callback (jax has one) or a `__del__`, where the KeyboardInterrupt is printed and
-    swallowed; so the signal is sent again in a second unless `main` has returned by then.
+    callback (jax's `_xla_gc_callback` runs at every collection) or a `__del__`, where a
+    KeyboardInterrupt would be printed as "Exception ignored in ..." with its traceback and
+    swallowed. There the signal is sent again 50 ms later instead, and in any case again in
+    a second unless `main` has returned by then (a finalizer this cannot see).
     """
-    t = threading.Timer(1.0, os.kill, (os.getpid(), signum))
+    if _in_finalizer(frame):
+        _send_again(signum, 0.05)
+        return
+    _send_again(signum, 1.0)
+    raise KeyboardInterrupt
+
+
+def _send_again(signum: int, delay: float) -> None:
+    t = threading.Timer(delay, os.kill, (os.getpid(), signum))
     t.daemon = True
     t.start()
     _REDELIVER.append(t)
-    raise KeyboardInterrupt
+
+
+def _in_finalizer(frame) -> bool:
+    """Whether `frame` runs in a garbage-collector callback or a `__del__` (where an
+    exception is swallowed)."""
+    callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    while frame is not None:
+        if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _show_warning(fallback, category):
