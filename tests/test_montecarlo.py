@@ -192,7 +192,11 @@ def test_divergence_flagged_counted_never_nan(runs):
     assert (rate == light[pi].mean()).all() and rate.iloc[0] > 0
     numeric = summ.select_dtypes("number")
     assert np.isfinite(numeric.to_numpy()).all()
-    assert np.isfinite(df.drop(columns=["scheme"]).to_numpy(float)).all()
+    # a diverged draw's metrics are NaN, never its frozen partial sums (issue 20); every
+    # value of every other draw is finite
+    ok = df[~df.diverged].drop(columns=["scheme"])
+    assert np.isfinite(ok.to_numpy(float)).all()
+    assert df.loc[df.diverged, list(summ.metric.unique())].isna().all().all()
     pair = pd.read_csv(runs["c64"] / "paired.csv")
     assert np.isfinite(pair.select_dtypes("number").to_numpy()).all()
     sens = pd.read_csv(runs["c64"] / "sensitivity.csv")
