@@ -159,6 +159,7 @@ def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why
 
 def _copy_docs(tmp_path):
     files = ["README.md", "docs/keys.md", "docs/commands.md", "docs/sections.md"]
+    files.append("docs/architecture.md")  # its module table is generated too (5226333)
     for f in files + [str(p.relative_to(ROOT)) for p in (ROOT / "docs/api").glob("*.md")]:
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / f, tmp_path / f)
