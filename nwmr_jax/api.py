@@ -31,6 +31,7 @@ from . import sweep_spec as _sweep_spec
 from .batching import batch_axes, batched_scenario
 from .compare import load as load_spec
 from .compare import planned
+from .diverged import masked
 from .dtype import float_dtype
 from .metrics import MetricParams
 from .params import allowed_range, in_range
@@ -330,7 +331,8 @@ def simulate(
     p = _settle(p, spec, source)
     _config.check_scenario(p, spec, s, source)
     m, sig = _recorded(spec, s)(p)
-    metrics = {k: np.asarray(v).item() for k, v in m.items()}
+    # a diverged run has no metric values: NaN, never its frozen partial sums (diverged.py)
+    metrics = masked({k: np.asarray(v).item() for k, v in m.items()})
     return Result(metrics, signals_frame(sig), spec, p)
 
 

@@ -117,8 +117,9 @@ def load(path: str | Path, overrides: dict | None = None) -> RunConfig:
     `overrides` ({dotted key: value}, the command line's --set) are set in its table first
     and validated with it."""
     table = read_toml(path)
-    if not table and not overrides:
-        warn(f"{path}: is empty: every key takes its default (`nwmr keys` lists them)")
+    if not table:
+        but = " but those --set" if overrides else ""
+        warn(f"{path}: is empty: every key{but} takes its default (`nwmr keys` lists them)")
     if overrides:
         table = with_settings(table, overrides, str(path))
     return from_table(table, str(path))
@@ -297,6 +298,13 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
     return w
 
 
+# keys whose values must be whole numbers although they are float leaves (drawn as floats)
+WHOLE = {
+    "sensors.delay": "a whole number of samples",
+    "sensors.ticks": "a whole number of ticks per revolution",
+}
+
+
 def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
     """The [sensors] table: the leaves of `SensorParams` and the static `delay_max`."""
     if not isinstance(table, dict):
@@ -311,6 +319,11 @@ def _sensors(table: Any, source: str) -> tuple[SensorParams, int]:
         raise ConfigError(
             f"{source}: sensors.delay = {p.delay!r}: must be a whole number of samples; "
             f"allowed: 0, 1, ..., sensors.delay_max = {delay_max}"
+        )
+    if p.ticks != round(p.ticks):
+        raise ConfigError(
+            f"{source}: sensors.ticks = {p.ticks!r}: must be {WHOLE['sensors.ticks']}; "
+            "allowed: 0 (no encoder), 1, 2, ..."
         )
     if p.delay > delay_max:
         raise ConfigError(

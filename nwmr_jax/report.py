@@ -74,19 +74,122 @@ def kind_of(out: Path, man: dict | None) -> str:
 
 
 def write_report(out: str | Path) -> Path:
-    """Write `out/report.html` from the files in `out`; returns its path."""
+    """Write `out/report.html` from the files in `out`; returns its path.
+
+    Nothing is shown before it is checked: the manifest is read and every file it lists is
+    checked against its SHA-256 first (`_read_manifest`), and a file that is missing,
+    damaged or cannot be read is a one-line `ConfigError` (see "reading" below).
+    """
     from .results import atomic_write
     from .specs import ConfigError
 
     out = Path(out)
-    found = [out / "manifest.json", *out.glob("*.csv"), *out.glob("*.png")]
+    found = [out / "manifest.json", *_csvs(out), *_pngs(out)]
     if not any(f.is_file() for f in found):
         raise ConfigError(
             f"{out}: has no manifest.json, CSV or PNG; give the --out folder of a sweep, "
             "tune or reproduce"
         )
     text = build(out)
-    return atomic_write(out / NAME, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    _warn_left_out(out)
+    data = _safe(text).encode("utf-8")  # a name that is not UTF-8: U+FFFD, not an error
+    return atomic_write(out / NAME, lambda tmp: Path(tmp).write_bytes(data))
+
+
+# --- reading: what the report trusts (issue 20) -------------------------------------------
+#
+# A folder with a manifest that lists its files (every sweep, tune, tuned comparison,
+# reproduction, worst-case search and Sobol study) is shown from those files only, each
+# checked against its SHA-256 before anything is read, plus the figures its kind of study
+# draws (`outdir.STUDIES`); another file in the folder is not part of the study: it is left
+# out, with a warning naming it. A folder without such a manifest (an older reproduction) is
+# shown from every CSV and PNG it holds. A file that cannot be read is one line of
+# ConfigError naming it.
+
+
+def _read_manifest(out: Path) -> dict | None:
+    """The manifest of `out` (None without one), every file it lists verified."""
+    from .outdir import read_manifest, verify
+
+    man = read_manifest(out)
+    if man is not None:
+        verify(out, man)
+    return man
+
+
+def _listed(out: Path) -> tuple[dict | None, set[str] | None]:
+    """(manifest, the names it lists) of `out`; names None when it lists none."""
+    from .outdir import read_manifest
+
+    man = read_manifest(out)
+    files = man.get("files") if man is not None else None
+    return man, (set(files) | set(man.get("figures") or ()) if isinstance(files, dict) else None)
+
+
+def _csvs(out: Path) -> list[Path]:
+    """The CSV tables of the study in `out` (the comment above)."""
+    _, names = _listed(out)
+    every = sorted(out.glob("*.csv"))
+    return every if names is None else [p for p in every if p.name in names]
+
+
+def _pngs(out: Path) -> list[Path]:
+    """The figures of the study in `out`: those its manifest lists and those its kind of
+    study draws after the manifest is written (a sweep's figures)."""
+    from fnmatch import fnmatch
+
+    from .outdir import STUDIES, study_kind
+
+    man, names = _listed(out)
+    every = sorted(out.glob("*.png"))
+    if names is None:
+        return every
+    fp = STUDIES.get(study_kind(out, man) or "")
+    patterns = fp.patterns if fp is not None else ()
+    return [p for p in every if p.name in names or any(fnmatch(p.name, q) for q in patterns)]
+
+
+def _warn_left_out(out: Path) -> None:
+    """A warning naming the CSVs and PNGs of `out` that are not part of its study."""
+    from .specs import warn
+
+    shown_files = {*_csvs(out), *_pngs(out)}
+    stray = [p for p in sorted([*out.glob("*.csv"), *out.glob("*.png")]) if p not in shown_files]
+    if stray:
+        shown = ", ".join(_safe(p.name) for p in stray[:4])
+        more = f" and {len(stray) - 4} more" if len(stray) > 4 else ""
+        warn(f"{out}: not in the report: {shown}{more} (manifest.json does not list them)")
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    """A CSV of the study; one line of ConfigError when it cannot be read."""
+    from .specs import ConfigError
+
+    try:
+        return pd.read_csv(path)
+    except Exception as exc:  # noqa: BLE001 - pandas raises many kinds for a bad file
+        raise ConfigError(
+            f"{_safe(str(path))}: cannot be read ({type(exc).__name__}); run the study again"
+        ) from None
+
+
+def _safe(name: str) -> str:
+    """A file name as text that can be printed and written (a non-UTF-8 byte as U+FFFD)."""
+    return name.encode("utf-8", errors="surrogateescape").decode("utf-8", errors="replace")
+
+
+def _base_file(man: dict) -> Path | None:
+    """The base scenario file a study read: the manifest's absolute `base_path`, else `base`
+    relative to the spec (as the spec was given, from the working directory); None if gone."""
+    for cand in (man.get("base_path"), man.get("base")):
+        if not cand:
+            continue
+        p = Path(str(cand))
+        if not p.is_absolute() and not p.is_file():
+            p = Path(str(man.get("spec", ""))).parent / p
+        if p.is_file():
+            return p
+    return None
 
 
 # --- the parts of a page ----------------------------------------------------------------
@@ -126,7 +229,7 @@ class Folder:
         if not path.is_file():
             return None
         self.used.add(name)
-        return pd.read_csv(path)
+        return _read_csv(path)
 
     def figure(self, name: str, caption: str) -> Shown | None:
         """Figure `name` with its caption if the folder has it (marked as shown)."""
@@ -155,11 +258,6 @@ def build(out: Path) -> str:
         name = folder.study.name
     sections = [s for s in (f(folder) for f in (*SECTIONS[kind], *TAIL)) if s is not None]
     return _page(f"nwmr {kind}: {name}", sections, out)
-
-
-def _read_manifest(out: Path) -> dict | None:
-    p = out / "manifest.json"
-    return json.loads(p.read_text()) if p.is_file() else None
 
 
 # --- sweep sections -----------------------------------------------------------------------
@@ -600,8 +698,8 @@ def _blank_nan(df: pd.DataFrame) -> pd.DataFrame:
 def reproduce_tables(f: Folder) -> Section:
     """The printed-vs-ours table of every CSV with `X` and `X_printed` columns."""
     parts = [f"<p>folder <code>{_e(f.out.name)}</code></p>"]
-    for path in sorted(f.out.glob("*.csv")):
-        t = printed_vs_ours(pd.read_csv(path))
+    for path in _csvs(f.out):
+        t = printed_vs_ours(_read_csv(path))
         if t is not None:
             parts.append(f"<h3>Printed vs ours: {_e(path.name)}</h3>")
             parts.append(_table(t, f"printed_{path.stem}"))
@@ -610,7 +708,7 @@ def reproduce_tables(f: Folder) -> Section:
 
 def other_tables(f: Folder) -> Section | None:
     """Every CSV of the folder no section showed."""
-    rest = sorted(p for p in f.out.glob("*.csv") if p.name not in f.used)
+    rest = [p for p in _csvs(f.out) if p.name not in f.used]
     if not rest:
         return None
     parts = [_csv_section(p, open_=f.kind == "reproduce") for p in rest]
@@ -619,7 +717,7 @@ def other_tables(f: Folder) -> Section | None:
 
 def other_figures(f: Folder) -> Section | None:
     """Every PNG of the folder no section showed, with a caption by its kind of name."""
-    rest = sorted(p.name for p in f.out.glob("*.png") if p.name not in f.shown)
+    rest = [p.name for p in _pngs(f.out) if p.name not in f.shown]
     if not rest:
         return None
     title = "Figures" if f.kind == "reproduce" else "Other figures"
@@ -810,11 +908,12 @@ def _spec_and_base(man: dict) -> list[str]:
     if man.get("spec_table") is not None:
         text = f"<pre>{_e(json.dumps(man['spec_table'], indent=2))}</pre>"
         parts.append(_details("spec as read", text))
-    base = Path(str(man.get("base", "")))
-    if not base.is_absolute() and not base.is_file():  # relative to the spec file
-        base = Path(str(man.get("spec", ""))).parent / base
-    if man.get("base") and base.is_file():
-        parts.append(_details(f"base scenario ({base.name})", f"<pre>{_e(base.read_text())}</pre>"))
+    base = _base_file(man)
+    if base is not None:
+        text = f"<pre>{_e(base.read_text(errors='replace'))}</pre>"
+        parts.append(_details(f"base scenario ({base.name})", text))
+    elif man.get("base"):
+        parts.append(f"<p>base scenario {_e(man['base'])}: the file is no longer there</p>")
     return parts
 
 
@@ -887,7 +986,7 @@ def _table(df: pd.DataFrame, name: str) -> str:
 
 
 def _csv_section(path: Path, open_: bool) -> str:
-    df = pd.read_csv(path)
+    df = _read_csv(path)
     note = ""
     if len(df) > MAX_ROWS:
         note = f"<p>first {MAX_ROWS} of {len(df)} rows</p>"

@@ -236,12 +236,6 @@ def test_bad_flags_stop_before_anything_is_written(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "worst.budget = 8" in err[0] and "give one of them" in err[1]
     assert not out.exists()
-    sweep_out = tmp_path / "a_sweep"
-    sweep_out.mkdir()
-    (sweep_out / "draws.parquet").write_bytes(b"")
-    assert cli.main(["worst", str(spec), "--out", str(sweep_out)]) == 2
-    assert "holds a sweep's results" in capsys.readouterr().err
-    assert sorted(p.name for p in sweep_out.iterdir()) == ["draws.parquet"]
 
 
 def test_worst_case_refuses_a_spec_without_draws(tmp_path):

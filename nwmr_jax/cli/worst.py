@@ -58,7 +58,6 @@ def execute(args) -> int:
     worst.check_runnable(spec)
     print(worst.plan(spec), flush=True)
     out = common.out_dir(args.out, args.spec)
-    worst.check_out(out)
     with common.lock(out, f"nwmr worst {args.spec}"):
         common.on_interrupt(
             f"nothing was written to {out} (the search writes its files at the end); run it again"

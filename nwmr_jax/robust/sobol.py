@@ -53,7 +53,7 @@ from ..dtype import float_dtype
 from ..progress import bar as progress_bar
 from ..schemes import SCHEMES
 from ..specs import ConfigError
-from ..sweep import FIGURE_PATTERNS, RESULT_FILES, versions
+from ..sweep import versions
 from ..sweep_spec import SweepSpec, describe, from_any, resolve, spec_from_table
 from .box import Evaluator
 
@@ -119,7 +119,7 @@ class SobolResult:
 
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr sweep (sobol)"):
-            outdir.remove_stale(out, (*RESULT_FILES, *FILES), (*FIGURE_PATTERNS, *PATTERNS))
+            outdir.claim(out, "sobol")  # whatever study was there goes (with a warning)
             stage = out / f".staging-{os.getpid()}"
             shutil.rmtree(stage, ignore_errors=True)
             try:

@@ -163,15 +163,6 @@ def plan(spec: SweepSpec) -> str:
     )
 
 
-def check_out(out: Path) -> None:
-    """`ConfigError` when `out` holds a sweep's results: a search writes a folder of its own."""
-    if (Path(out) / "draws.parquet").is_file():
-        raise ConfigError(
-            f"--out {out}: holds a sweep's results (draws.parquet); a worst-case search "
-            "writes into a folder of its own"
-        )
-
-
 MARGIN = 0.1  # how far beyond each face (a fraction of the side) CMA-ES's coordinates reach
 
 
@@ -234,9 +225,8 @@ class WorstResult:
         from ..results import save_figure, write_csv, write_json, write_parquet
 
         out = outdir.prepare(out)
-        check_out(out)
         with outdir.Lock(out, "nwmr worst"):
-            outdir.remove_stale(out, FILES, PATTERNS)
+            outdir.claim(out, "worst")  # whatever study was there goes (with a warning)
             stage = out / f".staging-{os.getpid()}"
             shutil.rmtree(stage, ignore_errors=True)
             try:

@@ -341,6 +341,10 @@ def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
 
 def main(args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_only=False):
     root = shipped_dir("tunes").parent
+    if getattr(args, "out", None):  # checked before the bench runs, not after
+        from ..outdir import prepare
+
+        prepare(args.out)
     load0 = " ".join(f"{x:.1f}" for x in os.getloadavg())
     gcosts = [] if race_only else gradient_costs(root)
     rows, charged = race(root, specs, budgets, seeds, costs=costs)
@@ -352,19 +356,22 @@ def main(args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_
     if getattr(args, "out", None):
         import pandas as pd
 
+        from ..outdir import Lock, claim, prepare
         from ..results import atomic_write, write_csv, write_json
 
-        out = Path(args.out)
-        if gcosts:
-            write_csv(pd.DataFrame(gcosts), out / "tune_gradients.csv")
-        write_csv(pd.DataFrame(rows), out / "tune_race.csv")
-        write_csv(pd.DataFrame(table), out / "tune_race_summary.csv")
-        write_json(
-            {"machine": info, "gradients": gcosts, "race": rows, "summary": table,
-             "gradient_cost": charged},
-            out / "tune_bench.json",
-        )  # fmt: skip
-        atomic_write(out / "tune_bench.md", lambda tmp: Path(tmp).write_text(text + "\n"))
+        out = prepare(args.out)
+        with Lock(out, "nwmr bench --tune"):
+            claim(out, "bench")  # an earlier study's files never sit beside the bench's
+            if gcosts:
+                write_csv(pd.DataFrame(gcosts), out / "tune_gradients.csv")
+            write_csv(pd.DataFrame(rows), out / "tune_race.csv")
+            write_csv(pd.DataFrame(table), out / "tune_race_summary.csv")
+            write_json(
+                {"machine": info, "gradients": gcosts, "race": rows, "summary": table,
+                 "gradient_cost": charged},
+                out / "tune_bench.json",
+            )  # fmt: skip
+            atomic_write(out / "tune_bench.md", lambda tmp: Path(tmp).write_text(text + "\n"))
         print(f"wrote {out}/tune_race.csv, tune_race_summary.csv, tune_bench.json, tune_bench.md")
     return 0
 

@@ -173,10 +173,11 @@ def search(
             "mean": float(np.mean(j[ok])) if ok.any() else math.nan,
             **{k: float(v) for k, v in zip(spec.keys, xs[i], strict=True)},
             "accepted": bool(ok[i]),
-            "n_rejected": int(np.sum(~ok)),
+            "n_rejected": 0 if gen == 0 else int(np.sum(~ok)),
             "n_diverged": int(n_div[i]),
             **cost,
-            **{f"term.{m}": float(v[i]) for m, v in terms.items()},
+            # a diverged candidate's terms are its frozen sums: NaN (the step is rejected)
+            **{f"term.{m}": math.nan if int(n_div[i]) else float(v[i]) for m, v in terms.items()},
         }
         rows.append(row)
         if not ok.any():

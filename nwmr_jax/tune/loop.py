@@ -88,7 +88,7 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
     (value, (terms, n_div)), _ = vg(x, batch.values, batch.mask)
     return {
         "objective": float(value),
-        "terms": {k: float(v) for k, v in terms.items()},
+        "terms": {k[len("term.") :]: v for k, v in _terms(terms, n_div).items()},
         "n_diverged": int(n_div),
     }
 
@@ -234,7 +234,7 @@ class _Gradients:
             "n_rejected": int(not ok),
             "n_diverged": int(n_div),
             **cost,
-            **{f"term.{m}": float(v) for m, v in terms.items()},
+            **_terms(terms, n_div),
         }
 
     def result(self, rows, rejected, best, stop, t_run) -> dict:
@@ -366,3 +366,10 @@ def _descend(spec, grads: _Gradients, name, progress, on_accept=None) -> dict:
     if bar is not None:
         bar.close()
     return grads.result(rows, rejected, best, stop, t_run)
+
+
+def _terms(terms: dict, n_div) -> dict[str, float]:
+    """The history's term.<metric> columns: each objective metric's mean over the draws, NaN
+    where a draw diverged (its frozen accumulators are no value; the step is rejected)."""
+    bad = int(n_div) > 0
+    return {f"term.{m}": math.nan if bad else float(v) for m, v in terms.items()}
