@@ -12,8 +12,7 @@ The names are imported on first use (PEP 562), so `import nwmr_jax` loads neithe
 matplotlib: the command line sets XLA's device count before JAX starts, and a notebook keeps
 its own matplotlib backend.
 
-Two public functions share their name with a module of the package: `nwmr_jax.batch` is the
-module `batch.py`, and calling it calls `api.batch`; `nwmr_jax.tune` is the tuning
+One public function shares its name with a subpackage: `nwmr_jax.tune` is the tuning
 subpackage, and calling it calls `tune.tune`. So `from nwmr_jax import tune as T` still gives
 the subpackage (`T.load_spec`), and `nwmr_jax.tune(spec)` runs a tune.
 """
@@ -31,6 +30,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     # scenarios, runs and batches (api.py)
     "Result": "api",
+    "batch": "api",
     "get_leaf": "api",
     "load_config": "api",
     "load_sweep_spec": "api",
@@ -41,7 +41,12 @@ _EXPORTS = {
     "with_leaf": "api",
     # sweeps in memory (sweep.py): the draws, statistics and manifest; .write(out) for files
     "SweepResult": "sweep",
-    "run_sweep": "sweep:run",
+    "run_sweep": "sweep",
+    # robustness beyond a sweep (robust/): the worst case in the drawn box, Sobol indices
+    "WorstResult": "robust.worst",
+    "worst_case": "robust.worst",
+    "SobolResult": "robust.sobol",
+    "sobol": "robust.sobol",
     # the closed loop
     "Scenario": "sim",
     "SimSpec": "sim",
@@ -67,13 +72,15 @@ _EXPORTS = {
     "tracking_error": "robot",
     # errors
     "ConfigError": "specs",
+    # the committed scenario files, sweep and tune specs, wherever nwmr_jax is installed
+    "shipped_dir": "shipped",
     # figures
     "run_figure": "plots",
     "sweep_figures": "plots",
 }
 
 # public functions named like a module of the package: the module, callable as the function
-_CALLABLE_MODULES = {"batch": ("api", "batch"), "tune": ("tune", "tune")}
+_CALLABLE_MODULES = {"tune": ("tune", "tune")}
 
 __all__ = [
     "Command",
@@ -85,7 +92,9 @@ __all__ = [
     "Scenario",
     "Scheme",
     "SimSpec",
+    "SobolResult",
     "SweepResult",
+    "WorstResult",
     "batch",
     "cascade",
     "check_scheme",
@@ -104,19 +113,22 @@ __all__ = [
     "run_figure",
     "run_sweep",
     "scenario",
+    "shipped_dir",
     "sim_spec",
     "simulate",
+    "sobol",
     "sweep_figures",
     "tracking_error",
     "tune",
     "unregister",
     "with_leaf",
+    "worst_case",
 ]
 
 if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __getattr__ below
-    from . import batch as batch  # callable: api.batch
     from . import tune as tune  # callable: tune.tune
     from .api import Result as Result
+    from .api import batch as batch
     from .api import get_leaf as get_leaf
     from .api import load_config as load_config
     from .api import load_sweep_spec as load_sweep_spec
@@ -136,18 +148,23 @@ if TYPE_CHECKING:  # what static tools and the API docs see; at run time, __geta
     from .plugins import load_plugin as load_plugin
     from .plugins import load_plugins as load_plugins
     from .robot import tracking_error as tracking_error
+    from .robust.sobol import SobolResult as SobolResult
+    from .robust.sobol import sobol as sobol
+    from .robust.worst import WorstResult as WorstResult
+    from .robust.worst import worst_case as worst_case
     from .schemes import Command as Command
     from .schemes import Scheme as Scheme
     from .schemes import get_scheme as get_scheme
     from .schemes import register as register
     from .schemes import unregister as unregister
     from .schemes.cascade import cascade as cascade
+    from .shipped import shipped_dir as shipped_dir
     from .sim import Scenario as Scenario
     from .sim import SimSpec as SimSpec
     from .sim import make_rollout as make_rollout
     from .specs import ConfigError as ConfigError
     from .sweep import SweepResult as SweepResult
-    from .sweep import run as run_sweep
+    from .sweep import run_sweep as run_sweep
     from .testing import check_scheme as check_scheme
 
 
@@ -187,7 +204,6 @@ def _callable_module(name: str) -> property:
 
 
 class _Package(types.ModuleType):
-    batch = _callable_module("batch")
     tune = _callable_module("tune")
 
 

@@ -21,14 +21,13 @@ same running metrics. `tests/test_bench.py` checks it against the JAX rollout in
 from __future__ import annotations
 
 import dataclasses
-import os
-import platform
 import resource
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .machine import machine
 from .schemes import SCHEMES
 
 DT = 0.001
@@ -108,7 +107,7 @@ def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> di
     import jax
 
     from . import config
-    from .batch import batched_scenario, make_batch
+    from .batching import batched_rollout, batched_scenario
     from .dtype import float_dtype
     from .sweep_spec import DEFAULT_PLOT_METRICS, NOISE_DRAW
 
@@ -129,7 +128,7 @@ def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> di
     vals = {k: jax.device_put(v, row) for k, v in values.items()}
     p = batched_scenario(cfg.scenario, vals)
     t0 = time.perf_counter()
-    compiled = make_batch(cfg, keys, mesh).lower(p).compile()
+    compiled = batched_rollout(cfg, keys, mesh).lower(p).compile()
     compile_s = time.perf_counter() - t0
     run_s = best_time(lambda: jax.block_until_ready(compiled(p)))
     mem = compiled.memory_analysis()
@@ -295,27 +294,6 @@ def measure_numpy(n: int, steps: int) -> dict:
 # --- the command ---------------------------------------------------------------------------
 
 
-def machine() -> dict:
-    import jax
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "usable_cores": len(os.sched_getaffinity(0)),
-        "platform": jax.default_backend(),
-        "devices": [str(d) for d in jax.local_devices()],
-        "jax": jax.__version__,
-        "python": platform.python_version(),
-    }
-
-
 def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[dict], dict]:
     """Every measurement: kanayama_pi over sizes x {1, all devices} x {float32, float64}, every
     scheme at the largest size <= 8192 (float32, all devices), the noisy variants of `NOISY`
@@ -439,8 +417,8 @@ def main(args) -> int:
         return tune_main(args)
 
     sizes = tuple(args.sizes or DEFAULT_SIZES)
-    if any(s < 1 for s in sizes) or not 1 <= args.steps <= MAX_STEPS:
-        raise ConfigError(f"--sizes must be >= 1 and --steps in [1, {MAX_STEPS}]")
+    if any(s < 1 for s in sizes) or not 1 <= args.n_steps <= MAX_STEPS:
+        raise ConfigError(f"--sizes must be >= 1 and --n-steps in [1, {MAX_STEPS}]")
     schemes = args.schemes or list(SCHEMES)
     for s in schemes:
         if s not in SCHEMES:
@@ -450,17 +428,20 @@ def main(args) -> int:
         from .outdir import prepare
 
         out = prepare(args.out)
-    check_sizes(sizes, args.steps, schemes, args.quick)
-    rows, info = run(sizes, args.steps, schemes, args.quick)
+    check_sizes(sizes, args.n_steps, schemes, args.quick)
+    rows, info = run(sizes, args.n_steps, schemes, args.quick)
     table = markdown(rows, info)
     print("\n" + table)
     if out is not None:
         import pandas as pd
 
+        from .outdir import Lock, claim
         from .results import atomic_write, write_csv, write_json
 
-        write_csv(pd.DataFrame(rows), out / "bench.csv")
-        write_json({"machine": info, "rows": rows}, out / "bench.json")
-        atomic_write(out / "bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))
+        with Lock(out, "nwmr bench"):
+            claim(out, "bench")  # an earlier study's files never sit beside the bench's
+            write_csv(pd.DataFrame(rows), out / "bench.csv")
+            write_json({"machine": info, "rows": rows}, out / "bench.json")
+            atomic_write(out / "bench.md", lambda tmp: Path(tmp).write_text(table + "\n"))
         print(f"wrote {out}/bench.csv, bench.json, bench.md")
     return 0

@@ -36,7 +36,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from . import outdir
+from . import tune as T
+from .results import atomic_write, write_csv, write_json
 from .specs import ConfigError, check_keys, merge, set_path
+from .sweep import SweepResult, sweep_folder
+from .sweep_spec import asked_metrics, asking, read, spec_from_table, warn_notes
+from .tune import spec_from_table as tune_spec_from_table
+from .tune.cmaes import population_size
+from .tune.output import _short, dumps_toml
 
 TUNE_KEYS = {
     "gains": "per compared scheme, its tuned gains: scheme = [{ key = ..., low, high }, ...]",
@@ -73,8 +81,6 @@ def _where(msg: str, source: str, scheme: str) -> str:
 
 def plan(table: dict, sweep, source: str, root) -> TunePlan:
     """Validate a sweep spec's [tune] table against its parsed sweep (one-line ConfigError)."""
-    from .tune import spec_from_table as tune_spec_from_table
-    from .tune.cmaes import population_size
 
     raw = table.get("tune")
     if not isinstance(raw, dict):
@@ -139,10 +145,26 @@ def plan(table: dict, sweep, source: str, root) -> TunePlan:
     return TunePlan(raw, specs, str(root))
 
 
+def load(obj, root=".", overrides: dict | None = None):
+    """A sweep spec (a SweepSpec, a path or a table) read and validated, a [tune] table
+    included (`planned`), then its notes shown as warnings: what `nwmr sweep` and
+    `nwmr_jax.load_sweep_spec` read specs with."""
+    return warn_notes(planned(read(obj, root, overrides)))
+
+
+def planned(sweep):
+    """`sweep` with its [tune] table validated into a `TunePlan` (`sweep.tune`); a spec
+    without one, or already planned, as it is. Every reader of a sweep spec that may be a
+    tuned comparison (nwmr_jax.load_sweep_spec, `nwmr sweep`) goes through here, so a bad
+    [tune] fails with one line before anything runs."""
+    if not sweep.tuned or sweep.tune is not None:
+        return sweep
+    return dataclasses.replace(sweep, tune=plan(sweep.table, sweep, sweep.source, sweep.root))
+
+
 def tuned_spec(sweep, gains: dict[str, dict[str, float]]):
     """The sweep spec at the tuned gains (scheme_override.<scheme>.gains...), no [tune], with
     the metrics of the default sweep (its [tune] objective may ask for com_*)."""
-    from .sweep_spec import asked_metrics, asking, spec_from_table
 
     t = {k: v for k, v in sweep.table.items() if k != "tune"}
     per = dict(t.get("scheme_override", {}))
@@ -152,8 +174,7 @@ def tuned_spec(sweep, gains: dict[str, dict[str, float]]):
             o = set_path(o, k, v)
         per[name] = o
     t["scheme_override"] = per
-    asked = asked_metrics(sweep.table, sweep.plot_metrics)
-    return asking(spec_from_table(t, sweep.source, sweep.tune.root), asked)
+    return asking(spec_from_table(t, sweep.source, sweep.tune.root), asked_metrics(sweep))
 
 
 def default_spec(sweep):
@@ -163,9 +184,11 @@ def default_spec(sweep):
 
 
 def comparison(default_dir: Path, tuned_dir: Path) -> pd.DataFrame:
-    """Per scheme and metric the default and tuned mean; per pair the two win rates."""
+    """Per scheme and metric the default and tuned mean; per pair the two win rates (from the
+    two sweeps' files, each checked against its manifest first: `SweepResult.read`)."""
     rows = []
-    sd, st = pd.read_csv(default_dir / "summary.csv"), pd.read_csv(tuned_dir / "summary.csv")
+    d_res, t_res = SweepResult.read(default_dir), SweepResult.read(tuned_dir)
+    sd, st = d_res.summary, t_res.summary
     for (_, a), (_, b) in zip(sd.iterrows(), st.iterrows(), strict=True):
         rows.append(
             {
@@ -178,7 +201,7 @@ def comparison(default_dir: Path, tuned_dir: Path) -> pd.DataFrame:
                 "change": (b["mean"] - a["mean"]) / a["mean"] if a["mean"] else math.nan,
             }
         )
-    pd_, pt = pd.read_csv(default_dir / "paired.csv"), pd.read_csv(tuned_dir / "paired.csv")
+    pd_, pt = d_res.paired, t_res.paired
     for (_, a), (_, b) in zip(pd_.iterrows(), pt.iterrows(), strict=True):
         rows.append(
             {
@@ -196,13 +219,17 @@ def comparison(default_dir: Path, tuned_dir: Path) -> pd.DataFrame:
 
 def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None) -> dict:
     """Tune every scheme, run the sweep at default and tuned gains, write the comparison."""
-    from . import tune as T
-    from .results import write_csv, write_json
-    from .sweep import sweep as run_sweep
-    from .tune.output import _short, dumps_toml
 
     t0 = time.perf_counter()
-    out = Path(out)
+    out = outdir.prepare(out)
+    with outdir.Lock(out, f"nwmr sweep {sweep.source}"):  # the CLI's lock already (nested)
+        # the folder is this comparison's from the start: an interrupted run leaves no
+        # earlier comparison.csv, tuned_gains.toml or manifest.json beside its new sweeps
+        outdir.claim(out, "comparison")
+        return _run(sweep, out, chunk, progress, figures, t0)
+
+
+def _run(sweep, out: Path, chunk, progress: bool, figures, t0: float) -> dict:
     gains, tunes = {}, {}
     for name, spec in sweep.tune.specs.items():
         if progress:
@@ -228,7 +255,7 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
         }
     mans = {}
     for kind, s in (("default", default_spec(sweep)), ("tuned", tuned_spec(sweep, gains))):
-        mans[kind] = run_sweep(s, out / kind, chunk, progress=progress)
+        mans[kind] = sweep_folder(s, out / kind, chunk, progress=progress)
         if figures is not None:
             figures(out / kind, s)
     table = comparison(out / "default", out / "tuned")
@@ -236,10 +263,11 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
     text = "# tuned gains of the comparison (scheme_override tables)\n\n" + dumps_toml(
         {"scheme_override": {k: _nest(v) for k, v in gains.items()}}
     )
-    from .results import atomic_write
 
     atomic_write(out / "tuned_gains.toml", lambda tmp: Path(tmp).write_text(text))
+    files = ("comparison.csv", "tuned_gains.toml", "default/manifest.json", "tuned/manifest.json")
     manifest = {
+        "kind": "comparison",
         "spec": sweep.source,
         "spec_table": sweep.table,
         "schemes": list(sweep.schemes),
@@ -248,6 +276,8 @@ def run(sweep, out: str | Path, chunk=None, progress: bool = True, figures=None)
         "default": "default/manifest.json",
         "tuned": "tuned/manifest.json",
         "wall_s": round(time.perf_counter() - t0, 3),
+        # the two sweeps' manifests hold their own files' checksums: a chain of trust
+        "files": outdir.checksums(out, files),
     }
     write_json(manifest, out / "manifest.json")
     return manifest

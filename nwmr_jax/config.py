@@ -39,7 +39,17 @@ from .references import REFERENCES
 from .robot import MODELS, PLANTS
 from .schemes import CHECKS, SCHEMES, Scheme
 from .sim import InitialCondition, Scenario, SimSpec, scheme_estimates
-from .specs import ConfigError, check_keys, check_value, fmt, read_toml, suggest, warn
+from .specs import (
+    ConfigError,
+    check_keys,
+    check_value,
+    fmt,
+    read_toml,
+    suggest,
+    unknown_scheme,
+    warn,
+    with_settings,
+)
 
 MAX_STEPS = 2**31 - 1  # the scan's step index is an int32
 
@@ -102,11 +112,16 @@ SECTION_TYPES = {
 DEFAULT_SCHEME = "kanayama_pi"
 
 
-def load(path: str | Path) -> RunConfig:
-    """Read and validate a scenario file (an empty file runs every default, with a warning)."""
+def load(path: str | Path, overrides: dict | None = None) -> RunConfig:
+    """Read and validate a scenario file (an empty file runs every default, with a warning);
+    `overrides` ({dotted key: value}, the command line's --set) are set in its table first
+    and validated with it."""
     table = read_toml(path)
     if not table:
-        warn(f"{path}: is empty: every key takes its default (`nwmr keys` lists them)")
+        but = " but those --set" if overrides else ""
+        warn(f"{path}: is empty: every key{but} takes its default (`nwmr keys` lists them)")
+    if overrides:
+        table = with_settings(table, overrides, str(path))
     return from_table(table, str(path))
 
 
@@ -126,8 +141,7 @@ def from_table(
     scheme_name = table.get("scheme", DEFAULT_SCHEME) if scheme is None else scheme.name
     if scheme is None and (not isinstance(scheme_name, str) or scheme_name not in SCHEMES):
         raise ConfigError(
-            f"{source}: scheme = {scheme_name!r}: unknown scheme{suggest(scheme_name, SCHEMES)}; "
-            f"allowed: {', '.join(sorted(SCHEMES))}"
+            f"{source}: scheme = {scheme_name!r}: {unknown_scheme(scheme_name, SCHEMES)}"
         )
     scheme = SCHEMES[scheme_name] if scheme is None else scheme
     sim = build(SimSettings, table.get("sim", {}), "sim", source)
@@ -176,7 +190,8 @@ def from_table(
 def advisories(cfg: RunConfig, skip=()) -> list[str]:
     """What will silently do nothing or was adapted, one line each: a fault or disturbance
     window that starts at or after the horizon (unless its t_on is in `skip`, e.g. drawn),
-    and a default `metrics.t_settle` moved below a short horizon (`_settle`)."""
+    an alarm armed (detection.NAME.t_start) at or after the last sample, and a default
+    `metrics.t_settle` moved below a short horizon (`_settle`)."""
     out = []
     h = cfg.spec.horizon
     mt = cfg.table.get("metrics", {})
@@ -193,6 +208,15 @@ def advisories(cfg: RunConfig, skip=()) -> list[str]:
                     f"{cfg.source}: {name}.{i}.t_on = {fmt(w.t_on)}: not before sim.horizon = "
                     f"{fmt(h)}, so this window never acts"
                 )
+    last = (cfg.spec.n_steps - 1) * cfg.spec.dt  # the last control sample
+    det = cfg.spec.detection
+    for name, dp in zip(det.estimates if det else (), cfg.scenario.detection, strict=False):
+        if float(dp.t_start) >= last and f"detection.{name}.t_start" not in skip:
+            out.append(
+                f"{cfg.source}: detection.{name}.t_start = {fmt(float(dp.t_start))}: not before "
+                f"the last sample (t = {fmt(last)} s), so the alarm is never armed and p_fa, p_d "
+                "count no alarm"
+            )
     return out
 
 
@@ -274,6 +298,13 @@ def _window(cls: type, table: dict, path: str, source: str) -> Any:
     return w
 
 
+# keys whose values must be whole numbers although they are float leaves (drawn as floats)
+WHOLE = {
+    "sensors.delay": "a whole number of samples",
+    "sensors.ticks": "a whole number of ticks per revolution",
+}
+
+
 def _sensors(table: Any, source: str) -> tuple[Any, int]:
     """The [sensors] table: the leaves of `SensorParams` and the static `delay_max`."""
     if not isinstance(table, dict):
@@ -288,6 +319,11 @@ def _sensors(table: Any, source: str) -> tuple[Any, int]:
         raise ConfigError(
             f"{source}: sensors.delay = {p.delay!r}: must be a whole number of samples; "
             f"allowed: 0, 1, ..., sensors.delay_max = {delay_max}"
+        )
+    if p.ticks != round(p.ticks):
+        raise ConfigError(
+            f"{source}: sensors.ticks = {p.ticks!r}: must be {WHOLE['sensors.ticks']}; "
+            "allowed: 0 (no encoder), 1, 2, ..."
         )
     if p.delay > delay_max:
         raise ConfigError(
@@ -415,11 +451,17 @@ def key_reference() -> str:
     """Markdown reference of every config key: default, allowed range, unit, doc."""
     lines = ["| key | default | allowed | unit | meaning |", "| --- | --- | --- | --- | --- |"]
 
+    def cell(text) -> str:
+        # a pipe would end the cell, and `<name>` would read as an HTML tag (every cell: a
+        # plugin's scheme or gain may document itself with either)
+        return re.sub(r"<(?=[A-Za-z])", "&lt;", str(text).replace("|", "\\|"))
+
     def row(key, default, meta):
-        unit = meta.get("unit", "")
-        # a pipe would end the cell, and `<name>` would read as an HTML tag
-        doc = re.sub(r"<(?=[A-Za-z])", "&lt;", meta["doc"].replace("|", "\\|"))
-        lines.append(f"| `{key}` | {default!r} | {allowed_range(meta)} | {unit} | {doc} |")
+        unit = cell(meta.get("unit", ""))
+        doc = cell(meta["doc"])
+        lines.append(
+            f"| `{key}` | {cell(repr(default))} | {cell(allowed_range(meta))} | {unit} | {doc} |"
+        )
 
     def walk(cls, prefix):
         for f in dataclasses.fields(cls):
@@ -434,15 +476,15 @@ def key_reference() -> str:
     )
     walk(SimSettings, "sim")
     for kind, cls in REFERENCES.items():
-        lines.append(f"| `reference.kind` = {kind!r} | | | | {cls.__doc__.splitlines()[0]} |")
+        lines.append(f"| `reference.kind` = {kind!r} | | | | {cell(cls.__doc__.splitlines()[0])} |")
         walk(cls, "reference")
     for kind, cls in MODELS.items():
-        lines.append(f"| `model.kind` = {kind!r} | | | | {cls.__doc__.splitlines()[0]} |")
+        lines.append(f"| `model.kind` = {kind!r} | | | | {cell(cls.__doc__.splitlines()[0])} |")
         walk(cls, "model")
     for name, cls in SECTION_TYPES.items():
         walk(cls, name)
     for name, s in SCHEMES.items():
-        lines.append(f"| `gains` for scheme {name!r} | | | | {s.doc} |")
+        lines.append(f"| `gains` for scheme {name!r} | | | | {cell(s.doc)} |")
         walk(s.gains, "gains")
     row("detection.target_pfa", 0.01, TARGET_PFA)
     walk(DetectorParams, "detection.NAME")

@@ -1,11 +1,14 @@
-"""Running a sweep: in memory (`run`) or into a folder (`sweep`: chunks, resume, processes).
+"""Running a sweep: in memory (`run_sweep`) or into a folder (`sweep_folder`: chunks, resume,
+processes).
 
 Both share the chunk loop (`_Runner`): each chunk of draws goes through every scheme's
-compiled batch and comes back as a table of drawn values and metrics. `run(spec)` keeps the
-chunks in memory and returns a `SweepResult`; `sweep(spec, out)` writes each chunk to
+compiled batch and comes back as a table of drawn values and metrics. `run_sweep(spec)` keeps
+the chunks in memory and returns a `SweepResult`; `sweep_folder(spec, out)` writes each chunk to
 `out/chunks/` as it finishes (so that `--resume` can skip it), merges them and writes the
 same `SweepResult` with `SweepResult.write`: `draws.parquet`, `summary.csv`, `paired.csv`,
-`sensitivity.csv` and `manifest.json`, staged and moved into place at the end, after an
+`sensitivity.csv` and `manifest.json` (with a severity axis also `curves.csv` and
+`curves_paired.csv`, with requirements `margins.csv` and `pass_rates.csv`: `robust`), staged
+and moved into place at the end, after an
 earlier run's results were removed, under the folder's lock (`outdir`). With several
 processes (`jax.distributed`), process i runs chunks i, i + P, i + 2P, ... into the shared
 folder and process 0 merges.
@@ -24,8 +27,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import budget, metrics, outdir
-from .batch import batched_scenario, compile_batch, local_mesh, metric_order
+from . import budget, compile_cache, metrics, outdir
+from .batching import batched_scenario, compile_batch, local_mesh, metric_order
 from .chunks import (
     chunk_path,
     chunk_size,
@@ -38,16 +41,21 @@ from .chunks import (
     state_path,
     wait_for_chunks,
 )
+from .diverged import masked
 from .draws import DrawTable
 from .dtype import float_dtype
 from .progress import bar as progress_bar
+from .requirements import describe as describe_requirements
 from .schemes import SCHEMES
 from .specs import ConfigError, warn
-from .sweep_spec import SweepSpec, describe, noise_keys, noise_values, resolve
+from .study import study_from_manifest, with_units
+from .sweep_spec import SweepSpec, describe, from_any, noise_keys, noise_values, resolve
 
 DATA_FILES = ("draws.parquet", "summary.csv", "paired.csv", "sensitivity.csv")
 DETECTION_FILES = ("detection.csv", "detection_summary.csv")  # with [detection] only
-RESULT_FILES = (*DATA_FILES, *DETECTION_FILES, "manifest.json")
+# degradation curves (with a severity axis) and tolerance margins (with requirements)
+ROBUST_FILES = ("curves.csv", "curves_paired.csv", "margins.csv", "pass_rates.csv")
+RESULT_FILES = (*DATA_FILES, *DETECTION_FILES, *ROBUST_FILES, "manifest.json")
 # what the CLI draws from a result (removed with an earlier run's results)
 FIGURE_PATTERNS = (
     "dist_*.png",
@@ -55,13 +63,28 @@ FIGURE_PATTERNS = (
     "paired*.png",
     "roc_*.png",
     "delay_*.png",
+    "curve_*.png",
+    "margins.png",
     "report.html",
 )
 
 
 @dataclasses.dataclass
 class SweepResult:
-    """A finished sweep: one row per (draw, scheme) in `draws`, the statistics, the manifest."""
+    """A finished sweep: one row per (draw, scheme) in `draws`, the statistics, the manifest.
+
+    With grid axes, `summary` and `paired` hold the pooled rows (`pooled` True) and one group
+    of rows per grid cell (the grid values as columns; `stats.by_cell`). With a severity axis
+    (a grid axis, `severity = true` or `[[curve]]`), `curves` and `curves_paired` hold the
+    degradation curves; with requirements, `margins` and `pass_rates` the tolerance margins
+    (`robust.curves`, `robust.margins`). The methods `curves`, `curve_pairs`, `margins`,
+    `cell_paired`, `curve_figure`, `margin_figure` and `headline` give them from a notebook,
+    recomputed from the draws where other settings are asked for.
+
+    What `nwmr sweep` writes and draws, from Python: `figures()` (the figures as matplotlib
+    Figures), `write(out)` (the files, the figures and report.html), `report(out)` (the
+    same, returning the report's path), `SweepResult.read(out)` (a folder's result back).
+    """
 
     draws: object  # pandas.DataFrame (pandas is imported lazily)
     summary: object
@@ -70,26 +93,38 @@ class SweepResult:
     manifest: dict
     detection: object = None  # per threshold: p_fa, p_d (with [detection] only)
     detection_summary: object = None  # AUC and the operating point at detection.target_pfa
+    curves_table: object = None  # curves.csv: statistics per severity bin (robust.curves)
+    curves_paired: object = None  # curves_paired.csv: paired comparisons per bin
+    margins_table: object = None  # margins.csv: pass rates and tolerance margins
+    pass_rates: object = None  # pass_rates.csv: per bin pass rates and the isotonic fit
 
     @classmethod
     def read(cls, out: str | Path) -> SweepResult:
         """The result files of sweep folder `out`; `ConfigError` (one line) when a file is
         missing, cannot be read or is not the one its manifest was written with."""
-        import json
-
         import pandas as pd
 
         out = Path(out)
-        for f in ("manifest.json", *DATA_FILES):
+        if not (out / "manifest.json").is_file():
+            raise ConfigError(
+                f"{out}: has no manifest.json; is it the --out folder of `nwmr sweep`?"
+            )
+        manifest = outdir.read_manifest(out)
+        if outdir.study_kind(out, manifest) == "comparison":
+            raise ConfigError(
+                f"{out}: is a tuned comparison; read its sweeps {out}/default and {out}/tuned"
+            )
+        if not {"schemes", "drawn", "plots"} <= set(manifest):
+            raise ConfigError(f"{out}/manifest.json: cannot be read (not a sweep manifest)")
+        outdir.verify(out, manifest)  # every file it lists, before any is trusted
+        for f in DATA_FILES:
             if not (out / f).is_file():
                 raise ConfigError(f"{out}: has no {f}; is it the --out folder of `nwmr sweep`?")
-        try:
-            manifest = json.loads((out / "manifest.json").read_text())
-            if not isinstance(manifest, dict) or not {"schemes", "drawn", "plots"} <= set(manifest):
-                raise ValueError("not a sweep manifest")
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"{out}/manifest.json: cannot be read ({exc})") from None
-        outdir.verify(out, manifest)
+            if f not in manifest.get("files", {}):
+                raise ConfigError(
+                    f"{out}: manifest.json lists no checksum of {f} (written by another "
+                    "version or by hand); run the sweep again"
+                )
         frames = {}
         for f in DATA_FILES:
             try:
@@ -99,19 +134,44 @@ class SweepResult:
                 raise ConfigError(
                     f"{out}/{f}: cannot be read ({type(exc).__name__}); run the sweep again"
                 ) from None
-        det = {f: pd.read_csv(out / f) for f in DETECTION_FILES if (out / f).is_file()}
+        opt = {}
+        for f in (*DETECTION_FILES, *ROBUST_FILES):
+            if f in manifest.get("files", {}):  # verified above; a stray copy is not read
+                try:
+                    opt[f] = pd.read_csv(out / f)
+                except Exception as exc:  # noqa: BLE001 - pandas raises many kinds
+                    raise ConfigError(
+                        f"{out}/{f}: cannot be read ({type(exc).__name__}); run the sweep again"
+                    ) from None
         return cls(
             frames["draws.parquet"],
             frames["summary.csv"],
             frames["paired.csv"],
             frames["sensitivity.csv"],
             manifest,
-            det.get("detection.csv"),
-            det.get("detection_summary.csv"),
+            opt.get("detection.csv"),
+            opt.get("detection_summary.csv"),
+            *(opt.get(f) for f in ROBUST_FILES),
         )
 
-    def write(self, out: str | Path) -> Path:
-        """Write the result files into `out` (staged, then moved into place, manifest last).
+    def figures(self, metrics=None, bins: int | None = None) -> list[tuple[str, object]]:
+        """Every figure of this sweep as (file name, matplotlib Figure) pairs, the ones `nwmr
+        sweep` writes (`figures.sweep_figure_set`): per metric (default: the spec's plot
+        metrics) its distribution, drawn-value and paired figures, the forest plot, and with
+        [detection] the ROC and delay figures. Nothing is saved or shown."""
+        from .figures import sweep_figure_set
+
+        return sweep_figure_set(self, metrics, bins)
+
+    def report(self, out: str | Path, figures: bool = True) -> Path:
+        """Write this result into folder `out` as `write` does (the files, the figures unless
+        `figures` is false, report.html); the path of report.html."""
+        return self.write(out, figures=figures, report=True) / "report.html"
+
+    def write(self, out: str | Path, figures: bool = True, report: bool = True) -> Path:
+        """Write the result files into `out` (staged, then moved into place, manifest last),
+        then, unless asked not to, the figures (PNG, as `nwmr sweep` draws them) and
+        report.html; returns `out`.
 
         An earlier run's results and figures are removed first, so that `out` never mixes
         two runs; the manifest records each file's SHA-256 (`outdir.verify` checks them).
@@ -120,6 +180,8 @@ class SweepResult:
 
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr sweep"):
+            # whatever study was in `out` goes (its chunks stay: they may be this sweep's)
+            outdir.claim(out, "sweep", keep=("chunks",))
             outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
             stage = out / f".staging-{os.getpid()}"
             shutil.rmtree(stage, ignore_errors=True)
@@ -133,13 +195,200 @@ class SweepResult:
                     write_csv(self.detection, stage / "detection.csv")
                     write_csv(self.detection_summary, stage / "detection_summary.csv")
                     files += DETECTION_FILES
+                for name, table in zip(ROBUST_FILES, self._robust_tables(), strict=True):
+                    if table is not None:
+                        write_csv(table, stage / name)
+                        files.append(name)
                 self.manifest["files"] = outdir.checksums(stage, tuple(files))
                 write_json(self.manifest, stage / "manifest.json")
                 for name in (*files, "manifest.json"):
                     os.replace(stage / name, out / name)
             finally:
                 shutil.rmtree(stage, ignore_errors=True)
+            if figures:
+                from .figures import write_sweep_figures
+
+                write_sweep_figures(self, out)
+            if report:
+                from .report import write_report
+
+                write_report(out)
         return out
+
+    def _robust_tables(self) -> tuple:
+        return self.curves_table, self.curves_paired, self.margins_table, self.pass_rates
+
+    # --- robustness analysis from a notebook (robust/) ------------------------------------
+
+    def _axes(self) -> list:
+        from .robust.curves import Axis
+
+        axes = self.manifest.get("severity") or []  # none in a folder of an older version
+        return [Axis(**{**a, "metrics": tuple(a["metrics"])}) for a in axes]
+
+    def _axis(self, key: str | None, bins: int | None = None, metrics=None):
+        """The severity axis `key` (a stored axis, or any drawn key), with `bins`/`metrics`."""
+        from .robust.curves import Axis
+
+        axes = {a.key: a for a in self._axes()}
+        if key is None:
+            if not axes:
+                raise ConfigError("this sweep has no severity axis; name a drawn key")
+            key = next(iter(axes))
+        if key in axes:
+            ax = axes[key]
+        elif key in self.manifest["drawn"]:
+            dist = next(d["dist"] for d in self.manifest["draws"] if d["key"] == key)
+            discrete = dist in ("grid", "choice")
+            ax = Axis(key, discrete=discrete, grid=dist == "grid")
+        else:
+            drawn = ", ".join(self.manifest["drawn"]) or "none"
+            raise ConfigError(f"{key!r}: not a drawn key of this sweep; drawn: {drawn}")
+        if bins is not None:
+            ax = dataclasses.replace(ax, bins=int(bins))
+        if metrics is not None:
+            ax = dataclasses.replace(ax, metrics=tuple(metrics))
+        return ax
+
+    def _stat_args(self) -> tuple:
+        m = self.manifest
+        return m.get("bootstrap", 200), m.get("confidence", 0.95), m["seed"]
+
+    def _curve_metrics(self) -> list[str]:
+        m = self.manifest
+        return list(m.get("curve_metrics") or m["plots"]["metrics"])
+
+    def curves(self, key: str | None = None, bins: int | None = None, metrics=None):
+        """The degradation curves (`curves.csv`) as a DataFrame: all of them, or those of
+        severity `key`; recomputed from the draws for `bins` equal-count bins, other
+        `metrics` or a drawn key that is no severity axis of the spec."""
+        from .robust import curves as rc
+
+        stored = self.curves_table
+        if bins is None and metrics is None and stored is not None:
+            if key is None:
+                return stored
+            if key in set(stored["axis"]):
+                return stored[stored["axis"] == key].reset_index(drop=True)
+        ax = self._axis(key, bins, metrics)
+        m = self.manifest
+        return rc.curves(
+            self.draws, m["schemes"], m["drawn"], [ax], self._curve_metrics(), *self._stat_args()
+        )
+
+    def curve_pairs(self, key: str | None = None, bins: int | None = None, metrics=None):
+        """The paired comparisons per bin (`curves_paired.csv`), as `curves` selects them."""
+        from .robust import curves as rc
+
+        stored = self.curves_paired
+        if bins is None and metrics is None and stored is not None:
+            if key is None:
+                return stored
+            if key in set(stored["axis"]):
+                return stored[stored["axis"] == key].reset_index(drop=True)
+        ax = self._axis(key, bins, metrics)
+        m = self.manifest
+        return rc.curve_pairs(
+            self.draws,
+            m["schemes"],
+            m["drawn"],
+            [ax],
+            self._curve_metrics(),
+            *self._stat_args(),
+            m["n_draws"],
+            m.get("grid_keys", []),
+        )
+
+    def cell_paired(self, scheme: str, key: str, baseline: float, metrics=None):
+        """Scheme `scheme` in every cell of grid axis `key` against itself at `key =
+        baseline`, draw by draw (the cells share their random values), as a DataFrame."""
+        from .robust.curves import cell_differences
+
+        m = self.manifest
+        grid = m.get("grid_keys") or [d["key"] for d in m["draws"] if d["dist"] == "grid"]
+        if key not in grid:
+            raise ConfigError(f"{key!r}: not a grid axis of this sweep; grid: {grid or 'none'}")
+        return cell_differences(
+            self.draws,
+            scheme,
+            key,
+            float(baseline),
+            m["n_draws"],
+            grid,
+            m["drawn"],
+            metrics,
+            *self._stat_args(),
+        )
+
+    def margins(self, requirements=None, keys=None):
+        """The tolerance margins (`margins.csv`) as a DataFrame; recomputed for other
+        `requirements` (Requirement objects, or [[requirement]] tables as dicts) or severity
+        `keys`."""
+        if requirements is None and keys is None and self.margins_table is not None:
+            return self.margins_table
+        return self._margins(requirements, keys)[0]
+
+    def _margins(self, requirements=None, keys=None):
+        from .requirements import Requirement, from_tables
+        from .robust import margins as rm
+        from .stats import metric_columns
+
+        m = self.manifest
+        if requirements is None:
+            reqs = [
+                Requirement(r["metric"], r["bound"], r["upper"], r["p"], r["label"])
+                for r in m["requirements"]
+            ]
+        else:
+            reqs = list(requirements)
+            if reqs and isinstance(reqs[0], dict):
+                names = metric_columns(self.draws, m["drawn"])
+                reqs = list(from_tables(reqs, names, "requirements"))
+        axes = self._axes() if keys is None else [self._axis(k) for k in keys]
+        return rm.margins(self.draws, m["schemes"], reqs, axes, *self._stat_args())
+
+    def curve_figure(self, metric: str, key: str | None = None):
+        """The degradation curve of `metric` against severity `key` (default: every axis of
+        the spec), as a matplotlib Figure (`curve_<metric>.png`)."""
+        from .robust.plots import curve_figure
+        from .study import study_from_manifest
+
+        axes = [key] if key is not None else None
+        curves = self.curves(key) if key is not None else self.curves_table
+        pairs = self.curve_pairs(key) if key is not None else self.curves_paired
+        have = sorted(set(curves["metric"])) if curves is not None else []
+        if metric not in have:
+            raise ConfigError(
+                f"{metric!r}: no degradation curve of it in this sweep; curves of: "
+                f"{', '.join(have) or 'none (no severity axis)'}; res.curve_figure(metric, "
+                "key) with `key` a drawn key computes one"
+            )
+        return curve_figure(
+            curves,
+            pairs,
+            study_from_manifest(self.manifest),
+            metric,
+            self.manifest,
+            axes,
+            self.pass_rates,
+        )
+
+    def margin_figure(self):
+        """The pass rates per bin, their isotonic fits and the margins (`margins.png`)."""
+        from .robust.plots import margin_figure
+        from .study import study_from_manifest
+
+        return margin_figure(
+            self.margins(), self.pass_rates, study_from_manifest(self.manifest), self.manifest
+        )
+
+    def headline(self) -> list[str]:
+        """The headline sentences (what `nwmr sweep` prints first and the report opens with)."""
+        from .robust.headline import sentences
+
+        return sentences(
+            self.manifest, self.summary, self.paired, self.curves_table, self.margins_table
+        )
 
 
 def check_runnable(spec: SweepSpec) -> None:
@@ -199,6 +448,12 @@ class _Runner:
     """The chunk loop's core: chunk i of the spec's draws through every scheme's batch."""
 
     def __init__(self, spec: SweepSpec, chunk: int | None):
+        if spec.tuned:
+            raise ConfigError(
+                f"{spec.source}: has a [tune] table: a tuned comparison runs with `nwmr sweep` "
+                "(or nwmr_jax.compare.run), which tunes every scheme first"
+            )
+        compile_cache.enable()  # a notebook's first sweep: the CLI has turned it on already
         self.spec = spec
         self.mesh = local_mesh()
         self.chunk = chunk_size(spec, self.mesh.devices.size, chunk)
@@ -235,6 +490,7 @@ class _Runner:
             t0 = time.perf_counter()
             m = self.compiled[name](p)
             m = {k: np.asarray(m[k])[: hi - lo] for k in metric_order(m)}
+            m = masked(m)  # a diverged draw's metrics are NaN, not its frozen sums
             self.run_s += time.perf_counter() - t0
             cols = {"draw": idx[: hi - lo], "scheme": name}
             cols.update({k: v[: hi - lo] for k, v in vals.items()})
@@ -261,22 +517,26 @@ class _Runner:
         }
 
 
-def run(spec: SweepSpec, progress: bool = True, chunk: int | None = None) -> SweepResult:
-    """Run every draw of `spec` in memory (no files); the draws, statistics and manifest.
+def run_sweep(
+    spec: SweepSpec | str | Path | dict, progress: bool = True, chunk: int | None = None
+) -> SweepResult:
+    """Run every draw of `spec` (a SweepSpec, a spec file or its table) in memory (no files);
+    the draws, statistics and manifest.
 
-    >>> from nwmr_jax import sweep_spec
-    >>> spec = sweep_spec.from_any({
+    >>> import nwmr_jax as nw
+    >>> spec = nw.load_sweep_spec({
     ...     "base": "configs/circle_kinematic.toml", "schemes": ["kanayama"], "n_draws": 4,
     ...     "bootstrap": 0,
     ...     "override": {"sim": {"horizon": 0.5}, "metrics": {"t_settle": 0.2}, "faults": []},
     ...     "draw": [{"key": "initial.dy", "dist": "uniform", "low": -0.1, "high": 0.1}],
     ... })
-    >>> res = run(spec, progress=False)
+    >>> res = nw.run_sweep(spec, progress=False)
     >>> len(res.draws), res.manifest["n_total"], bool(res.draws["diverged"].any())
     (4, 4, False)
     """
     import pandas as pd
 
+    spec = from_any(spec)
     check_runnable(spec)
     check_sizes(spec, chunk)
     t0 = time.perf_counter()
@@ -293,10 +553,10 @@ def run(spec: SweepSpec, progress: bool = True, chunk: int | None = None) -> Swe
         if bar is not None:
             bar.close()
     df = sort_draws(spec, pd.concat(frames, ignore_index=True))
-    return finish(spec, df, r.info(r.n_chunks), t0, resumed=False)
+    return result_of(spec, df, r.info(r.n_chunks), t0, resumed=False)
 
 
-def run_sweep(
+def run_chunks(
     spec: SweepSpec,
     out: str | Path,
     chunk: int | None = None,
@@ -308,7 +568,7 @@ def run_sweep(
 
     `stop_after` stops after that many chunks of this call (to simulate an interruption).
     A resumed chunk file that is missing, has no recorded checksum or does not match it is
-    recomputed (with a warning). Merging and statistics are `sweep`'s job.
+    recomputed (with a warning). Merging and statistics are `sweep_folder`'s job.
     """
     from .results import write_json, write_parquet
 
@@ -390,6 +650,8 @@ def _read_state(path: Path) -> dict:
 def _chunk_ok(out: Path, i: int, sums: dict[str, str]) -> bool:
     path = chunk_path(out, i)
     if not path.exists():
+        if str(i) in sums:  # finished once, then deleted
+            warn(f"{path}: missing, though chunks/sweep.json has its checksum; recomputing it")
         return False
     if str(i) not in sums:
         warn(f"{path}: no checksum in chunks/sweep.json (cut off while written?); recomputing it")
@@ -431,7 +693,7 @@ def _env_int(name: str, default: int) -> int:
         raise ConfigError(f"{name}={raw!r}: must be an integer") from None
 
 
-def sweep(
+def sweep_folder(
     spec: SweepSpec,
     out: str | Path,
     chunk: int | None = None,
@@ -453,9 +715,12 @@ def sweep(
         if first:
             if resume:
                 check_resume(spec, out, chunk)  # before anything of the old run is removed
+            # whatever study was in `out` goes, before the first chunk (run_chunks keeps or
+            # clears chunks/ itself: --resume reuses them)
+            outdir.claim(out, "sweep", keep=("chunks",))
             outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
         t0 = time.perf_counter()
-        info = run_sweep(spec, out, chunk, resume, progress, stop_after)
+        info = run_chunks(spec, out, chunk, resume, progress, stop_after)
         if stop_after is not None and info["chunks_run"] < info["n_chunks"]:
             if not all(chunk_path(out, i).exists() for i in range(info["n_chunks"])):
                 return None
@@ -464,12 +729,12 @@ def sweep(
         if info["process_count"] > 1:
             wait_for_chunks(out, info["n_chunks"])
         df = merge_chunks(spec, out, info["n_chunks"])
-        result = finish(spec, df, info, t0, resume)
-        result.write(out)
+        result = result_of(spec, df, info, t0, resume)
+        result.write(out, figures=False, report=False)  # the CLI draws them (--no-plot)
     return result.manifest
 
 
-def finish(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepResult:
+def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepResult:
     """The statistics and manifest of merged draws `df`."""
     from . import __version__
     from . import stats as st
@@ -478,9 +743,13 @@ def finish(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepRe
     keys, schemes = list(spec.keys), list(spec.schemes)
     cfg0 = spec.configs[schemes[0]]
     manifest = {
+        "kind": "sweep",  # whose folder this is (outdir.claim, nwmr report)
         "spec": spec.source,
         "spec_table": spec.table,
         "base": spec.base,
+        # where the base scenario was read from, absolute: a report made from another
+        # working directory still finds it
+        "base_path": str((Path(spec.root) / spec.base).resolve()),
         "schemes": schemes,
         "draws": describe(spec),
         "drawn": keys,
@@ -499,6 +768,7 @@ def finish(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepRe
         "platform": jax.default_backend(),
         "process_count": info["process_count"],
         "compile_s": info["compile_s"],
+        "compile_cache": compile_cache.status(),
         "run_s": round(info["run_s"], 3),
         "wall_s": 0.0,
         "chunks_run": info["chunks_run"],
@@ -512,21 +782,76 @@ def finish(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepRe
         },
         "t_settle": float(cfg0.scenario.metrics.t_settle),
         "drawn_units": {k: resolve(cfg0.scenario, k, k, spec.source)["unit"] for k in keys},
+        "drawn_docs": {k: resolve(cfg0.scenario, k, k, spec.source)["doc"] for k in keys},
+        "plants": {n: SCHEMES[c.spec.scheme].plant for n, c in spec.configs.items()},
         "sensors": {n: dataclasses.asdict(c.spec.sensors) for n, c in spec.configs.items()},
+        "noise": {n: noise_settings(c.scenario.sensors) for n, c in spec.configs.items()},
         "detection": None,
+        "requirements": describe_requirements(spec.requirements),
+        "overrides": spec.overrides,
     }
+    manifest |= robust_entries(spec)
     det, det_summary, manifest["detection"] = detection_tables(spec, df)
+    by = manifest["grid_keys"]
+    t1 = time.perf_counter()
+    args = (schemes, keys, s.bootstrap, s.confidence, s.seed)
+    study = study_from_manifest(manifest)  # the unit column of every per-metric table
     result = SweepResult(
         draws=df,
-        summary=st.summary(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
-        paired=st.paired(df, schemes, keys, s.bootstrap, s.confidence, s.seed),
+        summary=with_units(st.by_cell(st.summary, df, by, *args), study),
+        paired=with_units(st.by_cell(st.paired, df, by, *args), study),
         sensitivity=st.sensitivity(df, schemes, keys),
         manifest=manifest,
         detection=det,
         detection_summary=det_summary,
     )
+    t2 = time.perf_counter()
+    robust_tables(spec, result)
+    t3 = time.perf_counter()
+    manifest["stats_s"] = {"tables": round(t2 - t1, 3), "robust": round(t3 - t2, 3)}
     manifest["wall_s"] = round(time.perf_counter() - t0, 3)
     return result
+
+
+def curve_metrics(spec: SweepSpec) -> list[str]:
+    """The metrics that get degradation curves by default: the plot metrics, then the
+    metrics the requirements bound."""
+    return list(dict.fromkeys([*spec.plot_metrics, *(r.metric for r in spec.requirements)]))
+
+
+def robust_entries(spec: SweepSpec) -> dict:
+    """What the manifest records for the robustness analysis: the grid axes, the severity
+    axes, the default curve metrics, the statistics' settings and each drawn key's doc."""
+    cfg0 = spec.configs[spec.schemes[0]]
+    return {
+        "grid_keys": [d.key for d in spec.grid_draws],
+        "severity": [dataclasses.asdict(a) for a in spec.curves],
+        "curve_metrics": curve_metrics(spec),
+        "bootstrap": spec.settings.bootstrap,
+        "confidence": spec.settings.confidence,
+        "drawn_docs": {
+            k: resolve(cfg0.scenario, k, k, spec.source).get("doc", "") for k in spec.keys
+        },
+    }
+
+
+def robust_tables(spec: SweepSpec, result: SweepResult) -> None:
+    """Fill `result`'s curves (with a severity axis) and margins (with requirements)."""
+    from .robust import curves as rc
+    from .robust import margins as rm
+
+    s, df = spec.settings, result.draws
+    schemes, keys, axes = list(spec.schemes), list(spec.keys), list(spec.curves)
+    args = (s.bootstrap, s.confidence, s.seed)
+    if axes:
+        ms = curve_metrics(spec)
+        result.curves_table = rc.curves(df, schemes, keys, axes, ms, *args)
+        grid = [d.key for d in spec.grid_draws]
+        result.curves_paired = rc.curve_pairs(df, schemes, keys, axes, ms, *args, s.n_draws, grid)
+    if spec.requirements:
+        result.margins_table, result.pass_rates = rm.margins(
+            df, schemes, spec.requirements, axes, *args
+        )
 
 
 def detection_grids(spec: SweepSpec) -> dict[str, dict[str, tuple]]:
@@ -550,10 +875,49 @@ def detection_tables(spec: SweepSpec, df):
         return None, None, None
     by = [d.key for d in spec.grid_draws]
     table = st.detection(df, grids, spec.settings.confidence, by)
+    for col, what, fix in (
+        ("n_fault_free", "no fault-free draw, so p_fa is undefined",
+         "draw a fault magnitude with dist = 'choice' and a value 0"),
+        ("n_fault", "no draw with a fault, so p_d is undefined",
+         "draw a fault magnitude that is not always 0"),
+    ):  # fmt: skip
+        empty = table.loc[table[col] == 0, "scheme"].unique()
+        if len(empty):
+            warn(f"{spec.source}: detection: {', '.join(empty)} has {what} (among the draws "
+                 f"that did not diverge{', in some grid cell' if by else ''}); {fix}")  # fmt: skip
     target = next(c.spec.detection.target_pfa for n, c in spec.configs.items() if n in grids)
     ops = st.operating_points(table, target, by)
     entry = {"target_pfa": target, "by": by, "estimates": {n: list(g) for n, g in grids.items()}}
+    entry["alarms"] = {n: alarm_settings(c) for n, c in spec.configs.items() if n in grids}
     return table, ops, entry
+
+
+def noise_settings(sensors) -> dict[str, float]:
+    """The numbers of a scheme's measurement model (`sensors.SensorParams`, not the seeds),
+    for the manifest: what the report's study table says about the noise."""
+    return {
+        f.name: float(getattr(sensors, f.name))
+        for f in dataclasses.fields(sensors)
+        if f.name not in ("seed", "draw")
+    }
+
+
+def alarm_settings(cfg) -> dict[str, dict]:
+    """Per watched estimate of a config with [detection]: hold, window (None: unbounded) and
+    t_start in s, and the ROC threshold grid (low, high, n), for the manifest."""
+    det = cfg.spec.detection
+    out = {}
+    for est, grid, p in zip(det.estimates, det.grids, cfg.scenario.detection, strict=True):
+        window = float(p.window)
+        out[est] = {
+            "hold": float(p.hold),
+            "window": window if math.isfinite(window) else None,
+            "t_start": float(p.t_start),
+            "low": float(min(grid)),
+            "high": float(max(grid)),
+            "n": len(grid),
+        }
+    return out
 
 
 def versions(own: str) -> dict:

@@ -15,6 +15,10 @@ Random draws are sampled `n_draws` times; grid axes are crossed with each other 
 random draws, so a spec with grids of sizes g1, g2 runs g1 * g2 * n_draws draws (how the
 values are drawn: `draws`).
 
+Severity axes (degradation curves and tolerance margins, `robust`): every grid axis, every
+[[draw]] with `severity = true`, and the key of every [[curve]] table (key, bins, metrics,
+baseline); [[requirement]] tables bound a metric with a probability (`requirements`).
+
 Ranges: a distribution whose support leaves the allowed range of its key is rejected when the
 spec is read (a value is never silently clipped): normal only for keys that allow any real
 number, lognormal only for keys that allow every positive number; otherwise use uniform or
@@ -36,7 +40,10 @@ from . import metrics as _metrics
 from .config import RunConfig
 from .draws import Draw
 from .params import allowed_range, in_range, leaf
+from .requirements import from_tables as requirements_from_tables
 from .robot import PLANTS
+from .robust.curves import DEFAULT_BINS, Axis
+from .robust.settings import sensitivity_from_table, worst_from_table
 from .schemes import SCHEMES, get_scheme
 from .sim import Scenario
 from .specs import (
@@ -49,7 +56,9 @@ from .specs import (
     read_toml,
     set_path,
     suggest,
+    unknown_scheme,
     warn,
+    with_settings,
 )
 
 DIST_KEYS = {
@@ -68,7 +77,13 @@ DIST_DOCS = {
     "choice": "values [, weights]: one of the values, with probabilities (default equal)",
     "grid": "values, or low, high, num: every value (num points from low to high inclusive)",
 }
-DRAW_KEYS = {"key", "dist"} | {k for req, opt in DIST_KEYS.values() for k in req | opt}
+DRAW_KEYS = {"key", "dist", "severity"} | {k for req, opt in DIST_KEYS.values() for k in req | opt}
+CURVE_KEYS = {
+    "key": "the drawn key whose severity the curve is drawn against",
+    "bins": "equal-count bins of a continuous draw (default 10; a grid or choice: its values)",
+    "metrics": "metrics that get a curve (default: the plot metrics and the requirement metrics)",
+    "baseline": "grid axes: compare each cell with the cell at this value, draw by draw",
+}
 DEFAULT_PLOT_METRICS = ("pos_rmse", "theta_e_rmse", "pos_max", "effort")
 
 
@@ -95,6 +110,10 @@ SPEC_KEYS = {
     "draw": "array of draws ([[draw]]): key, dist and its parameters",
     "plots": "figures: metrics = [...] (default pos_rmse, theta_e_rmse, pos_max, effort), bins",
     "tune": "tune every scheme first, then compare at default and tuned gains (compare.py)",
+    "requirement": "array of requirements ([[requirement]]): metric, max or min, p (probability)",
+    "worst": "the worst-case search of `nwmr worst`: metric or requirement, budget, ...",
+    "sensitivity": "method = rank (rank correlations) or sobol (Sobol indices: n_base, metrics)",
+    "curve": "array of degradation curves ([[curve]]): key, bins, metrics, baseline",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(SweepSettings)},
 }
 PLOT_KEYS = {"metrics": "metrics to draw figures for", "bins": "histogram bins"}
@@ -112,7 +131,13 @@ class SweepSpec:
     settings: SweepSettings
     plot_metrics: tuple[str, ...]
     bins: int
-    tune: Any = None  # compare.TunePlan of a [tune] table
+    tune: Any = None  # compare.TunePlan of a [tune] table (compare.planned sets it)
+    requirements: tuple = ()  # requirements.Requirement of each [[requirement]]
+    worst: Any = None  # robust.settings.WorstSettings of a [worst] table
+    sobol: Any = None  # robust.settings.SobolSettings of [sensitivity] method = "sobol"
+    curves: tuple = ()  # robust.curves.Axis per severity: grid, severity = true, [[curve]]
+    root: str = "."  # the folder `base` and a [tune] table's paths are relative to
+    overrides: dict = dataclasses.field(default_factory=dict)  # --set {key: value}, if any
     notes: tuple[str, ...] = ()  # warnings for the reader to show (`load_spec` shows them)
 
     @property
@@ -139,6 +164,11 @@ class SweepSpec:
     def keys(self) -> tuple[str, ...]:
         return tuple(d.key for d in self.draws)
 
+    @property
+    def tuned(self) -> bool:
+        """A tuned comparison: the spec has a [tune] table (compare.py runs it)."""
+        return "tune" in self.table
+
     def with_overrides(self, **kw) -> SweepSpec:
         return dataclasses.replace(self, settings=dataclasses.replace(self.settings, **kw))
 
@@ -146,29 +176,45 @@ class SweepSpec:
 # --- reading and validating a spec ---------------------------------------------------------
 
 
-def load_spec(path: str | Path) -> SweepSpec:
+def load_spec(path: str | Path, overrides: dict | None = None) -> SweepSpec:
     """Read and validate a sweep spec; raise `ConfigError` (one line) on the first problem.
 
-    What will silently do nothing (a window after the horizon) is shown as a warning."""
-    spec = spec_from_table(read_toml(path), str(path), Path(path).parent)
-    for message in spec.notes:
-        warn(message)
-    return spec
+    `overrides`: {dotted key: value} set in the file's table before it is validated (the
+    command line's --set); what will silently do nothing (a window after the horizon) is shown
+    as a warning."""
+    return warn_notes(read(path, overrides=overrides))
 
 
 def from_any(obj: SweepSpec | str | Path | dict, root: str | Path = ".") -> SweepSpec:
     """A `SweepSpec` from a SweepSpec (returned as is), a spec file's path or a spec table
-    (a dict as TOML would give it; `base` relative to `root`)."""
+    (a dict as TOML would give it; `base` relative to `root`), its notes shown as warnings."""
+    return obj if isinstance(obj, SweepSpec) else warn_notes(read(obj, root))
+
+
+def read(
+    obj: SweepSpec | str | Path | dict, root: str | Path = ".", overrides: dict | None = None
+) -> SweepSpec:
+    """`from_any` without showing the notes (a caller that validates more first shows them
+    with `warn_notes`)."""
     if isinstance(obj, SweepSpec):
         return obj
     if isinstance(obj, (str, Path)):
-        return load_spec(obj)
-    if isinstance(obj, dict):
-        spec = spec_from_table(obj, "<sweep spec>", root)
-        for message in spec.notes:
-            warn(message)
-        return spec
-    raise TypeError(f"a sweep spec is a SweepSpec, a path or a dict, not {type(obj).__name__}")
+        table, source, root = read_toml(obj), str(obj), Path(obj).parent
+    elif isinstance(obj, dict):
+        table, source = obj, "<sweep spec>"
+    else:
+        raise TypeError(f"a sweep spec is a SweepSpec, a path or a dict, not {type(obj).__name__}")
+    if overrides:
+        table = with_settings(table, overrides, source)
+    spec = spec_from_table(table, source, root)
+    return dataclasses.replace(spec, overrides=dict(overrides or {}))
+
+
+def warn_notes(spec: SweepSpec) -> SweepSpec:
+    """Show `spec`'s notes (what will silently do nothing) as warnings; return it."""
+    for message in spec.notes:
+        warn(message)
+    return spec
 
 
 def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSpec:
@@ -195,10 +241,7 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
         raise ConfigError(f"{source}: schemes = {schemes!r}: must be a non-empty array of names")
     for i, name in enumerate(schemes):
         if not isinstance(name, str) or name not in SCHEMES:
-            raise ConfigError(
-                f"{source}: schemes.{i} = {name!r}: unknown scheme"
-                f"{suggest(name, SCHEMES)}; allowed: {', '.join(sorted(SCHEMES))}"
-            )
+            raise ConfigError(f"{source}: schemes.{i} = {name!r}: {unknown_scheme(name, SCHEMES)}")
     if len(set(schemes)) != len(schemes):
         raise ConfigError(f"{source}: schemes = {schemes!r}: a scheme is listed twice")
     per_scheme = table.get("scheme_override", {})
@@ -231,22 +274,37 @@ def spec_from_table(table: dict, source: str, root: Path | str = ".") -> SweepSp
             raise ConfigError(f"{source}: draw.{i}.key = {d.key!r}: drawn twice")
         seen.add(d.key)
     _cross_check(draws, tables, source)
+    flagged = _severity_flags(_draw_array(table, source), source)
     notes = {}
     for cfg in configs.values():  # one line per problem, not one per scheme
         for m in _cfg.advisories(cfg, skip={d.key for d in draws}):
             notes.setdefault(m.replace(cfg.source, f"{source}: base {base}"), None)
     keys = [d.key for d in draws]
     configs = {n: with_noise(c, keys, settings.seed) for n, c in configs.items()}
-    plot_metrics, bins = _plots(table.get("plots", {}), source, configs)
+    names = _common_metrics(configs)
+    plot_metrics, bins = _plots(table.get("plots", {}), source, configs, names)
+    reqs = _requirements(table.get("requirement"), source, configs, names)
+    worst, sobol = _robust(table, source, configs, names, reqs, plot_metrics)
+    curves = _curves(table.get("curve"), draws, flagged, source, configs, names)
     spec = SweepSpec(
-        source, table, base, configs, draws, settings, plot_metrics, bins, notes=tuple(notes)
+        source,
+        table,
+        base,
+        configs,
+        draws,
+        settings,
+        plot_metrics,
+        bins,
+        requirements=reqs,
+        worst=worst,
+        sobol=sobol,
+        curves=curves,
+        notes=tuple(notes),
     )
-    spec = asking(spec, asked_metrics(table, plot_metrics))
-    if "tune" in table:  # validated here so that a bad [tune] fails before anything runs
-        from .compare import plan
-
-        spec = dataclasses.replace(spec, tune=plan(table, spec, source, root))
-    return spec
+    spec = asking(spec, asked_metrics(spec))
+    # a [tune] table (a tuned comparison) is validated by compare.planned, the layer that
+    # knows tune specs: nwmr_jax.load_sweep_spec and `nwmr sweep` read specs through it
+    return dataclasses.replace(spec, root=str(root))
 
 
 def _override_errors(
@@ -280,11 +338,19 @@ def _has_path(table: Any, kp: str) -> bool:
     return True
 
 
-def asked_metrics(table: dict, plot_metrics) -> tuple[str, ...]:
-    """The metrics a sweep spec asks for: its [plots] metrics and its [tune] objective's."""
-    tune = table.get("tune")
+def asked_metrics(spec: SweepSpec) -> tuple[str, ...]:
+    """The metrics a sweep spec asks for: its [plots] metrics, its requirements', curves',
+    [worst] and [sensitivity] metrics and its [tune] objective's."""
+    tune = spec.table.get("tune")
     objective = tune.get("objective") if isinstance(tune, dict) else None
-    return (*plot_metrics, *(objective if isinstance(objective, dict) else ()))
+    return (
+        *spec.plot_metrics,
+        *(r.metric for r in spec.requirements),
+        *(m for a in spec.curves for m in a.metrics),
+        *((spec.worst.metric,) if spec.worst is not None else ()),
+        *(spec.sobol.metrics if spec.sobol is not None else ()),
+        *(objective if isinstance(objective, dict) else ()),
+    )
 
 
 def asking(spec: SweepSpec, metric_names) -> SweepSpec:
@@ -351,6 +417,13 @@ def resolve(scenario: Scenario, key: Any, kp: str, source: str) -> dict:
             f"{source}: {kp} = {key!r}: `{head}` is the static structure of a run and cannot "
             f"be drawn; use `override` or one sweep per value"
         )
+    if head == "detection":
+        raise ConfigError(
+            f"{source}: {kp} = {key!r}: the [detection] settings cannot be drawn; the ROC grid "
+            "(detection.<estimate>.roc_low, roc_high, roc_n) already runs every threshold of "
+            "a sweep (detection.csv: p_fa, p_d per threshold); set hold, window or t_start in "
+            "override, or one sweep per value"
+        )
     node: Any = scenario
     meta: dict | None = None
     done = []
@@ -391,6 +464,7 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
             f"it cannot be drawn"
         )
     metas = [resolve(c.scenario, key, f"{path}.key", source) for c in configs.values()]
+    whole = _cfg.WHOLE.get(key)
     dist = d.get("dist")
     if not isinstance(dist, str) or dist not in DIST_KEYS:
         raise ConfigError(
@@ -398,7 +472,7 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
             f"{suggest(dist, DIST_KEYS)}; allowed: {', '.join(DIST_KEYS)}"
         )
     required, optional = DIST_KEYS[dist]
-    params = {k: v for k, v in d.items() if k not in ("key", "dist")}
+    params = {k: v for k, v in d.items() if k not in ("key", "dist", "severity")}
     for k in params:
         if k not in required | optional:
             raise ConfigError(
@@ -454,6 +528,11 @@ def _draw(d: dict, path: str, configs: dict[str, RunConfig], source: str) -> Dra
         raise ConfigError(
             f"{source}: {path}: [low, high] lies more than 8 std from the mean; "
             "use a uniform distribution"
+        )
+    if whole and (dist not in ("choice", "grid") or any(v != round(v) for v in values)):
+        raise ConfigError(
+            f"{source}: {path}: {key} must be {whole}; draw it from dist = 'choice' or "
+            "'grid' with whole values"
         )
     draw = Draw(key, dist, args, values, weights)
     lo, hi = draw.support()
@@ -518,18 +597,24 @@ def _cross_check(draws: tuple[Draw, ...], tables: dict, source: str) -> None:
                 )
 
 
-def _plots(table: Any, source: str, configs: dict) -> tuple[tuple[str, ...], int]:
-    """The metrics every compared scheme's plant has (com_*: all on the torque plant);
-    observer metrics are looked up in the `configs`' rollouts when one is asked for."""
-    if not isinstance(table, dict):
-        raise ConfigError(f"{source}: plots = {table!r}: must be a table")
-    check_keys(table, PLOT_KEYS, "plots", source)
+def _common_metrics(configs: dict) -> list[str]:
+    """The metrics every compared scheme's plant has (com_*: all on the torque plant)."""
     plants = [PLANTS[get_scheme(c.spec.scheme).plant] for c in configs.values()]
-    names = [
+    return [
         n
         for n in _metrics.names(plant=plants[0])
         if all(n in _metrics.names(plant=q) for q in plants[1:])
     ]
+
+
+def _plots(
+    table: Any, source: str, configs: dict, names: list[str]
+) -> tuple[tuple[str, ...], int]:
+    """The [plots] table, its metrics among `names` (`_common_metrics`); observer metrics
+    are looked up in the `configs`' rollouts when one is asked for."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: plots = {table!r}: must be a table")
+    check_keys(table, PLOT_KEYS, "plots", source)
     ms = table.get("metrics", list(DEFAULT_PLOT_METRICS))
     if not isinstance(ms, list):
         raise ConfigError(f"{source}: plots.metrics = {ms!r}: must be an array of metric names")
@@ -546,6 +631,132 @@ def _plots(table: Any, source: str, configs: dict) -> tuple[tuple[str, ...], int
     if isinstance(bins, bool) or not isinstance(bins, int) or not 1 <= bins <= 1000:
         raise ConfigError(f"{source}: plots.bins = {bins!r}: must be an integer in [1, 1000]")
     return tuple(ms), bins
+
+
+def _requirements(raw: Any, source: str, configs: dict, names: list[str]) -> tuple:
+    """The [[requirement]] tables; the observer metrics are traced only when one names a
+    metric that is not a tracking metric."""
+    if raw is None:
+        return ()
+    names = list(names)
+    asked = [r.get("metric") for r in raw if isinstance(r, dict)] if isinstance(raw, list) else []
+    if any(isinstance(m, str) and m not in names for m in asked):
+        names = names + _estimation_metrics(configs)
+    return requirements_from_tables(raw, names, source)
+
+
+def _robust(
+    table: dict, source: str, configs: dict, names: list[str], reqs: tuple, plot_metrics
+):
+    """The [worst] and [sensitivity] tables (robust.settings); observer metrics are traced
+    only when one of them names a metric that is not a tracking metric."""
+    names = list(names)
+    worst, sens = table.get("worst"), table.get("sensitivity")
+    asked = [worst.get("metric")] if isinstance(worst, dict) else []
+    if isinstance(sens, dict) and isinstance(sens.get("metrics"), list):
+        asked += sens["metrics"]
+    if any(isinstance(m, str) and m not in names for m in asked):
+        names = names + _estimation_metrics(configs)
+    return (
+        worst_from_table(worst, names, reqs, plot_metrics, source),
+        sensitivity_from_table(sens, names, plot_metrics, source),
+    )
+
+
+def _severity_flags(raw: list, source: str) -> list[bool]:
+    """Each [[draw]]'s `severity` (default false): its key is an axis of degradation curves
+    and tolerance margins."""
+    out = []
+    for i, d in enumerate(raw):
+        v = d.get("severity", False)
+        if not isinstance(v, bool):
+            raise ConfigError(f"{source}: draw.{i}.severity = {v!r}: must be true or false")
+        out.append(v)
+    return out
+
+
+def _curves(
+    raw: Any, draws: tuple, flagged: list[bool], source: str, configs: dict, names: list[str]
+):
+    """The severity axes (robust.curves.Axis), in draw order: every grid axis, every draw
+    with `severity = true` and every key of a [[curve]] table (whose settings it takes)."""
+    if raw is None:
+        raw = []
+    if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw):
+        raise ConfigError(f"{source}: curve = {raw!r}: must be an array of tables ([[curve]])")
+    by_key = {d.key: d for d in draws}
+    tables: dict[str, tuple[int, dict]] = {}
+    for i, c in enumerate(raw):
+        path = f"curve.{i}"
+        check_keys(c, CURVE_KEYS, path, source)
+        key = c.get("key")
+        if key not in by_key:
+            raise ConfigError(
+                f"{source}: {path}.key = {key!r}: not a drawn key{suggest(key, by_key)}; "
+                f"drawn: {', '.join(by_key) or 'none'}"
+            )
+        if key in tables:
+            raise ConfigError(f"{source}: {path}.key = {key!r}: has a curve already")
+        tables[key] = (i, c)
+    axes = []
+    for d, flag in zip(draws, flagged, strict=True):
+        if not (d.is_grid or flag or d.key in tables):
+            continue
+        discrete = d.dist in ("grid", "choice")
+        i, c = tables.get(d.key, (None, {}))
+        path = f"curve.{i}"
+        bins = c.get("bins", DEFAULT_BINS)
+        if "bins" in c:
+            if discrete:
+                raise ConfigError(
+                    f"{source}: {path}.bins = {bins!r}: {d.key} is drawn from {d.dist}, whose "
+                    "bins are its values; remove bins"
+                )
+            if isinstance(bins, bool) or not isinstance(bins, int) or not 2 <= bins <= 100:
+                raise ConfigError(
+                    f"{source}: {path}.bins = {bins!r}: must be an integer in [2, 100]"
+                )
+        metrics = ()
+        if "metrics" in c:
+            ms = c["metrics"]
+            if not isinstance(ms, list) or not ms:
+                raise ConfigError(
+                    f"{source}: {path}.metrics = {ms!r}: must be a non-empty array of metric names"
+                )
+            metrics = _metric_names(ms, f"{path}.metrics", source, configs, names)
+        baseline = None
+        if "baseline" in c:
+            baseline = number(c["baseline"], f"{path}.baseline", source)
+            if not d.is_grid:
+                raise ConfigError(
+                    f"{source}: {path}.baseline = {fmt(baseline)}: only a grid axis has cells to "
+                    f"compare; {d.key} is drawn from {d.dist}"
+                )
+            if baseline not in d.values:
+                raise ConfigError(
+                    f"{source}: {path}.baseline = {fmt(baseline)}: not a value of the grid; "
+                    f"allowed: {', '.join(fmt(v) for v in d.values)}"
+                )
+        axes.append(Axis(d.key, bins, discrete, d.is_grid, metrics, baseline))
+    return tuple(axes)
+
+
+def _metric_names(
+    ms: list, path: str, source: str, configs: dict, names: list[str]
+) -> tuple[str, ...]:
+    """`ms` checked against the metrics every compared scheme returns (observer metrics looked
+    up only when one is asked for)."""
+    names = list(names)
+    traced = False
+    for j, m in enumerate(ms):
+        if isinstance(m, str) and m not in names and not traced:
+            names, traced = names + _estimation_metrics(configs), True
+        if m not in names or m == "diverged":
+            raise ConfigError(
+                f"{source}: {path}.{j} = {m!r}: unknown metric{suggest(m, names)}; "
+                f"allowed: {', '.join(n for n in names if n != 'diverged')}"
+            )
+    return tuple(ms)
 
 
 def _estimation_metrics(configs: dict) -> list[str]:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from nwmr_jax import cli, config, docgen
+from nwmr_jax.cli import registry as cli_registry
 from nwmr_jax.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,14 +33,14 @@ def _sections(text: str) -> dict[str, str]:
 
 def test_every_command_and_flag_is_on_the_commands_page():
     """Read from argparse's own help text, not from docgen's walk of the parser."""
-    parser = cli._parser()
+    parser = cli.parser()
     names = re.findall(r"^    (\w+)\b", parser.format_help(), flags=re.M)
     assert len(names) >= 8 and "run" in names and "reproduce" in names
     sections = _sections((ROOT / "docs/commands.md").read_text())
     assert sorted(sections) == sorted(names), FIX
     readme = (ROOT / "README.md").read_text()
     for name in names:
-        helptext = docgen._commands(parser)[name][1].format_help()
+        helptext = cli_registry.commands()[name][1].format_help()
         # the option column of argparse's help ("  --out DIR   help"), not the help texts
         cols = re.findall(r"^  (-\S.*?)(?:\s{2,}|$)", helptext, flags=re.M)
         flags = {f for c in cols for f in re.findall(r"--[\w-]+", c)} - {"--help"}
@@ -103,6 +104,9 @@ def test_a_new_module_lands_on_the_more_modules_page(tmp_path):
     assert docgen.api_more(root) == "::: nwmr_jax.brand_new"
     text = docgen.generated(root)[root / docgen.API_MORE]
     assert "<!-- api:more:begin -->\n::: nwmr_jax.brand_new\n<!-- api:more:end -->" in text
+    # and on the architecture page's module table, with its docstring's first line
+    arch = docgen.generated(root)[root / docgen.ARCHITECTURE]
+    assert "| `nwmr_jax.brand_new` | A module |" in arch
 
 
 def test_replace_block_keeps_the_text_around_it_and_refuses_bad_markers():
@@ -126,7 +130,7 @@ def test_nwmr_keys_write_rewrites_any_file_with_markers(tmp_path, capsys):
     text = page.read_text()
     assert text.startswith("# Keys\n\n<!-- keys:begin -->\n| key | default |")
     assert text.endswith(f"{config.key_reference()}\n<!-- keys:end -->\n\nafter\n")
-    assert cli.main(["keys", "--readme", str(page)]) == 0  # the old spelling
+    assert cli.main(["keys", "--write", str(page)]) == 0
     assert page.read_text() == text and "unchanged" in capsys.readouterr().out
 
     plain = tmp_path / "plain.md"
@@ -157,7 +161,13 @@ def test_nwmr_keys_write_names_a_file_it_cannot_read(tmp_path, capsys, make, why
 
 
 def _copy_docs(tmp_path):
-    files = ["README.md", "docs/keys.md", "docs/commands.md", "docs/sections.md"]
+    files = [
+        "README.md",
+        "docs/keys.md",
+        "docs/commands.md",
+        "docs/sections.md",
+        "docs/architecture.md",
+    ]
     for f in files + [str(p.relative_to(ROOT)) for p in (ROOT / "docs/api").glob("*.md")]:
         (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / f, tmp_path / f)

@@ -70,6 +70,25 @@ SPEC = (
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _no_plugin_left_registered():
+    """The schedule plugin a spec loads is unregistered after this module, so the registry
+    (and the key reference other tests compare with the docs) is as it was before."""
+    import sys
+
+    from nwmr_jax import plugins
+    from nwmr_jax.schemes import CHECKS, SCHEMES
+
+    before, checks = dict(SCHEMES), dict(CHECKS)
+    yield
+    SCHEMES.clear()
+    SCHEMES.update(before)
+    CHECKS.clear()
+    CHECKS.update(checks)
+    sys.modules.pop("nwmr_jax.tune.schedule", None)
+    plugins._LOADED.pop("nwmr_jax.tune.schedule", None)
+
+
 @pytest.fixture(scope="module")
 def spec(tmp_path_factory) -> T.TuneSpec:
     path = tmp_path_factory.mktemp("spec") / "tiny.toml"
@@ -117,7 +136,7 @@ def test_gradient_matches_central_differences(spec, compiled):
 def test_objective_is_the_weighted_mean_of_rollout_metrics(spec, compiled):
     """J from the batched objective equals the weighted mean of per-draw rollouts run one by
     one (no vmap, no masks) with the same drawn values (draws.DrawTable)."""
-    from nwmr_jax.batch import batched_scenario
+    from nwmr_jax.batching import batched_scenario
     from nwmr_jax.draws import DrawTable
     from nwmr_jax.sim import make_rollout
 
@@ -342,13 +361,26 @@ def test_loop_stops_after_max_retries(spec):
 # --- a short tuning run end to end ---------------------------------------------------------
 
 
-def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(tmp_path, spec, compiled):
+def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(
+    tmp_path, spec, compiled, capsys
+):
     path = tmp_path / "tiny.toml"
     path.write_text(SPEC)
     out = tmp_path / "out"
     assert main(["tune", str(path), "--out", str(out), "--x64", "--no-progress"]) == 0
     man = json.loads((out / "manifest.json").read_text())
     hist = pd.read_csv(out / "history.csv")
+    # the cost: 5 gradients at the cost measured on this run, counted in every row and the
+    # manifest, and printed
+    cost = man["cost"]
+    assert (
+        cost["gradients"] == 5 and cost["candidates"] == 0 and cost["gradient_cost_x_forward"] >= 1
+    )
+    assert hist.forward_equivalents.iloc[-1] == pytest.approx(cost["forward_equivalents"])
+    assert cost["forward_equivalents"] == pytest.approx(5 * cost["gradient_cost_x_forward"])
+    printed = capsys.readouterr().out
+    assert f"spent {cost['forward_equivalents']:.0f} forward-equivalents (adam " in printed
+    assert "0 rejected (non-finite) candidate(s)" in printed
     assert list(hist.columns[: 2 + len(KEYS) + 1]) == ["step", "objective", *KEYS, "grad_norm"]
     assert len(hist) == 5 and hist.accepted.all()
     assert man["stop_reason"] == "steps" and man["gradient_mode"] == "forward"
@@ -402,6 +434,18 @@ def test_toml_writer_round_trips_every_shipped_config():
         assert tomllib.loads(T.dumps_toml(table)) == table, f
     odd = {"a b": 1, "x": {"y": [1.5, -math.inf], "z": {"w": 'q"uote'}}, "t": [{"k": True}]}
     assert tomllib.loads(T.dumps_toml(odd)) == odd
+
+
+def test_every_shipped_tune_spec_loads_and_is_in_the_race():
+    """tunes/*.toml: each loads (the many-gain one through its plugin), and `nwmr bench
+    --tune` races every one of them."""
+    from nwmr_jax.tune.bench import RACE_SPECS
+
+    names = sorted(p.stem for p in (ROOT / "tunes").glob("*.toml"))
+    assert names == sorted(RACE_SPECS)
+    gains = {n: len(T.load_spec(ROOT / "tunes" / f"{n}.toml").gains) for n in names}
+    assert gains == {"fuzzy_ifo_smc_eso": 10, "gismc": 4, "kanayama_pi": 7,
+                     "kanayama_pi_schedule": 24, "mfc_ipid": 6}  # fmt: skip
 
 
 def test_shipped_spec_is_valid():
@@ -458,7 +502,7 @@ BAD = {
         "objective.pos_ise = -1.0: a weight must be a number; allowed: > 0",
     ),
     "negative learning rate": (
-        dict(rest="[optimizer]\nlearning_rate = -0.1\n"),
+        dict(rest='[optimizer]\nname = "adam"\nlearning_rate = -0.1\n'),
         "optimizer.learning_rate = -0.1: out of range; allowed: (0, 10]",
     ),
     "unknown optimizer": (
@@ -498,6 +542,26 @@ BAD = {
     "population of one": (
         dict(rest='[optimizer]\nname = "cmaes"\npopulation = 1\n'),
         "optimizer.population = 1: out of range; allowed: 0 (default) or >= 2",
+    ),
+    "polish in steps (the first round's meaning)": (
+        dict(rest='[optimizer]\nname = "cmaes"\npolish = 20\n'),
+        "optimizer.polish = 20: out of range; allowed: [0, 0.9]",
+    ),
+    "restarts without cmaes": (
+        dict(rest='[optimizer]\nname = "lbfgs"\nrestarts = 2\n'),
+        "optimizer.restarts: only for name = 'cmaes' (name is 'lbfgs')",
+    ),
+    "learning rate for cmaes": (
+        dict(rest='[optimizer]\nname = "cmaes"\nlearning_rate = 0.1\n'),
+        "optimizer.learning_rate: only for name = 'adam' or 'sgd' or 'rmsprop' (name is 'cmaes')",
+    ),
+    "negative budget": (
+        dict(rest="[optimizer]\nbudget = -5\n"),
+        "optimizer.budget = -5: out of range; allowed: [0, 1e+09]",
+    ),
+    "search seed not an integer": (
+        dict(rest="[optimizer]\nseed = 1.5\n"),
+        "optimizer.seed = 1.5: must be an integer; allowed: [0, 2.14748e+09]",
     ),
     "tol of one": (
         dict(rest="[optimizer]\ntol = 1.0\n"),

@@ -1,19 +1,21 @@
 """`nwmr reproduce NAME`: the dissertation's figures and tables from committed configs.
 
 One module per section of the dissertation (`ch2`, `ch3_1`, `ch3_2`, `ch3_3`, `ch4`), each with
-a `run(out, horizon)` that writes that section's tables (CSV, beside the printed values where
-the summary prints any) and figures (PNG); `common` holds the recorded run of a committed
-config and the figure helpers they share. Every file is written atomically; arguments are
-checked before anything runs.
+a `run(out, horizon, plot)` that writes that section's tables (CSV, beside the printed values
+where the summary prints any) and figures (PNG, unless `plot` is false); `common` holds the
+recorded run of a committed config and the figure helpers they share. Every file is written
+atomically; arguments are checked before anything runs.
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
+from ..shipped import config_dir
+
 # name -> (module:function, the configs/ stems it runs, a line for `nwmr reproduce --help`);
-# a function takes (out: Path, horizon: float | None) and returns the paths it wrote
+# a function takes (out: Path, horizon: float | None, plot: bool) and returns the paths it
+# wrote (figures only when plot is true)
 TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "ch2": (
         "nwmr_jax.reproduce.ch2:run",
@@ -43,15 +45,6 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
 }
 
 
-def config_dir() -> Path:
-    """The committed configs/: beside the package in a clone or an editable install, else
-    where `pip install .` puts them (`<prefix>/share/nwmr_jax/configs`)."""
-    beside = Path(__file__).resolve().parent.parent.parent / "configs"
-    if beside.is_dir():
-        return beside
-    return Path(sys.prefix) / "share" / "nwmr_jax" / "configs"
-
-
 def check(name: str, horizon: float | None) -> None:
     from ..specs import ConfigError  # not at import: the CLI reads TARGETS before jax loads
 
@@ -62,15 +55,58 @@ def check(name: str, horizon: float | None) -> None:
     for stem in TARGETS[name][1]:
         if not (config_dir() / f"{stem}.toml").is_file():
             raise ConfigError(f"{config_dir() / stem}.toml: missing; reproduce needs it")
+    if horizon is not None:
+        _check_horizon(name, horizon)
 
 
-def run(name: str, out: Path, horizon: float | None = None) -> list[Path]:
-    """Check `name`'s arguments and configs, then run it; returns the files written."""
+def _check_horizon(name: str, horizon: float) -> None:
+    """`ConfigError` for a --horizon shorter than one recorded sample of a target's config
+    (it would be rounded up to that one sample and run as if it were the horizon)."""
+    from ..config import SimSettings
+    from ..specs import ConfigError, read_toml
+
+    for stem in TARGETS[name][1]:
+        sim = read_toml(config_dir() / f"{stem}.toml").get("sim", {})
+        dt = float(sim.get("dt", SimSettings.dt))
+        sample = dt * int(sim.get("record_every", SimSettings.record_every))
+        if horizon < sample * (1 - 1e-9):
+            raise ConfigError(
+                f"--horizon {horizon:g}: shorter than one recorded sample of {stem}.toml "
+                f"(sim.dt x sim.record_every = {sample:g} s); allowed: >= {sample:g} s"
+            )
+
+
+def run(name: str, out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
+    """Check `name`'s arguments and configs, then run it (its figures only when `plot`);
+    returns the files written.
+
+    The folder is the reproduction's from the start (`outdir.claim`: an earlier study's
+    files are removed), and `manifest.json` (target, horizon, versions and every file's
+    SHA-256) is written last: a folder with that manifest holds one finished reproduction,
+    which `nwmr report` checks before it shows a table.
+    """
     import importlib
 
+    from .. import __version__, outdir
+    from ..results import write_json
+    from ..sweep import versions
     from .printed import explain
 
     check(name, horizon)
-    module, func = TARGETS[name][0].split(":")
-    written = getattr(importlib.import_module(module), func)(out, horizon)
-    return written + explain(name, TARGETS[name][1], config_dir(), Path(out))
+    out = outdir.prepare(out)
+    with outdir.Lock(out, f"nwmr reproduce {name}"):  # the CLI's already (nested)
+        outdir.claim(out, "reproduce")
+        module, func = TARGETS[name][0].split(":")
+        written = getattr(importlib.import_module(module), func)(out, horizon, plot)
+        written = written + explain(name, TARGETS[name][1], config_dir(), out)
+        names = [Path(p).name for p in written]
+        manifest = {
+            "kind": "reproduce",
+            "target": name,
+            "configs": [f"{stem}.toml" for stem in TARGETS[name][1]],
+            "horizon": horizon,
+            "versions": versions(__version__),
+            "files": outdir.checksums(out, names),
+        }
+        write_json(manifest, out / "manifest.json")
+    return written

@@ -18,7 +18,7 @@ is replaced, everything else is shared; one compilation per scheme) and writes
 
 Fault and disturbance windows are shaded. Every file is written atomically; the horizon is
 checked before anything runs. MSE = ISE / T and MAE = IAE / T with T the run's horizon, so a
-shortened run's numbers are not comparable with the printed ones (T = 45 s, notes 14).
+shortened run's numbers are not comparable with the printed ones (T = 45 s, docs/equations.md §14).
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def table_rows(
     return rows
 
 
-def run(out: Path, horizon: float | None = None) -> list[Path]:
+def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
     from ..results import save_figure, write_csv
     from . import check
@@ -84,8 +84,10 @@ def run(out: Path, horizon: float | None = None) -> list[Path]:
                 cfg, runs[scheme] = c, (label, traj)
             rows += table_rows(label, scheme, metrics, spec.horizon, printed, reading)
     windows = _windows(cfg.scenario)
-    return [
-        write_csv(orderings(pd.DataFrame(rows)), out / "table3_5_3_6.csv"),
+    written = [write_csv(orderings(pd.DataFrame(rows)), out / "table3_5_3_6.csv")]
+    if not plot:
+        return written
+    return written + [
         save_figure(_errors_figure(runs, windows), out / "fig3_11_tracking_errors.png"),
         save_figure(_torque_figure(runs, windows), out / "fig3_12_torques.png"),
         save_figure(_velocity_figure(runs, windows), out / "fig3_13_velocities.png"),

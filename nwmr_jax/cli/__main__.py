@@ -1,0 +1,5 @@
+"""`python -m nwmr_jax.cli`: the `nwmr` command."""
+
+from . import entry
+
+entry()
