@@ -41,7 +41,7 @@ from .schemes import SCHEMES, Scheme, get_scheme
 from .sensors import spec_for
 from .sim import Scenario, SimSpec, make_rollout
 from .specs import ConfigError, check_value, merge, unknown_scheme, warn
-from .tune import spec as _tune_spec
+from .tuning import spec as _tune_spec
 
 DEFAULT_SCHEME = _config.DEFAULT_SCHEME
 

@@ -411,8 +411,8 @@ def check_sizes(sizes, steps: int, schemes, quick: bool) -> None:
 def main(args) -> int:
     from .config import MAX_STEPS, ConfigError
 
-    if getattr(args, "tune", False):  # gradient costs and the tuners' race (tune/bench.py)
-        from .tune.bench import main as tune_main
+    if getattr(args, "tune", False):  # gradient costs and the tuners' race (tuning/bench.py)
+        from .tuning.bench import main as tune_main
 
         return tune_main(args)
 

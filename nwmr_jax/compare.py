@@ -37,14 +37,14 @@ import numpy as np
 import pandas as pd
 
 from . import outdir
-from . import tune as T
+from . import tuning as T
 from .results import atomic_write, write_csv, write_json
 from .specs import ConfigError, check_keys, merge, set_path
 from .sweep import SweepResult, sweep_folder
 from .sweep_spec import asked_metrics, asking, read, spec_from_table, warn_notes
-from .tune import spec_from_table as tune_spec_from_table
-from .tune.cmaes import population_size
-from .tune.output import _short, dumps_toml
+from .tuning import spec_from_table as tune_spec_from_table
+from .tuning.cmaes import population_size
+from .tuning.output import _short, dumps_toml
 
 TUNE_KEYS = {
     "gains": "per compared scheme, its tuned gains: scheme = [{ key = ..., low, high }, ...]",

@@ -3,8 +3,9 @@
 `trace(scheme)` checks what would otherwise fail late, inside the first compile of a run,
 sweep or tune, with a JAX traceback:
 
-- signature: `init` must take the protocol's 6 arguments `(gains, model, limits, meas, ref,
-  dt)` and `step` its 8 `(gains, model, limits, cstate, meas, ref, t, dt)`;
+- signature: `init` must take the protocol's 2 arguments `(gains, ctx)` and `step` its 3
+  `(gains, cstate, ctx)` (`ctx` the step's `observers.Context`); `schemes.register` refuses
+  another signature already, this check is for a `Scheme` traced without registering it;
 - structure: `step` must return `(cstate, Command(u1, u2, v_c, w_c), estimates)`, the new
   `cstate` of the structure `init` returned and `estimates` a dict of arrays;
 - concretisation: neither may use a traced value as a Python value (`float(x)`, `int(x)`,
@@ -32,8 +33,8 @@ import numpy as np
 
 from .schemes import Scheme
 
-INIT_ARGS = ("gains", "model", "limits", "meas", "ref", "dt")
-STEP_ARGS = ("gains", "model", "limits", "cstate", "meas", "ref", "t", "dt")
+INIT_ARGS = ("gains", "ctx")
+STEP_ARGS = ("gains", "cstate", "ctx")
 STEP_RETURNS = "(cstate, Command(u1, u2, v_c, w_c), {name: estimate})"
 HORIZON_STEPS = 3
 DT = 0.01

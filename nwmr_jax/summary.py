@@ -31,7 +31,7 @@ def run_table(metrics: dict, t_settle: float | None = None, inputs: str | None =
     units = {k: met.unit(f"pos_{k}").replace("m", "u") for k in met.STATS}  # in u, not m
     head = [f"{k} [{units[k]}]" + ("*" if k == "max" else "") for k in met.STATS]
     rows = [
-        [s, met.SIGNAL_UNITS.get(s, ""), *(f"{metrics[f'{s}_{k}']:.5g}" for k in met.STATS)]
+        [s, met.unit(f"{s}_max") or "", *(f"{metrics[f'{s}_{k}']:.5g}" for k in met.STATS)]
         for s in signals
     ]
     align = "ll" + "r" * len(met.STATS)

@@ -607,9 +607,7 @@ def _common_metrics(configs: dict) -> list[str]:
     ]
 
 
-def _plots(
-    table: Any, source: str, configs: dict, names: list[str]
-) -> tuple[tuple[str, ...], int]:
+def _plots(table: Any, source: str, configs: dict, names: list[str]) -> tuple[tuple[str, ...], int]:
     """The [plots] table, its metrics among `names` (`_common_metrics`); observer metrics
     are looked up in the `configs`' rollouts when one is asked for."""
     if not isinstance(table, dict):
@@ -645,9 +643,7 @@ def _requirements(raw: Any, source: str, configs: dict, names: list[str]) -> tup
     return requirements_from_tables(raw, names, source)
 
 
-def _robust(
-    table: dict, source: str, configs: dict, names: list[str], reqs: tuple, plot_metrics
-):
+def _robust(table: dict, source: str, configs: dict, names: list[str], reqs: tuple, plot_metrics):
     """The [worst] and [sensitivity] tables (robust.settings); observer metrics are traced
     only when one of them names a metric that is not a tracking metric."""
     names = list(names)

@@ -37,12 +37,12 @@ class ProbeGains:
     x4: float = nw.leaf(0.0, "fourth input")
 
 
-def _init(gains, model, limits, meas, ref, dt):
+def _init(gains, ctx):
     return ()
 
 
 def _scheme(name: str, f, c: float, doc: str) -> nw.Scheme:
-    def step(gains, model, limits, cstate, meas, ref, t, dt):
+    def step(gains, cstate, ctx):
         u1 = jnp.sqrt(c + f(gains))
         u2 = jnp.zeros_like(u1)
         return cstate, nw.Command(u1, u2, u1, u2), {}

@@ -63,10 +63,12 @@ def test_import_loads_no_jax_and_every_public_name_resolves():
     assert out.stdout.split() == ["False", "False"]
     for name in nw.__all__:
         assert getattr(nw, name) is not None, name
-    # the function named like the tuning subpackage: the subpackage, callable as the function
-    from nwmr_jax import tune as T
+    # the export list is written once (the TYPE_CHECKING imports); __all__ is its names
+    assert sorted(nw.__all__) == sorted(nw._EXPORTS)
+    from nwmr_jax import tuning as T
 
-    assert T is nw.tune and callable(nw.tune) and hasattr(T, "load_spec")
+    assert nw.tune is T.tune and callable(nw.tune) and hasattr(T, "load_spec")
+    assert type(nw) is type(T)  # plain modules: nothing swaps a module's class
     assert callable(nw.batch) and nw.batch is nw.api.batch
 
 

@@ -14,7 +14,7 @@ import pytest
 from nwmr_jax.api import load_sweep_spec as load_spec
 from nwmr_jax.cli import main
 from nwmr_jax.draws import DrawTable
-from nwmr_jax.tune.objective import draw_indices, make_batch
+from nwmr_jax.tuning.objective import draw_indices, make_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "configs" / "figure8_faults.toml").as_posix()

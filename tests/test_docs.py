@@ -87,19 +87,19 @@ def test_every_api_directive_names_a_module_and_every_module_is_on_a_page():
     more = (ROOT / docgen.API_MORE).read_text()
     listed = set(named) | set(re.findall(r"^::: (\S+)$", more, flags=re.M))
     assert listed >= set(docgen.modules(ROOT)), FIX
-    assert {"nwmr_jax", "nwmr_jax.sim", "nwmr_jax.observers.eso", "nwmr_jax.tune.loop"} <= listed
+    assert {"nwmr_jax", "nwmr_jax.sim", "nwmr_jax.observers.eso", "nwmr_jax.tuning.loop"} <= listed
 
 
 def test_a_new_module_lands_on_the_more_modules_page(tmp_path):
     root = _copy_docs(tmp_path)
-    for f in ("__init__.py", "sim.py", "brand_new.py", "_private.py", "tune/__init__.py"):
+    for f in ("__init__.py", "sim.py", "brand_new.py", "_private.py", "tuning/__init__.py"):
         (root / "nwmr_jax" / f).parent.mkdir(parents=True, exist_ok=True)
         (root / "nwmr_jax" / f).write_text('"""A module."""\n')
     assert docgen.modules(root) == [
         "nwmr_jax",
         "nwmr_jax.brand_new",
         "nwmr_jax.sim",
-        "nwmr_jax.tune",
+        "nwmr_jax.tuning",
     ]
     assert docgen.api_more(root) == "::: nwmr_jax.brand_new"
     text = docgen.generated(root)[root / docgen.API_MORE]

@@ -559,7 +559,7 @@ def test_no_backend_chosen_on_import():
     import sys
 
     code = (
-        "import matplotlib, nwmr_jax.plots, nwmr_jax.report, nwmr_jax.tune.plots, "
+        "import matplotlib, nwmr_jax.plots, nwmr_jax.report, nwmr_jax.tuning.plots, "
         "nwmr_jax.reproduce.common; print(matplotlib.rcParams._get_backend_or_none())"
     )
     env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
@@ -965,8 +965,8 @@ def tune_figs(tmp_path_factory):
     """The figures a tune writes (history.png, compare.png) on a tiny spec (2 draws, 1 s)."""
     from pathlib import Path
 
-    from nwmr_jax import tune as T
-    from nwmr_jax.tune.plots import tune_figures
+    from nwmr_jax import tuning as T
+    from nwmr_jax.tuning.plots import tune_figures
 
     base = (Path(__file__).resolve().parent.parent / "configs" / "figure8_faults.toml").as_posix()
     path = tmp_path_factory.mktemp("tune") / "t.toml"

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 from nwmr_jax import config, metrics, sensors
-from nwmr_jax.batch import batch_axes, batched_scenario, compile_batch, local_mesh
+from nwmr_jax.batching import batch_axes, batched_scenario, compile_batch, local_mesh
 from nwmr_jax.draws import DrawTable
 from nwmr_jax.robot import PLANTS, tracking_error
 from nwmr_jax.sim import make_rollout
-from nwmr_jax.sweep import run as run_sweep
+from nwmr_jax.sweep import run_sweep
 from nwmr_jax.sweep_spec import spec_from_table
-from nwmr_jax.tune.objective import rollout_spec
-from nwmr_jax.tune.spec import spec_from_table as tune_spec_from_table
+from nwmr_jax.tuning.objective import rollout_spec
+from nwmr_jax.tuning.spec import spec_from_table as tune_spec_from_table
 
 ROOT = Path(__file__).resolve().parents[1]
 HORIZON = 0.06  # 60 steps of 1 ms

@@ -147,7 +147,7 @@ def test_a_sobol_sweep_writes_its_files_and_an_ordinary_sweep_removes_them(tmp_p
 
 
 def _toml(spec: dict) -> str:
-    from nwmr_jax.tune.output import dumps_toml
+    from nwmr_jax.tuning.output import dumps_toml
 
     return dumps_toml(spec)
 

@@ -70,7 +70,7 @@ def test_metrics_table_columns_line_up(com):
             cell = f"{m[f'{s}_{k}']:.5g}"
             assert row[end - len(cell) : end] == cell, (s, k, row)
             assert row[end : end + 1] in ("", " ")
-            assert row.split()[:2] == [s, metrics.SIGNAL_UNITS[s]]
+            assert row.split()[:2] == [s, {"theta_e": "rad"}.get(s, "m")]
     assert "max [u]*" in head
     assert lines[-2] == "* max over t >= t_settle = 5 s (metrics.t_settle)"
     assert lines[-1] == "effort = 12.5 V^2 s   diverged = False"

@@ -437,27 +437,27 @@ import jax.numpy as jnp
 import nwmr_jax as nw
 from nwmr_jax.controllers.kinematic import KanayamaGains
 
-def init(gains, model, limits, meas, ref, dt):
+def init(gains, ctx):
     return ()
 
 def step({args}):
-    v, w = limits.clip(ref.v, ref.w)
+    v, w = ctx.limits.clip(ctx.ref.v, ctx.ref.w)
 {body}
 nw.register(nw.Scheme("{name}", "kinematic", KanayamaGains, init, step, "a plugin"))
 """
-FULL = "gains, model, limits, cstate, meas, ref, t, dt"
+FULL = "gains, cstate, ctx"
 
 
 @pytest.mark.parametrize(
     ("name", "args", "body", "message"),
     [
         ("bad_sig", FULL.replace("cstate, ", ""), "    return (), nw.Command(v, w, v, w), {}",
-         "step(gains, model, limits, meas, ref, t, dt) cannot take the protocol's 8 arguments"),
+         "step must take (gains, cstate, ctx)"),
         ("bad_struct", FULL, "    return cstate, (v, w)",
          "step must return (cstate, Command(u1, u2, v_c, w_c), {name: estimate})"),
         ("bad_carry", FULL, "    return (v,), nw.Command(v, w, v, w), {}",
          "carry input and carry output must have the same pytree structure"),
-        ("bad_float", FULL, "    v = v * (float(meas.x) > 0)\n    return cstate, "
+        ("bad_float", FULL, "    v = v * (float(ctx.meas.x) > 0)\n    return cstate, "
          "nw.Command(v, w, v, w), {}", "uses a traced value as a Python value"),
         ("bad_exit", FULL, "    return 0\nimport sys\nsys.exit(3)", "calls sys.exit(3)"),
     ],

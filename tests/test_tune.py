@@ -20,10 +20,10 @@ import pandas as pd
 import pytest
 
 from nwmr_jax import config
-from nwmr_jax import tune as T
+from nwmr_jax import tuning as T
 from nwmr_jax.cli import main
 from nwmr_jax.params import in_range
-from nwmr_jax.tune.heldout import heldout_sweep
+from nwmr_jax.tuning.heldout import heldout_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "configs" / "figure8_faults.toml").as_posix()
@@ -85,8 +85,8 @@ def _no_plugin_left_registered():
     SCHEMES.update(before)
     CHECKS.clear()
     CHECKS.update(checks)
-    sys.modules.pop("nwmr_jax.tune.schedule", None)
-    plugins._LOADED.pop("nwmr_jax.tune.schedule", None)
+    sys.modules.pop("nwmr_jax.tuning.schedule", None)
+    plugins._LOADED.pop("nwmr_jax.tuning.schedule", None)
 
 
 @pytest.fixture(scope="module")
@@ -439,7 +439,7 @@ def test_toml_writer_round_trips_every_shipped_config():
 def test_every_shipped_tune_spec_loads_and_is_in_the_race():
     """tunes/*.toml: each loads (the many-gain one through its plugin), and `nwmr bench
     --tune` races every one of them."""
-    from nwmr_jax.tune.bench import RACE_SPECS
+    from nwmr_jax.tuning.bench import RACE_SPECS
 
     names = sorted(p.stem for p in (ROOT / "tunes").glob("*.toml"))
     assert names == sorted(RACE_SPECS)

@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nwmr_jax import tune as T
-from nwmr_jax.tune.gradients import forward_value_and_grad, segments_for
-from nwmr_jax.tune.objective import make_objective
+from nwmr_jax import tuning as T
+from nwmr_jax.tuning.gradients import forward_value_and_grad, segments_for
+from nwmr_jax.tuning.objective import make_objective
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -194,9 +194,9 @@ from pathlib import Path
 import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, numpy as np
-from nwmr_jax import tune as T
+from nwmr_jax import tuning as T
 from nwmr_jax.batching import local_mesh
-from nwmr_jax.tune.gradients import make_value_and_grad
+from nwmr_jax.tuning.gradients import make_value_and_grad
 d = Path(tempfile.mkdtemp()); (d / "k.toml").write_text(sys.argv[1])
 spec = T.load_spec(d / "k.toml")
 mesh2 = local_mesh()

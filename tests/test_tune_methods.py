@@ -21,9 +21,9 @@ import pandas as pd
 import pytest
 from test_tune import SPEC
 
-from nwmr_jax import tune as T
-from nwmr_jax.tune.ledger import measure_gradient_cost
-from nwmr_jax.tune.plots import history_figure, phase_starts
+from nwmr_jax import tuning as T
+from nwmr_jax.tuning.ledger import measure_gradient_cost
+from nwmr_jax.tuning.plots import history_figure, phase_starts
 
 COST = 2.5  # the gradient cost charged by the stand-in tests (no timing)
 
@@ -43,8 +43,8 @@ def _no_plugin_left_registered():
     SCHEMES.update(before)
     CHECKS.clear()
     CHECKS.update(checks)
-    sys.modules.pop("nwmr_jax.tune.schedule", None)
-    plugins._LOADED.pop("nwmr_jax.tune.schedule", None)
+    sys.modules.pop("nwmr_jax.tuning.schedule", None)
+    plugins._LOADED.pop("nwmr_jax.tuning.schedule", None)
 
 
 @pytest.fixture(scope="module")
@@ -365,7 +365,7 @@ def test_schedule_scheme_is_kanayama_pi_at_constant_knots_and_interpolates(spec)
     from nwmr_jax.sim import make_rollout
 
     table = T.spec_from_table(
-        {"plugin": "nwmr_jax.tune.schedule", **_schedule_table(spec)}, "s.toml", "."
+        {"plugin": "nwmr_jax.tuning.schedule", **_schedule_table(spec)}, "s.toml", "."
     ).config.table
     sched = config.from_table(table, "s.toml", quiet=True)
     plain = config.from_table({**table, "scheme": "kanayama_pi", "gains": {}}, "p.toml", quiet=True)
@@ -374,7 +374,7 @@ def test_schedule_scheme_is_kanayama_pi_at_constant_knots_and_interpolates(spec)
     for k in ("pos_ise", "theta_e_ise", "effort"):
         assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-12), k
 
-    from nwmr_jax.tune.schedule import N_KNOTS, KanayamaScheduleGains, scheduled
+    from nwmr_jax.tuning.schedule import N_KNOTS, KanayamaScheduleGains, scheduled
 
     rng = np.random.default_rng(0)
     knots = {f"{n}_{i}": float(rng.uniform(1, 20)) for n in ("k_x", "k_y", "k_theta")
@@ -403,6 +403,6 @@ def test_default_method_is_the_races_winner(spec):
     many = _schedule_table(spec)
     many["gain"] = [{"key": f"gains.schedule.{n}_{i}"} for n in ("k_x", "k_y", "k_theta")
                     for i in range(8)]  # fmt: skip
-    many["plugin"] = "nwmr_jax.tune.schedule"
+    many["plugin"] = "nwmr_jax.tuning.schedule"
     many["optimizer"] = {}
     assert T.spec_from_table(many, "t.toml").optimizer == "lbfgs"

@@ -10,14 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nwmr_jax import tune as T
+from nwmr_jax import tuning as T
 from nwmr_jax.api import with_leaf
 from nwmr_jax.batching import local_mesh
 from nwmr_jax.draws import DrawTable
 from nwmr_jax.sim import make_rollout
-from nwmr_jax.tune.heldout import heldout_sweep, per_draw
-from nwmr_jax.tune.objective import make_objective
-from nwmr_jax.tune.param import set_gains
+from nwmr_jax.tuning.heldout import heldout_sweep, per_draw
+from nwmr_jax.tuning.objective import make_objective
+from nwmr_jax.tuning.param import set_gains
 
 BASE = """
 scheme = "kanayama_pi"

@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 from test_tune import SPEC
 
-from nwmr_jax import tune as T
-from nwmr_jax.tune.cmaes import population_size
-from nwmr_jax.tune.loop import converged
+from nwmr_jax import tuning as T
+from nwmr_jax.tuning.cmaes import population_size
+from nwmr_jax.tuning.loop import converged
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +129,7 @@ def test_gradient_loop_stops_on_convergence(spec):
 def test_bench_times_interleave_the_programs_and_say_the_devices():
     """`nwmr bench --tune` calls each program once to warm up, then once per round in turn
     (the order is recorded; no duration is asserted); its table names the device count."""
-    from nwmr_jax.tune import bench as tb
+    from nwmr_jax.tuning import bench as tb
 
     order = []
     progs = {name: (lambda name=name: order.append(name)) for name in ("a", "b")}
@@ -142,7 +142,7 @@ def test_bench_times_interleave_the_programs_and_say_the_devices():
 def test_race_summary_means_spreads_and_the_defaults_gap():
     """The race's table from its rows: per spec, budget and method the mean and spread over
     the seeds, the gap to the best mean, and the default's gap (the issue's 0.1 % target)."""
-    from nwmr_jax.tune import bench as tb
+    from nwmr_jax.tuning import bench as tb
 
     def row(method, seed, best, gains=7):
         return {"spec": "kanayama_pi", "gains": gains, "method": method, "seed": seed,

@@ -208,15 +208,15 @@ import jax.numpy as jnp
 import nwmr_jax as nw
 from nwmr_jax.controllers.kinematic import KanayamaGains
 
-def init(gains, model, limits, meas, ref, dt):
+def init(gains, ctx):
     return ()
 
 def step({args}):
-    v, w = limits.clip(ref.v, ref.w)
+    v, w = ctx.limits.clip(ctx.ref.v, ctx.ref.w)
 {body}
 nw.register(nw.Scheme("{name}", "kinematic", KanayamaGains, init, step, "a plugin"){over})
 """
-FULL = "gains, model, limits, cstate, meas, ref, t, dt"
+FULL = "gains, cstate, ctx"
 GOOD_BODY = "    return cstate, nw.Command(v, w, v, w), {}"
 
 
@@ -1145,14 +1145,15 @@ def _(fx, tmp, disk):
 
 BAD_PLUGINS = {
     "wrong step signature": ("bad_sig", FULL.replace("cstate, ", ""),
-                             "    return (), nw.Command(v, w, v, w), {}", "cannot take"),
+                             "    return (), nw.Command(v, w, v, w), {}", "step must take"),
     "step returns the wrong structure": ("bad_struct", FULL, "    return cstate, (v, w)",
                                          "step must return"),
     "cstate changes structure": ("bad_carry", FULL, "    return (v,), nw.Command(v, w, v, w), {}",
                                  "same pytree structure"),
-    "float() of a traced value": ("bad_float", FULL, "    v = v * float(meas.x)\n" + GOOD_BODY,
+    "float() of a traced value": ("bad_float", FULL, "    v = v * float(ctx.meas.x)\n" + GOOD_BODY,
                                   "traced value"),
-    "if on a traced value": ("bad_if", FULL, "    if meas.x > 0:\n        v = v * 2\n" + GOOD_BODY,
+    "if on a traced value": ("bad_if", FULL,
+                             "    if ctx.meas.x > 0:\n        v = v * 2\n" + GOOD_BODY,
                              "traced value"),
     "estimates not a dict": ("bad_est", FULL, "    return cstate, nw.Command(v, w, v, w), [v]",
                              "scheme 'bad_est'"),

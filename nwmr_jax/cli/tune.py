@@ -49,7 +49,7 @@ def execute(args) -> int:
     import jax
     import numpy as np
 
-    from .. import tune
+    from .. import tuning as tune
     from ..budget import check, device_bytes, grad_bytes
     from ..dtype import float_dtype
 

@@ -61,7 +61,7 @@ from ..sim import make_rollout
 from ..specs import ConfigError, read_toml, set_path
 from ..sweep import versions
 from ..sweep_spec import NOISE_DRAW, SweepSpec, from_any, noise_keys, resolve, spec_from_table
-from ..tune.output import dumps_toml
+from ..tuning.output import dumps_toml
 from .box import Box, Evaluator, from_spec
 from .settings import WorstSettings
 

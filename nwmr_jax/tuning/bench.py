@@ -17,7 +17,7 @@
    is run once, at the largest budget. The table gives each method's mean over the seeds and
    its spread (min and max), and per spec and budget the winner and every method's gap to it.
 
-`python -m nwmr_jax.tune.bench --race-only --specs gismc --budgets 200 --seeds 0 1 2
+`python -m nwmr_jax.tuning.bench --race-only --specs gismc --budgets 200 --seeds 0 1 2
 --gradient-cost gismc=3.4` runs a part of the race, with a gradient cost fixed for
 reproducibility.
 """
@@ -379,7 +379,7 @@ def main(args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_
 if __name__ == "__main__":
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m nwmr_jax.tune.bench", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m nwmr_jax.tuning.bench", description=__doc__)
     p.add_argument("--out", metavar="DIR")
     p.add_argument("--specs", nargs="+", default=list(RACE_SPECS))
     p.add_argument("--budgets", nargs="+", type=int, default=list(BUDGETS))

@@ -1,5 +1,5 @@
 """Tune specs: a TOML file (base scenario, gains and their boxes, objective, optimizer,
-draws) -> a validated `TuneSpec` (the format: the `nwmr_jax.tune` package docstring)."""
+draws) -> a validated `TuneSpec` (the format: the `nwmr_jax.tuning` package docstring)."""
 
 from __future__ import annotations
 

@@ -10,8 +10,8 @@ it is kanayama_pi exactly. Resolution: the rates v_c', omega_c' that the inner l
 are the `jax.jvp` of (2.6) at the step's gains, dk/dt not included (a schedule of a few knots
 over seconds changes the gains slowly against the loop's 20 rad/s).
 
-A plugin, not a built-in scheme: a tune spec loads it with `plugin = "nwmr_jax.tune.schedule"`
-(other commands with `--plugin nwmr_jax.tune.schedule`), so the built-in registry, the key
+A plugin, not a built-in scheme: a tune spec loads it with `plugin = "nwmr_jax.tuning.schedule"`
+(other commands with `--plugin nwmr_jax.tuning.schedule`), so the built-in registry, the key
 reference and every built-in scheme's compiled program stay as they are.
 """
 
