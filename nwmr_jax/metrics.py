@@ -1,4 +1,4 @@
-"""Tracking metrics as running accumulators (notes 14), so sweeps keep O(1) memory per draw.
+"""Tracking metrics as running accumulators (docs/equations.md §14): O(1) memory per draw.
 
 For each error signal e in (x_e, y_e, theta_e, pos), pos = |(x_e, y_e)|:
 IAE = int |e| dt, ISE = int e^2 dt, MAE = IAE/T, MSE = ISE/T, RMSE = sqrt(MSE), and the
@@ -265,7 +265,7 @@ def errors(
 def com_error(x, y, theta, ref, d) -> tuple[Array, Array]:
     """The centre of mass (x + d cos theta, y + d sin theta) minus the reference's point d
     ahead (x_d + d cos theta_d, y_d + d sin theta_d), the point chapter 4's schemes track
-    (notes 12), in world axes; d is the true plant's offset."""
+    (docs/equations.md §12), in world axes; d is the true plant's offset."""
     return (
         x + d * jnp.cos(theta) - ref.x - d * jnp.cos(ref.theta),
         y + d * jnp.sin(theta) - ref.y - d * jnp.sin(ref.theta),

@@ -51,10 +51,10 @@ __all__ = [
 class IFOParams:
     """Gains and schedules of the improved fault observer.
 
-    tau_L, T_init, tau_f are the defaults of docs/equations.md §3; L0 = 40 s^-1 (notes: 20) because
-    the LPF adds its own lag: a fault ramp F' leaves an error of about F' (1/l + tau_f), which is
-    0.045 F' at l = 40, below the plain FO's F'/20 = 0.05 F', so the smoothed estimate is no
-    slower than the FO (at l = 20 it missed the 5 % band on chapter 3.1's fault, 5.8 %).
+    tau_L, T_init, tau_f are the defaults of docs/equations.md §3; L0 = 40 s^-1 (§3 gives 20)
+    because the LPF adds its own lag: a fault ramp F' leaves an error of about F' (1/l + tau_f),
+    which is 0.045 F' at l = 40, below the plain FO's F'/20 = 0.05 F', so the smoothed estimate is
+    no slower than the FO (at l = 20 it missed the 5 % band on chapter 3.1's fault, 5.8 %).
     """
 
     l1: float = leaf(40.0, "final gain l1 of L0 (Delta_v channel)", gt=0, unit="1/s")

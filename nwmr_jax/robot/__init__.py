@@ -96,15 +96,15 @@ def realised_velocity(model, faults, dists, t, s: PlantState, on=None) -> tuple[
 def truths(plant: PlantKind, model, truth, faults, dists, t, s: PlantState, u1, u2) -> dict:
     """True values of the quantities observers estimate, for `<name>_true` columns.
 
-    dv, dw: the velocity faults (2.7)/(4.1), the fault alone. A fault observer fed the
-    commanded velocities (notes 3) estimates the command minus the realised velocity, which
-    is the fault plus the inner loop's error v_c - v (plus slip): the recording holds that as
-    `dv_lumped_true`, `dw_lumped_true` beside `dv_true`, `dw_true` (the metrics `dv_est_*`
-    compare with the fault alone). v, w: the drive velocities; Dv, Dw: the lumped
-    disturbance relative to the *nominal* `model`, v' minus the part of it the plant kind says
-    that model knows (`known_accel`: k1 u1 + k2 v for the velocity plant (2.30), B tau for the
-    torque plant (3.15)), which holds input faults, model error and external disturbances
-    together. `truth` is the true model the plant runs on.
+    dv, dw: the velocity faults (2.7)/(4.1), the fault alone. A fault observer fed the commanded
+    velocities (docs/equations.md §3) estimates the command minus the realised velocity, which is
+    the fault plus the inner loop's error v_c - v (plus slip): the recording holds that as
+    `dv_lumped_true`, `dw_lumped_true` beside `dv_true`, `dw_true` (the metrics `dv_est_*` compare
+    with the fault alone). v, w: the drive velocities; Dv, Dw: the lumped disturbance relative to
+    the *nominal* `model`, v' minus the part of it the plant kind says that model knows
+    (`known_accel`: k1 u1 + k2 v for the velocity plant (2.30), B tau for the torque plant (3.15)),
+    which holds input faults, model error and external disturbances together. `truth` is the true
+    model the plant runs on.
     """
     dv, dw = _faults.velocity_deviation(faults, t, s.v, s.w, truth.h)
     out = {"dv": dv, "dw": dw, "v": s.v, "w": s.w}

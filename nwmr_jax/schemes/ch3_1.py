@@ -11,11 +11,11 @@ conventional PID and iPID controllers") changes one at a time:
 | `offset_pid`  | none                                 | conventional PID, no F_hat, no ff   |
 
 Resolutions:
-- The fault observer of section 3.1 is not named; (3.71) (v_c + Delta_v_hat, with the
-  estimates, notes 1) is the IFO's compensation in section 3.3, so `mfc_ipid` uses the IFO in
-  the corrected form of notes 3, fed the tracking error (2.4) of the axle centre and the
-  *commanded* (compensated) velocities, as the chapter-2 schemes do. The error model (2.34) does
-  not depend on the outer law, so the observer is unchanged under (3.5).
+- The fault observer of section 3.1 is not named; (3.71) (v_c + Delta_v_hat, with the estimates,
+  docs/equations.md §1) is the IFO's compensation in section 3.3, so `mfc_ipid` uses the IFO in the
+  corrected form of docs/equations.md §3, fed the tracking error (2.4) of the axle centre and the
+  *commanded* (compensated) velocities, as the chapter-2 schemes do. The error model (2.34) does not
+  depend on the outer law, so the observer is unchanged under (3.5).
 - The velocity faults (2.7) act between the drive and the pose, so the inner loop cannot see
   them (its F holds the model error and disturbances of (2.30)); only the kinematic
   compensation can remove them. That is what separates `mfc_ipid` from `offset_ipid`.

@@ -3,10 +3,10 @@
 All three run on the `torque` plant (3.15) (model kind "torque"): the inputs are the wheel
 torques, the pose is the wheel-axle centre. What distinguishes them:
 
-- `doa_smc`: the extended HiGO (3.16) (notes 5, `observers/higo.py`) estimates (v, omega)
-  and D from the measured pose; the fault observer FO (2.35) (`observers/fo.py`) estimates
-  (Delta_v, Delta_omega) from the tracking error and the commanded velocities, and its
-  estimate compensates the kinematic law (3.25); the adaptive SMC (notes 7,
+- `doa_smc`: the extended HiGO (3.16) (docs/equations.md §5, `observers/higo.py`) estimates (v,
+  omega) and D from the measured pose; the fault observer FO (2.35) (`observers/fo.py`) estimates
+  (Delta_v, Delta_omega) from the tracking error and the commanded velocities, and its estimate
+  compensates the kinematic law (3.25); the adaptive SMC (docs/equations.md §7,
   `controllers/adaptive_smc.py`) makes the HiGO's velocity estimate track the command.
 - `higo_smc`: the same without the fault observer: the kinematic law is (2.6), nothing
   estimates or compensates the faults (with `compensate = 0`, `doa_smc` is the same closed
@@ -56,14 +56,14 @@ class DOASMCGains:
     compensate: float = leaf(
         1.0, "weight c of the fault compensation v_c + c Delta_hat (3.25)", ge=0, le=1
     )
-    smc: AdaptiveSMCGains = group(AdaptiveSMCGains, "adaptive SMC (notes 7)")
+    smc: AdaptiveSMCGains = group(AdaptiveSMCGains, "adaptive SMC (docs/equations.md §7)")
 
 
 @pytree_dataclass
 class HiGOSMCGains:
     kinematic: KanayamaGains = group(KanayamaGains, "kinematic law (2.6)")
     higo: _higo.HiGOParams = group(_higo.HiGOParams, "extended high-gain observer (3.16)")
-    smc: AdaptiveSMCGains = group(AdaptiveSMCGains, "adaptive SMC (notes 7)")
+    smc: AdaptiveSMCGains = group(AdaptiveSMCGains, "adaptive SMC (docs/equations.md §7)")
 
 
 @pytree_dataclass

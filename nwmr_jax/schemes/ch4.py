@@ -1,7 +1,7 @@
 """Chapter 4: GISMC with prescribed performance and the IDO, and the baselines of Table 4.3.
 
 All three run on the `torque` plant (model kind "torque", CoM offset d != 0) and control the
-centre of mass (notes 12): z1 = (x_c, y_c) = (x + d cos theta, y + d sin theta) with
+centre of mass (docs/equations.md §12): z1 = (x_c, y_c) = (x + d cos theta, y + d sin theta) with
 z1' = J theta_v, J = [[c, -d s], [s, d c]] (det J = d), theta_v = (v, omega), so
 
     z1'' = N tau + Q + z3,   N = J B_hat,   Q = J' theta_v + J C_hat(theta_v),
@@ -15,13 +15,13 @@ dynamics (stable for forward motion with d > 0).
 
 - `gismc`: prescribed performance (4.28)-(4.31) on each channel of e = z1 - z1_d, the global
   integral sliding surface (4.33) and law (4.36) as corrected in `controllers/ppc.py`, the IDO
-  (4.14) (`observers/ido.py`, notes 10) for z1' (in e') and z3 (its plain functions, not
-  the `ido.IDO` object: the torque law and the IDO's input N tau + Q share one Q here);
+  (4.14) (`observers/ido.py`, docs/equations.md §10) for z1' (in e') and z3 (its plain functions,
+  not the `ido.IDO` object: the torque law and the IDO's input N tau + Q share one Q here);
 - `smc_ido`: the same sliding law on the raw error (no funnel, no global term: an integral
   sliding mode, delta(0) != 0) with the IDO;
 - `asmc`: the integral sliding mode on the raw error with the measured velocities, no
-  disturbance estimate, and an adaptive switching gain per channel (notes 7's adaptation:
-  `controllers/adaptive_smc.gain_rate`, leakage and projection).
+  disturbance estimate, and an adaptive switching gain per channel (the adaptation of
+  docs/equations.md §7: `controllers/adaptive_smc.gain_rate`, leakage and projection).
 
 The torque is tau = B_hat^-1 J^-1 (z1_d'' + e''_law - Q - z3_hat), clipped to the nominal
 torque limit. There is no velocity command at torque level; `Command.v_c, w_c` report
@@ -72,7 +72,8 @@ class ASMCGains:
     kappa0: float = leaf(2.0, "surface gain kappa_0 (double pole of the error dynamics)", gt=0)
     smc: _asmc.AdaptiveSMCGains = group(
         _asmc.AdaptiveSMCGains,
-        "reaching law: linear gain lam, adaptive switching gain (notes 7), boundary layer phi",
+        "reaching law: linear gain lam, adaptive switching gain (docs/equations.md §7), "
+        "boundary layer phi",
     )
 
 
@@ -182,7 +183,8 @@ def _needs_offset(p) -> str | None:
     if float(p.model.d) == 0.0:
         return (
             "model.d = 0.0: the chapter-4 schemes control the centre of mass, which needs an "
-            "offset d != 0 from the wheel axle (notes 12; det J = d); allowed: [-1, 0) or (0, 1]"
+            "offset d != 0 from the wheel axle (docs/equations.md §12; det J = d); allowed: "
+            "[-1, 0) or (0, 1]"
         )
     return None
 
@@ -208,5 +210,5 @@ _variant(
     False,
     False,
     "ASMC (ch. 4 baseline): integral SMC on the raw CoM error, measured velocities, adaptive "
-    "switching gain (notes 7), no disturbance estimate",
+    "switching gain (docs/equations.md §7), no disturbance estimate",
 )

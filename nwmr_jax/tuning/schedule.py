@@ -5,7 +5,7 @@ Each of k_x, k_y, k_theta of (2.6) is a piecewise-linear function of time throug
 knots equally spaced on [0, t_end] and held at its last knot's value after t_end:
 k(t) = interp(t, (0, t_end / (N - 1), ..., t_end), (k_0, ..., k_{N-1})), so the scheme has
 3 N = 24 tunable Kanayama gains (`gains.schedule.k_x_0` ... `gains.schedule.k_theta_7`) and
-the PI inner loop's four. With every knot at its default (2, 10, 4: implementation notes 1)
+the PI inner loop's four. With every knot at its default (2, 10, 4: docs/equations.md §1)
 it is kanayama_pi exactly. Resolution: the rates v_c', omega_c' that the inner loop may read
 are the `jax.jvp` of (2.6) at the step's gains, dk/dt not included (a schedule of a few knots
 over seconds changes the gains slowly against the loop's 20 rad/s).
