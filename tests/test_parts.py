@@ -109,6 +109,25 @@ def test_com_metrics_are_compiled_only_when_a_sweep_asks_for_one(gismc_sweeps):
         np.testing.assert_allclose(d1[c], np.asarray(m[c]), rtol=1e-12, atol=0, err_msg=c)
 
 
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {"requirement": [{"metric": "com_max", "max": 0.1}]},
+        {"curve": [{"key": "initial.dy", "metrics": ["com_rmse"]}]},
+        {"worst": {"metric": "com_max"}},
+        {"sensitivity": {"method": "sobol", "n_base": 8, "metrics": ["com_iae"]}},
+    ],
+    ids=["requirement", "curve", "worst", "sensitivity"],
+)
+def test_every_table_that_names_a_com_metric_asks_for_it(extra):
+    """A com_* metric named by a requirement, a curve, [worst] or [sensitivity] (not by the
+    plots) is compiled: each table reads the metric from the sweep's draws."""
+    plain = spec_from_table(_sweep_table("gismc"), "<s>", ROOT)
+    spec = spec_from_table(_sweep_table("gismc", **extra), "<s>", ROOT)
+    assert "com" not in plain.configs["gismc"].spec.metrics
+    assert "com" in spec.configs["gismc"].spec.metrics
+
+
 def test_a_tune_compiles_com_only_when_its_objective_needs_it():
     """The objective's rollout has com_* only where the objective names one; the tune spec's
     config is the config file's run (every metric: tuned.toml loads as it)."""
