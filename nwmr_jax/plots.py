@@ -635,7 +635,9 @@ def _delay_panel(a, draws, table, ops, estimate, by) -> None:
         d = ok[sel]
         delay = d[f"roc_{estimate}_ta_{j:02d}"].to_numpy(float) - d["det_onset"].to_numpy(float)
         window = d[f"det_{estimate}_window"].to_numpy(float)
-        delay = np.sort(delay[np.isfinite(delay) & (delay <= window)])
+        # a draw that alarmed before the onset is a false alarm, not a detection (as p_d)
+        clean = np.isinf(d[f"roc_{estimate}_tb_{j:02d}"].to_numpy(float))
+        delay = np.sort(delay[np.isfinite(delay) & (delay <= window) & clean])
         if len(d) and len(delay):
             y = np.arange(1, len(delay) + 1) / len(d)
             c = f"{op.threshold:.3g}{f' {unit}' if unit else ''}"

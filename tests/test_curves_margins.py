@@ -337,6 +337,15 @@ def test_printed_summary_and_report_open_with_the_headline(sweeps, capsys):
     assert text.rstrip().splitlines()[-1].startswith("pos_max <= 0.12")  # margins at the end
     assert "tolerance margins (margins.csv):" in text
     assert "per grid cell (summary.csv, pooled = False):" in text
+    # `nwmr sweep` prints its plan, then the headline; the report's path comes after
+    from nwmr_jax.cli import main
+
+    cli_out = out.parent / "cli"
+    argv = ["sweep", str(out.parent / "two.toml"), "--out", str(cli_out), "--no-plot"]
+    capsys.readouterr()
+    assert main([*argv, "--no-progress"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[1].startswith("headline") and printed[-1].startswith("report: ")
     write_sweep_figures(SweepResult.read(out), out)
     page = build(out)
     body = page.split("<body>", 1)[1]

@@ -910,6 +910,11 @@ def test_sweep_figures_have_no_layout_defects(which):
     assert "paired.png" in names and len(names) >= 9, names
     if which == "detection":
         assert {"roc_dv.png", "delay_dv.png"} <= set(names)
+        # each delay curve ends at its operating point's p_d (no pre-onset alarm counted)
+        ops = res.detection_summary
+        ends = [ln.get_ydata()[-1] for ln in dict(figs)["delay_dv.png"].axes[0].get_lines()]
+        assert ends and len(ends) == len(ops)
+        np.testing.assert_allclose(ends, ops["p_d"].to_numpy(float), rtol=0, atol=1e-12)
     found = [f"{name}: {d}" for name, fig in figs for d in layout_defects(fig)]
     assert found == [], "\n".join(found)
 

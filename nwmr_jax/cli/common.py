@@ -203,10 +203,15 @@ def start_backend() -> None:
         jax.devices()
 
 
-def write_report(out: Path) -> None:
+def write_report(out: Path, show: bool = True) -> Path:
+    """Write `out/report.html`; print its path unless `show` is false (the caller prints
+    it after its summary); return the path."""
     from ..report import write_report as write  # deferred: matplotlib, pandas
 
-    print(f"report: {write(out)}")
+    path = write(out)
+    if show:
+        print(f"report: {path}")
+    return path
 
 
 def compile_line(compile_s: float, wall_s: float) -> str:

@@ -78,14 +78,15 @@ def execute(args) -> int:
         )
         if not args.no_plot:
             write_figures(out, spec.plot_metrics, spec.bins)
-        if not args.no_report:
-            common.write_report(out)
-    print(study_summary(out, spec.plot_metrics))
+        report = None if args.no_report else common.write_report(out, show=False)
+    print(study_summary(out, spec.plot_metrics))  # the headline first
     print(
         f"\n{man['n_total']} draws x {len(man['schemes'])} schemes in {man['wall_s']:.1f} s "
         f"({man['robot_steps_per_s']:.3g} robot-steps/s; "
         f"{common.compile_line(sum(man['compile_s'].values()), man['wall_s'])}); wrote {out}/"
     )
+    if report is not None:
+        print(f"report: {report}")
     return 0
 
 
