@@ -56,17 +56,8 @@ DETECTION_FILES = ("detection.csv", "detection_summary.csv")  # with [detection]
 # degradation curves (with a severity axis) and tolerance margins (with requirements)
 ROBUST_FILES = ("curves.csv", "curves_paired.csv", "margins.csv", "pass_rates.csv")
 RESULT_FILES = (*DATA_FILES, *DETECTION_FILES, *ROBUST_FILES, "manifest.json")
-# what the CLI draws from a result (removed with an earlier run's results)
-FIGURE_PATTERNS = (
-    "dist_*.png",
-    "vs_*.png",
-    "paired*.png",
-    "roc_*.png",
-    "delay_*.png",
-    "curve_*.png",
-    "margins.png",
-    "report.html",
-)
+# what the CLI draws from a result (removed with an earlier run's results): outdir's list
+FIGURE_PATTERNS = (*outdir.SWEEP_FIGURES, "report.html")
 
 
 @dataclasses.dataclass

@@ -5,20 +5,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..outdir import STUDIES
 from ..specs import ConfigError
 from . import common
 
 NAME = "tune"
 HELP = "tune a scheme's gains (CMA-ES and L-BFGS on autodiff gradients)"
-FILES = (
-    "tuned.toml",
-    "history.csv",
-    "heldout.csv",
-    "manifest.json",
-    "history.png",
-    "compare.png",
-    "report.html",
-)
+FILES = STUDIES["tune"].files  # what a tune writes: outdir's one list
 
 
 def add_arguments(p) -> None:
