@@ -312,6 +312,24 @@ def test_sigterm_during_reproduce_exits_130_not_sigsegv(tmp_path):
     assert not (out / outdir.LOCK).exists() and not (out / "manifest.json").exists()
 
 
+def test_a_signal_after_the_command_is_done_ends_with_its_status():
+    """A SIGTERM during Python's shutdown, after `main` has returned (an exit handler sends
+    it here, deterministically), ends the process with the command's status: before, the
+    default handler was back and the process died of the signal (-15; the campaign's
+    `report: SIGTERM` case saw it when the signal came just after report.html was written)."""
+    probe = (
+        "import atexit, os, signal, sys, time; "
+        "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGTERM), time.sleep(5))); "
+        "from nwmr_jax import cli; sys.argv[0] = 'nwmr'; cli.entry()"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", probe, "list"], env=_env(), capture_output=True, text=True,
+        timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 0, (p.returncode, p.stderr)
+    assert "kanayama" in p.stdout and "Traceback" not in p.stderr
+
+
 def test_an_interrupt_in_a_gc_callback_is_sent_again_not_raised(monkeypatch):
     """jax's gc callback runs at every collection; a KeyboardInterrupt raised there was
     printed as "Exception ignored in: <function _xla_gc_callback ...>" with a traceback (seen

@@ -117,16 +117,28 @@ def entry() -> None:
     `PjRtLoadedExecutable::Create` on a freed device: SIGSEGV (exit -11) after the interrupt
     line. Nothing is left to clean up in Python by then: `main`'s own `with` and `finally`
     blocks have released the lock and removed the staging folders.
+
+    Once `main` has returned, the command is done: a SIGINT or SIGTERM during Python's
+    shutdown (jax's exit handlers, the final garbage collection: up to a second or so) ends
+    the process at once with the command's own status, instead of killing it by the signal
+    (exit -15, as `nwmr report` did when the signal came just after the report was written).
     """
     status = main()
     if status == EXIT_INTERRUPTED:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):  # a closed or full stream: nothing more to say
-                pass
-        os._exit(status)
+        _flush_and_exit(status)
+    if threading.current_thread() is threading.main_thread():  # handlers live there only
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: _flush_and_exit(status))
     sys.exit(status)
+
+
+def _flush_and_exit(status: int) -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or full stream: nothing more to say
+            pass
+    os._exit(status)
 
 
 def _os_error(exc: OSError) -> int:
