@@ -47,6 +47,7 @@ import sys
 import threading
 import warnings
 
+from ..compile_cache import enable
 from ..specs import ConfigError, NwmrWarning
 from .common import EXIT_CONFIG, EXIT_INTERRUPTED, EXIT_OS, ON_INTERRUPT, set_cpu_devices
 from .registry import parser
@@ -77,8 +78,6 @@ def main(argv: list[str] | None = None) -> int:
 
             jax.config.update("jax_enable_x64", True)
         if hasattr(args, "no_compile_cache"):  # the commands that compile
-            from ..compile_cache import enable
-
             enable(off=args.no_compile_cache)
         from ..plugins import load_plugins  # deferred: plugins import jax
 

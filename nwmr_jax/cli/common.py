@@ -198,7 +198,7 @@ def start_backend() -> None:
     know (`Unknown flag in XLA_FLAGS`), which no handler can catch; started lazily, at the
     first compile, that abort left the folder and its `.nwmr.lock` behind."""
     if "jax" in sys.modules:
-        import jax
+        import jax  # deferred: only when jax is loaded already (the CLI starts no jax here)
 
         jax.devices()
 

@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..outdir import claim
 from . import common
 
 NAME = "run"
@@ -43,13 +44,13 @@ def execute(args) -> int:
 
 
 def _run(args, cfg, out: Path) -> int:
+    # deferred: jax, numpy and pandas load after --devices sets XLA_FLAGS
     import jax
     import numpy as np
 
     from .. import summary
     from ..diverged import masked
     from ..dtype import float_dtype
-    from ..outdir import claim
     from ..results import signals_frame, write_json, write_parquet
     from ..sim import make_rollout
 
@@ -82,11 +83,13 @@ def _run(args, cfg, out: Path) -> int:
     write_json({"metrics": metrics, "run": info}, out / "metrics.json")
     common.on_interrupt(f"the run is in {out} (trajectory.parquet, metrics.json); the figure not")
     if not args.no_plot:
+        # deferred: matplotlib, only when the figure is drawn
         from ..plots import run_figure, run_info
         from ..results import save_figure
 
         title = f"{cfg.spec.scheme}: {args.config} ({cfg.spec.horizon:g} s)"
         save_figure(run_figure(traj, run_info(cfg, title)), out / "run.png")
+    # deferred: these import jax (the CLI imports no jax at the top)
     from ..metrics import input_kind
     from ..schemes import get_scheme
 

@@ -117,6 +117,7 @@ def write_figures(out: Path, metrics=None, bins: int | None = None) -> list:
 
 
 def _tuned_comparison(spec, out, args) -> int:
+    # deferred: jax, after --devices sets XLA_FLAGS
     import jax
 
     from .. import compare
@@ -156,6 +157,7 @@ def _tuned_comparison(spec, out, args) -> int:
 def _sobol_study(spec, args) -> int:
     """A spec with [sensitivity] method = "sobol": the Saltelli sample through every scheme,
     the Sobol indices (robust/sobol.py); one process, no --resume, no --n-draws."""
+    # deferred: jax, after --devices sets XLA_FLAGS
     import jax
 
     from ..robust.sobol import check_sizes, require_salib, sobol

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..outdir import claim
 from ..specs import ConfigError
 from . import common
 
@@ -79,7 +80,7 @@ def execute(args) -> int:
 
 
 def _tune(args, tune, spec, out: Path) -> int:
-    from ..outdir import claim
+    # deferred: summary imports jax, which starts after --devices sets XLA_FLAGS
     from ..summary import gain_table
 
     claim(out, "tune")  # an earlier study's files never sit beside this tune's
