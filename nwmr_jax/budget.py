@@ -42,6 +42,7 @@ def available_bytes() -> int:
 
 def device_bytes() -> int | None:
     """The memory of one accelerator (None on the CPU, where it is the host's)."""
+    # deferred: jax (budget imports no jax at the top)
     import jax
 
     d = jax.local_devices()[0]
@@ -72,6 +73,7 @@ def check(need: float, what: str, way_out: str, limit: float | None = None) -> N
 
 
 def n_leaves(scenario) -> int:
+    # deferred: jax (budget imports no jax at the top)
     import jax
 
     return len(jax.tree.leaves(scenario))
@@ -79,6 +81,7 @@ def n_leaves(scenario) -> int:
 
 def metric_count(scheme_name: str) -> int:
     """An upper bound of the metrics a scheme's rollout returns (every estimate counted)."""
+    # deferred: these import jax (budget imports no jax at the top)
     from . import metrics
     from .robot import PLANTS, truth_names
     from .schemes import SCHEMES
@@ -100,6 +103,7 @@ def grad_bytes(cfg, n_draws: int, itemsize: int) -> int:
 
 def recorded_bytes(cfg) -> int:
     """Host bytes of `nwmr run`'s recorded trajectory: 3 x the exact size of its signals."""
+    # deferred: jax (budget imports no jax at the top)
     import jax
 
     from .sim import make_rollout

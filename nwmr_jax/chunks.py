@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from .dtype import float_dtype
 from .specs import ConfigError
@@ -93,8 +94,6 @@ def wait_for_chunks(out: Path, n_chunks: int, timeout_s: float = 86400.0) -> Non
 
 def merge_chunks(spec: SweepSpec, out: Path, n_chunks: int):
     """All chunks in draw order, one row per (draw, scheme)."""
-    import pandas as pd
-
     missing = [i for i in range(n_chunks) if not chunk_path(out, i).exists()]
     if missing:
         raise ConfigError(

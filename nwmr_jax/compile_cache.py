@@ -22,6 +22,8 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from .specs import warn
+
 ENV = "NWMR_COMPILE_CACHE"
 OFF = ("0", "off", "false", "no")
 MIN_COMPILE_S = 0.5  # store a program only if it took this long to compile
@@ -50,9 +52,8 @@ def enable(off: bool = False, env: Mapping[str, str] | None = None) -> Path | No
     before the first compile; later calls return what the first one chose."""
     if _STATE["configured"]:
         return _STATE["dir"]
+    # deferred: jax; the CLI imports this module before it sets XLA_FLAGS
     import jax
-
-    from .specs import warn
 
     _STATE["configured"] = True
     own = jax.config.jax_compilation_cache_dir

@@ -31,7 +31,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from . import config
 from .schemes import Scheme
+from .sim import make_rollout
+from .specs import ConfigError
 
 INIT_ARGS = ("gains", "ctx")
 STEP_ARGS = ("gains", "cstate", "ctx")
@@ -53,10 +56,6 @@ def trace(scheme: Scheme) -> None:
     """Trace `scheme`'s rollout once on a tiny default scenario (module docstring);
     `SchemeContractError` (one line: the scheme, the rule, where in the user's code) if its
     signature, the structure of what it returns, or a concretisation is wrong."""
-    from . import config
-    from .sim import make_rollout
-    from .specs import ConfigError
-
     where = f"scheme {scheme.name!r}"
     _signature(scheme.init, "init", INIT_ARGS, where)
     _signature(scheme.step, "step", STEP_ARGS, where)

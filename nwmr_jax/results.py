@@ -79,6 +79,7 @@ def _umask() -> int:
 def save_figure(fig, path: str | Path, dpi: int | None = None) -> Path:
     """Write matplotlib Figure `fig` as a PNG at `path` atomically (at `style.DPI` unless
     given), then close it."""
+    # deferred: matplotlib, only when a figure is saved
     import matplotlib.pyplot as plt
 
     from .style import DPI

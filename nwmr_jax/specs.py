@@ -7,6 +7,7 @@ the file, the full key path, the value and what is allowed.
 
 from __future__ import annotations
 
+import copy
 import difflib
 import json
 import math
@@ -100,7 +101,8 @@ def unknown_scheme(name: Any, registered) -> str:
 
 def check_value(value: Any, default: Any, meta: dict, kp: str, source: str) -> Any:
     """`value` checked against the type of `default` and the range in `meta` (params.leaf)."""
-    from .params import allowed_range, in_range  # not at import: the CLI sets XLA_FLAGS first
+    # deferred: params imports jax; the CLI imports specs before it sets XLA_FLAGS
+    from .params import allowed_range, in_range
 
     allowed = allowed_range(meta)
     if isinstance(default, int) and not isinstance(default, bool):
@@ -189,8 +191,6 @@ def with_settings(table: dict, settings: dict[str, Any], source: str) -> dict:
     """A copy of `table` with each dotted key of `settings` set (arrays indexed by number:
     `draw.0.high`; missing tables created); the validation that follows checks the values as
     it checks the file's. `ConfigError` for a path through something that is not a table."""
-    import copy
-
     table = copy.deepcopy(table)
     for key, value in settings.items():
         node: Any = table

@@ -29,6 +29,7 @@ never detected) is counted in `n_nonfinite` and left out of that metric's statis
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 
 import numpy as np
 import pandas as pd
@@ -109,8 +110,6 @@ def wilson(k: int, n: int, level: float) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion k / n."""
     if n == 0:
         return 0.0, 1.0
-    from statistics import NormalDist
-
     z = NormalDist().inv_cdf(0.5 + level / 2.0)
     p = k / n
     den = 1.0 + z * z / n

@@ -13,6 +13,7 @@ import contextlib
 import textwrap
 from collections.abc import Iterable, Iterator
 
+import matplotlib
 from matplotlib.figure import Figure
 
 # colour-blind-safe (Okabe-Ito), then matplotlib's tab10 for long scheme lists
@@ -66,8 +67,6 @@ def scheme_colors(schemes: Iterable[str]) -> dict[str, str]:
 def context() -> Iterator[None]:
     """The style's rc parameters for the figures built inside (fonts are fixed at artist
     creation, so build a figure inside this context)."""
-    import matplotlib
-
     with matplotlib.rc_context(RC):
         yield
 

@@ -33,6 +33,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from . import config as _cfg
@@ -45,7 +46,7 @@ from .robot import PLANTS
 from .robust.curves import DEFAULT_BINS, Axis
 from .robust.settings import sensitivity_from_table, worst_from_table
 from .schemes import SCHEMES, get_scheme
-from .sim import Scenario
+from .sim import Scenario, make_rollout
 from .specs import (
     ConfigError,
     check_keys,
@@ -759,10 +760,6 @@ def _estimation_metrics(configs: dict) -> list[str]:
     """The observer metrics (`<estimate>_est_rms`, ...) every compared scheme returns (a
     figure needs the metric for each scheme): the rollouts' output names, traced without
     computing (jax.eval_shape)."""
-    import jax
-
-    from .sim import make_rollout
-
     known, out = set(_metrics.names(True)), None
     for cfg in configs.values():
         m, _ = jax.eval_shape(make_rollout(cfg.spec, record=False), cfg.scenario)

@@ -21,6 +21,7 @@ entry point in the `nwmr_jax.schemes` group: `nwmr_jax.plugins`).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import inspect
 from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
@@ -149,8 +150,6 @@ def get_scheme(scheme: str | Scheme) -> Scheme:
     try:
         return SCHEMES[scheme]
     except (KeyError, TypeError):
-        import difflib
-
         close = difflib.get_close_matches(str(scheme), list(SCHEMES), n=1, cutoff=0.6)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise KeyError(
