@@ -57,6 +57,7 @@ class Result(NamedTuple):
 
     def figure(self, title: str = ""):
         """The matplotlib Figure of this run (path, errors, velocities, inputs, estimates)."""
+        # deferred: matplotlib, only when a figure is drawn
         from .plots import run_figure, run_info
 
         return run_figure(self.signals, run_info(self, title))

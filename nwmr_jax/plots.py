@@ -13,23 +13,27 @@ row of their own below their panel.
 
 from __future__ import annotations
 
+import dataclasses
 import textwrap
 from collections.abc import Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
+from matplotlib.colors import to_rgba
+from matplotlib.lines import Line2D
+from matplotlib.ticker import FuncFormatter, MaxNLocator, NullLocator
 
 from . import metrics as met
 from . import style
+from .schemes import get_scheme
+from .stats import most_influential, paired_differences
 from .study import Study, with_unit
 
 SCATTER_MAX = 20000
 
 
 def _ticks():
-    from matplotlib.ticker import FuncFormatter
-
     return FuncFormatter(_tick)
 
 
@@ -45,8 +49,6 @@ def sweep_figures(
     `dist_<m>.png`, `vs_<m>.png` (when something is drawn) and, with two or more schemes,
     `paired_<m>.png` (unless no pair is comparable on m: the forest plot says so); then the
     forest plot `paired.png`."""
-    from .stats import most_influential
-
     for m in metrics:
         yield f"dist_{m}.png", dist_figure(draws, study, m, bins)
         p = most_influential(sens, m)
@@ -153,10 +155,6 @@ def paired_figure(
     histogram), the mean / median lines have gids "mean:A|B", "median:A|B" and the CI spans
     "mean_ci:A|B", "median_ci:A|B". Pairs in different units are left out (the forest plot
     names them)."""
-    from matplotlib.ticker import MaxNLocator
-
-    from .stats import paired_differences
-
     keep = set(comparable_pairs(paired, study, metric))
     rows = pair_rows(paired, metric)
     rows = rows[[(a, b) in keep for a, b in zip(rows.scheme_a, rows.scheme_b, strict=True)]]
@@ -214,8 +212,6 @@ def forest_figure(paired: pd.DataFrame, study: Study, metrics: list[str]):
     and unit (pairs of schemes whose metric is in another unit get their own panel), zero
     marked, the win rate beside each row. A pair whose metric is in different units for A
     and B is not drawn; the panel names it. The markers have gids "forest:<metric>:A|B"."""
-    from matplotlib.ticker import MaxNLocator
-
     pairs = list(dict.fromkeys(zip(paired.scheme_a, paired.scheme_b, strict=True)))
     colors = style.scheme_colors(study.schemes)
     panels = []  # (metric, unit, comparable pairs, pairs not comparable)
@@ -337,8 +333,6 @@ def input_limits(kind: str, scenario) -> tuple[float, float]:
 
 
 def _window_label(w, what: str, i: int, skip: tuple[str, ...]) -> str:
-    import dataclasses
-
     parts = []
     for f in dataclasses.fields(w):
         if f.name in ("t_on", "t_off"):
@@ -351,8 +345,6 @@ def _window_label(w, what: str, i: int, skip: tuple[str, ...]) -> str:
 
 def run_info(cfg, title: str = "") -> RunInfo:
     """RunInfo of a loaded config (config.RunConfig)."""
-    from .schemes import get_scheme
-
     sc = cfg.scenario
     kind = met.input_kind(get_scheme(cfg.spec.scheme).plant, sc.model)
     windows = []
@@ -366,8 +358,6 @@ def run_info(cfg, title: str = "") -> RunInfo:
 
 def _shade(a, windows, t_end: float) -> None:
     """Fault windows as a filled band, disturbance windows hatched, each named at its top."""
-    from matplotlib.colors import to_rgba
-
     for t_on, t_off, lab, what in windows:
         end = min(t_off, t_end)
         if t_on >= end:
@@ -527,8 +517,6 @@ def roc_figure(
     against the threshold c in the unit of the estimate. The operating point (the smallest
     grid c with p_fa <= the target) is a star; the legend, under the panels, gives each
     curve's AUC and operating point."""
-    from matplotlib.lines import Line2D
-
     t = table[table["estimate"] == estimate]
     target = float(ops["target_pfa"].iloc[0])
     alarm, unit = _alarm(estimate)
@@ -592,8 +580,6 @@ def roc_figure(
 
 
 def _no_ticks():
-    from matplotlib.ticker import NullLocator
-
     return NullLocator()
 
 

@@ -33,13 +33,18 @@ import json
 import math
 import re
 from collections.abc import Callable
+from fnmatch import fnmatch
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import pandas as pd
 
+from . import __version__
+from .outdir import STUDIES, read_manifest, study_kind, verify
+from .results import atomic_write
 from .robust.output import kind as robust_kind
 from .robust.output import report_sections as robust_sections
+from .specs import ConfigError, warn
 
 NAME = "report.html"
 MAX_ROWS = 2000  # a longer CSV shows its first rows and says how many it has
@@ -80,9 +85,6 @@ def write_report(out: str | Path) -> Path:
     checked against its SHA-256 first (`_read_manifest`), and a file that is missing,
     damaged or cannot be read is a one-line `ConfigError` (see "reading" below).
     """
-    from .results import atomic_write
-    from .specs import ConfigError
-
     out = Path(out)
     found = [out / "manifest.json", *_csvs(out), *_pngs(out)]
     if not any(f.is_file() for f in found):
@@ -109,8 +111,6 @@ def write_report(out: str | Path) -> Path:
 
 def _read_manifest(out: Path) -> dict | None:
     """The manifest of `out` (None without one), every file it lists verified."""
-    from .outdir import read_manifest, verify
-
     man = read_manifest(out)
     if man is not None:
         verify(out, man)
@@ -119,8 +119,6 @@ def _read_manifest(out: Path) -> dict | None:
 
 def _listed(out: Path) -> tuple[dict | None, set[str] | None]:
     """(manifest, the names it lists) of `out`; names None when it lists none."""
-    from .outdir import read_manifest
-
     man = read_manifest(out)
     files = man.get("files") if man is not None else None
     return man, (set(files) | set(man.get("figures") or ()) if isinstance(files, dict) else None)
@@ -136,10 +134,6 @@ def _csvs(out: Path) -> list[Path]:
 def _pngs(out: Path) -> list[Path]:
     """The figures of the study in `out`: those its manifest lists and those its kind of
     study draws after the manifest is written (a sweep's figures)."""
-    from fnmatch import fnmatch
-
-    from .outdir import STUDIES, study_kind
-
     man, names = _listed(out)
     every = sorted(out.glob("*.png"))
     if names is None:
@@ -151,8 +145,6 @@ def _pngs(out: Path) -> list[Path]:
 
 def _warn_left_out(out: Path) -> None:
     """A warning naming the CSVs and PNGs of `out` that are not part of its study."""
-    from .specs import warn
-
     shown_files = {*_csvs(out), *_pngs(out)}
     stray = [p for p in sorted([*out.glob("*.csv"), *out.glob("*.png")]) if p not in shown_files]
     if stray:
@@ -163,8 +155,6 @@ def _warn_left_out(out: Path) -> None:
 
 def _read_csv(path: Path) -> pd.DataFrame:
     """A CSV of the study; one line of ConfigError when it cannot be read."""
-    from .specs import ConfigError
-
     try:
         return pd.read_csv(path)
     except Exception as exc:  # noqa: BLE001 - pandas raises many kinds for a bad file
@@ -252,6 +242,7 @@ def build(out: Path) -> str:
     folder = Folder(out, man, kind)
     name = Path(str(man.get("spec", out.name))).stem if man else out.name
     if kind == "sweep":
+        # deferred: jax (study); the report imports no jax at the top
         from .study import study_from_manifest
 
         folder.study = study_from_manifest(man)
@@ -266,6 +257,7 @@ def build(out: Path) -> str:
 def sweep_study(f: Folder) -> Section:
     """What was studied: spec, base, schemes (with their colours and plants), draws, horizon,
     t_settle, sensor noise and detection settings; the drawn keys, the spec and base."""
+    # deferred: matplotlib (style), only when a study's colours are shown
     from .style import scheme_colors
 
     man, study = f.man, f.study
@@ -313,6 +305,7 @@ def noise_settings(man: dict) -> str:
 
 
 def _noise_text(values: dict, drawn: list[str]) -> str:
+    # deferred: jax (sensors); the report imports no jax at the top
     from .sensors import SensorParams
 
     units = {fl.name: fl.metadata.get("unit", "") for fl in dataclasses.fields(SensorParams)}
@@ -330,6 +323,7 @@ def _noise_text(values: dict, drawn: list[str]) -> str:
 
 def detection_settings(man: dict) -> str:
     """The alarms of a detection study, in words, or "none"."""
+    # deferred: jax (metrics); the report imports no jax at the top
     from .metrics import ESTIMATE_UNITS
 
     det = man.get("detection")
@@ -387,6 +381,7 @@ def sweep_detection(f: Folder) -> Section | None:
     table = f.csv("detection.csv")
     if ops is None and table is None:
         return None
+    # deferred: jax (metrics); the report imports no jax at the top
     from .metrics import ESTIMATE_UNITS
 
     parts = []
@@ -450,6 +445,7 @@ def sweep_summary(f: Folder) -> Section | None:
     s = f.csv("summary.csv")
     if s is None:
         return None
+    # deferred: jax (study); the report imports no jax at the top
     from .study import with_units
 
     s = with_units(s, f.study)
@@ -526,6 +522,7 @@ def sweep_paired(f: Folder) -> Section | None:
     p = f.csv("paired.csv")
     if p is None:
         return None
+    # deferred: jax (study); the report imports no jax at the top
     from .study import NOT_COMPARABLE, with_units
 
     p = with_units(p, f.study)
@@ -762,6 +759,7 @@ def compile_share(man: dict) -> float | None:
 def sweep_robustness(f: Folder) -> Section | None:
     """The headline sentences and the tolerance margins (the report's first lines), with the
     margin and degradation-curve figures (robust/report.py says what is shown)."""
+    # deferred: jax (robust.report); the report imports no jax at the top
     from .robust import report as rr
 
     lines = rr.headline(f.out)
@@ -1044,8 +1042,6 @@ document.querySelectorAll("table.sortable").forEach(function (t) {
 
 
 def _page(title: str, sections: list[Section], out: Path) -> str:
-    from . import __version__
-
     toc, body = [], []
     seen: set[str] = set()
     for s in sections:

@@ -18,16 +18,21 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import os
+import platform
 import shutil
 import time
 from pathlib import Path
 
 import jax
+import jaxlib
 import numpy as np
+import pandas as pd
 
-from . import budget, compile_cache, metrics, outdir
+from . import __version__, budget, compile_cache, metrics, outdir
+from . import stats as st
 from .batching import batched_scenario, compile_batch, local_mesh, metric_order
 from .chunks import (
     chunk_path,
@@ -45,9 +50,17 @@ from .diverged import masked
 from .draws import DrawTable
 from .dtype import float_dtype
 from .progress import bar as progress_bar
+from .report import write_report
+from .requirements import Requirement, from_tables
 from .requirements import describe as describe_requirements
+from .results import write_csv, write_json, write_parquet
+from .robust import curves as rc
+from .robust import margins as rm
+from .robust.curves import Axis, cell_differences
+from .robust.headline import sentences
 from .schemes import SCHEMES
 from .specs import ConfigError, warn
+from .stats import metric_columns
 from .study import study_from_manifest, with_units
 from .sweep_spec import SweepSpec, describe, from_any, noise_keys, noise_values, resolve
 
@@ -102,8 +115,6 @@ class SweepResult:
     def read(cls, out: str | Path) -> SweepResult:
         """The result files of sweep folder `out`; `ConfigError` (one line) when a file is
         missing, cannot be read or is not the one its manifest was written with."""
-        import pandas as pd
-
         out = Path(out)
         if not (out / "manifest.json").is_file():
             raise ConfigError(
@@ -159,6 +170,7 @@ class SweepResult:
         sweep` writes (`figures.sweep_figure_set`): per metric (default: the spec's plot
         metrics) its distribution, drawn-value and paired figures, the forest plot, and with
         [detection] the ROC and delay figures. Nothing is saved or shown."""
+        # deferred: matplotlib, only when figures are drawn (sweep's top level has none)
         from .figures import sweep_figure_set
 
         return sweep_figure_set(self, metrics, bins)
@@ -176,8 +188,6 @@ class SweepResult:
         An earlier run's results and figures are removed first, so that `out` never mixes
         two runs; the manifest records each file's SHA-256 (`outdir.verify` checks them).
         """
-        from .results import write_csv, write_json, write_parquet
-
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr sweep"):
             # whatever study was in `out` goes (its chunks stay: they may be this sweep's)
@@ -206,12 +216,11 @@ class SweepResult:
             finally:
                 shutil.rmtree(stage, ignore_errors=True)
             if figures:
+                # deferred: matplotlib, only when figures are drawn (sweep's top level has none)
                 from .figures import write_sweep_figures
 
                 write_sweep_figures(self, out)
             if report:
-                from .report import write_report
-
                 write_report(out)
         return out
 
@@ -221,15 +230,11 @@ class SweepResult:
     # --- robustness analysis from a notebook (robust/) ------------------------------------
 
     def _axes(self) -> list:
-        from .robust.curves import Axis
-
         axes = self.manifest.get("severity") or []  # none in a folder of an older version
         return [Axis(**{**a, "metrics": tuple(a["metrics"])}) for a in axes]
 
     def _axis(self, key: str | None, bins: int | None = None, metrics=None):
         """The severity axis `key` (a stored axis, or any drawn key), with `bins`/`metrics`."""
-        from .robust.curves import Axis
-
         axes = {a.key: a for a in self._axes()}
         if key is None:
             if not axes:
@@ -262,8 +267,6 @@ class SweepResult:
         """The degradation curves (`curves.csv`) as a DataFrame: all of them, or those of
         severity `key`; recomputed from the draws for `bins` equal-count bins, other
         `metrics` or a drawn key that is no severity axis of the spec."""
-        from .robust import curves as rc
-
         stored = self.curves_table
         if bins is None and metrics is None and stored is not None:
             if key is None:
@@ -278,8 +281,6 @@ class SweepResult:
 
     def curve_pairs(self, key: str | None = None, bins: int | None = None, metrics=None):
         """The paired comparisons per bin (`curves_paired.csv`), as `curves` selects them."""
-        from .robust import curves as rc
-
         stored = self.curves_paired
         if bins is None and metrics is None and stored is not None:
             if key is None:
@@ -302,8 +303,6 @@ class SweepResult:
     def cell_paired(self, scheme: str, key: str, baseline: float, metrics=None):
         """Scheme `scheme` in every cell of grid axis `key` against itself at `key =
         baseline`, draw by draw (the cells share their random values), as a DataFrame."""
-        from .robust.curves import cell_differences
-
         m = self.manifest
         grid = m.get("grid_keys") or [d["key"] for d in m["draws"] if d["dist"] == "grid"]
         if key not in grid:
@@ -329,10 +328,6 @@ class SweepResult:
         return self._margins(requirements, keys)[0]
 
     def _margins(self, requirements=None, keys=None):
-        from .requirements import Requirement, from_tables
-        from .robust import margins as rm
-        from .stats import metric_columns
-
         m = self.manifest
         if requirements is None:
             reqs = [
@@ -350,8 +345,8 @@ class SweepResult:
     def curve_figure(self, metric: str, key: str | None = None):
         """The degradation curve of `metric` against severity `key` (default: every axis of
         the spec), as a matplotlib Figure (`curve_<metric>.png`)."""
+        # deferred: matplotlib, only when a figure is drawn (sweep's top level has none)
         from .robust.plots import curve_figure
-        from .study import study_from_manifest
 
         axes = [key] if key is not None else None
         curves = self.curves(key) if key is not None else self.curves_table
@@ -375,8 +370,8 @@ class SweepResult:
 
     def margin_figure(self):
         """The pass rates per bin, their isotonic fits and the margins (`margins.png`)."""
+        # deferred: matplotlib, only when a figure is drawn (sweep's top level has none)
         from .robust.plots import margin_figure
-        from .study import study_from_manifest
 
         return margin_figure(
             self.margins(), self.pass_rates, study_from_manifest(self.manifest), self.manifest
@@ -384,8 +379,6 @@ class SweepResult:
 
     def headline(self) -> list[str]:
         """The headline sentences (what `nwmr sweep` prints first and the report opens with)."""
-        from .robust.headline import sentences
-
         return sentences(
             self.manifest, self.summary, self.paired, self.curves_table, self.margins_table
         )
@@ -468,8 +461,6 @@ class _Runner:
 
     def frame(self, i: int):
         """Chunk i as a DataFrame: draw, scheme, the drawn values, every metric."""
-        import pandas as pd
-
         spec, c = self.spec, self.chunk
         lo, hi = i * c, min((i + 1) * c, spec.n_total)
         idx = np.arange(lo, lo + c)
@@ -534,8 +525,6 @@ def run_sweep(
     >>> len(res.draws), res.manifest["n_total"], bool(res.draws["diverged"].any())
     (4, 4, False)
     """
-    import pandas as pd
-
     spec = from_any(spec)
     check_runnable(spec)
     check_sizes(spec, chunk)
@@ -570,8 +559,6 @@ def run_chunks(
     A resumed chunk file that is missing, has no recorded checksum or does not match it is
     recomputed (with a warning). Merging and statistics are `sweep_folder`'s job.
     """
-    from .results import write_json, write_parquet
-
     out = Path(out)
     r = _Runner(spec, chunk)
     c, n_chunks = r.chunk, r.n_chunks
@@ -635,8 +622,6 @@ def check_resume(spec: SweepSpec, out: Path, chunk: int | None = None) -> None:
 
 
 def _read_state(path: Path) -> dict:
-    import json
-
     try:
         state = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -736,9 +721,6 @@ def sweep_folder(
 
 def result_of(spec: SweepSpec, df, info: dict, t0: float, resumed: bool) -> SweepResult:
     """The statistics and manifest of merged draws `df`."""
-    from . import __version__
-    from . import stats as st
-
     s = spec.settings
     keys, schemes = list(spec.keys), list(spec.schemes)
     cfg0 = spec.configs[schemes[0]]
@@ -837,9 +819,6 @@ def robust_entries(spec: SweepSpec) -> dict:
 
 def robust_tables(spec: SweepSpec, result: SweepResult) -> None:
     """Fill `result`'s curves (with a severity axis) and margins (with requirements)."""
-    from .robust import curves as rc
-    from .robust import margins as rm
-
     s, df = spec.settings, result.draws
     schemes, keys, axes = list(spec.schemes), list(spec.keys), list(spec.curves)
     args = (s.bootstrap, s.confidence, s.seed)
@@ -868,8 +847,6 @@ def detection_tables(spec: SweepSpec, df):
     cell, estimate and threshold p_fa, p_d with Wilson intervals, delay median / p95; and the
     AUC and the operating point at detection.target_pfa. (None, None, None) without
     [detection]. The grid axes are the cells."""
-    from . import stats as st
-
     grids = detection_grids(spec)
     if not grids:
         return None, None, None
@@ -921,10 +898,6 @@ def alarm_settings(cfg) -> dict[str, dict]:
 
 
 def versions(own: str) -> dict:
-    import platform
-
-    import jaxlib
-
     return {
         "nwmr_jax": own,
         "jax": jax.__version__,

@@ -29,8 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .config import key_reference
 from .contract import SchemeContractError, trace
 from .schemes import SCHEMES, Scheme, get_scheme
+from .sim import make_rollout
 
 
 def gain_keys(gains_cls: type, prefix: str = "gains") -> list[str]:
@@ -66,9 +68,8 @@ def check_scheme(
     >>> report["compiles"], report["grad"] != 0.0
     (1, True)
     """
+    # deferred: pandas (api); testing imports no pandas at the top
     from .api import batch, scenario, sim_spec, with_leaf
-    from .config import key_reference
-    from .sim import make_rollout
 
     s = get_scheme(scheme)
     where = f"scheme {s.name!r}"

@@ -24,7 +24,9 @@ many decimals as its width needs for one or two significant digits.
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import pandas as pd
 
@@ -300,9 +302,6 @@ def sentences(manifest: dict, summary=None, paired=None, curves=None, margins=No
 
 def from_folder(out) -> list[str]:
     """The headline of the sweep folder `out`, from its files."""
-    import json
-    from pathlib import Path
-
     out = Path(out)
     man = json.loads((out / "manifest.json").read_text())
 

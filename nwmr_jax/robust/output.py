@@ -37,6 +37,7 @@ def _unit(man: dict, metric: str, scheme: str) -> str | None:
 
 
 def objective_label(man: dict, scheme: str) -> str:
+    # deferred: jax (the report imports this module)
     from ..study import with_unit
 
     o = man["objective"]
@@ -89,6 +90,7 @@ def worst_figure(table: pd.DataFrame, history: pd.DataFrame, man: dict):
 def sobol_figure(indices: pd.DataFrame, man: dict, metric: str):
     """First-order (top) and total (bottom) indices of `metric`, per drawn key and scheme,
     each bar with its interval."""
+    # deferred: matplotlib (the report imports this module)
     from .. import style
 
     d = indices[indices.metric == metric]
@@ -147,6 +149,7 @@ def _kv(d: dict) -> str:
 
 
 def _worst_section(out: Path, man: dict, table: Callable) -> list[str]:
+    # deferred: jax (the report imports this module)
     from ..summary import worst_lines
 
     t = pd.read_csv(out / "worst.csv")
@@ -176,6 +179,7 @@ def _worst_section(out: Path, man: dict, table: Callable) -> list[str]:
 
 
 def _sobol_section(out: Path, man: dict, table: Callable) -> list[str]:
+    # deferred: jax (the report imports this module)
     from ..summary import sobol_lines
 
     t = pd.read_csv(out / "sobol.csv")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..tables import text_table
 from .headline import _short, from_folder, percent
 
 
@@ -96,8 +97,6 @@ def figures(out: str | Path) -> list[tuple[str, str]]:
 
 def text_margins(out: str | Path) -> str | None:
     """The margins table as plain text (what `nwmr sweep` prints at the end)."""
-    from ..tables import text_table
-
     rows = margin_rows(out)
     if rows is None:
         return None

@@ -34,6 +34,7 @@ drawn keys for that one realisation of the noise.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import math
 import os
@@ -45,17 +46,20 @@ from typing import Any
 
 import jax
 import numpy as np
+import pandas as pd
 
+from .. import __version__, budget, outdir
 from .. import metrics as _metrics
-from .. import outdir
 from ..draws import Draw
 from ..dtype import float_dtype
 from ..progress import bar as progress_bar
+from ..results import save_figure, write_csv, write_json, write_parquet
 from ..schemes import SCHEMES
 from ..specs import ConfigError
 from ..sweep import versions
 from ..sweep_spec import SweepSpec, describe, from_any, resolve, spec_from_table
 from .box import Evaluator
+from .output import sobol_figure
 
 FILES = ("draws.parquet", "sobol.csv", "manifest.json")
 PATTERNS = ("sobol_*.png", "report.html")
@@ -64,7 +68,8 @@ U_EDGE = 1e-12  # unit coordinates are kept in [U_EDGE, 1 - U_EDGE] (finite norm
 
 def quantile(draw: Draw, u: np.ndarray) -> np.ndarray:
     """`draw`'s inverse CDF at `u` in (0, 1) (float64): the value a Sobol row gets."""
-    from scipy.special import ndtr, ndtri  # SALib's own dependency
+    # deferred: scipy, SALib's own dependency (the optional robust extra)
+    from scipy.special import ndtr, ndtri
 
     u = np.clip(np.asarray(u, np.float64), U_EDGE, 1 - U_EDGE)
     a = draw.args
@@ -104,8 +109,6 @@ class SobolResult:
 
     def figure(self, metric: str):
         """The Figure of `metric`'s indices (sobol_<metric>.png)."""
-        from .output import sobol_figure
-
         return sobol_figure(self.indices, self.manifest, metric)
 
     def figures(self) -> list[tuple[str, object]]:
@@ -115,8 +118,6 @@ class SobolResult:
         """draws.parquet, sobol.csv, the figures (with `figures`) and manifest.json into
         `out`, staged and moved into place, manifest last; an earlier sweep's or Sobol
         study's results and figures are removed first."""
-        from ..results import save_figure, write_csv, write_json, write_parquet
-
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr sweep (sobol)"):
             outdir.claim(out, "sobol")  # whatever study was there goes (with a warning)
@@ -152,8 +153,6 @@ def with_settings(spec: SweepSpec, **kw) -> SweepSpec:
 
 def require_salib(source: str) -> None:
     """`ConfigError` (one line) where SALib, an optional dependency, is not installed."""
-    import importlib.util
-
     if importlib.util.find_spec("SALib") is None:
         raise ConfigError(
             f"{source}: [sensitivity] method = 'sobol' needs SALib, an optional dependency: "
@@ -171,8 +170,6 @@ def batch_size(spec: SweepSpec, chunk: int | None = None) -> int:
 def check_sizes(spec: SweepSpec, chunk: int | None = None) -> None:
     """Refuse, before compiling, a study whose draws table or batch cannot fit in memory
     (`budget`, as `sweep.check_sizes` does for a sweep)."""
-    from .. import budget
-
     rows = spec.sobol.n_base * (len(spec.draws) + 2)
     cols = len(spec.keys) + 3 + max(budget.metric_count(s) for s in spec.schemes)
     budget.check(
@@ -207,11 +204,10 @@ def sobol(
     size (default: the spec's chunk). Returns a `SobolResult`: `.indices` and `.draws` are
     DataFrames, `.figure(metric)` a Figure, `.write(out)` what `nwmr sweep` writes.
     """
-    import pandas as pd
-
     t0 = time.perf_counter()
     spec = from_any(spec)
     require_salib(spec.source)
+    # deferred: SALib, an optional extra (require_salib says how to install it)
     from SALib.analyze import sobol as analyze
     from SALib.sample import sobol as sample
 
@@ -291,8 +287,6 @@ def _indices(analyze, problem: dict, scheme: str, m: dict, s, spec: SweepSpec) -
 
 
 def _manifest(spec: SweepSpec, ev: Evaluator, rows: int, wall: float) -> dict:
-    from .. import __version__
-
     s = spec.sobol
     cfg0 = spec.configs[spec.schemes[0]]
     return {
@@ -335,8 +329,6 @@ def _manifest(spec: SweepSpec, ev: Evaluator, rows: int, wall: float) -> dict:
 
 def read(out: str | Path) -> SobolResult:
     """The Sobol study in folder `out`, its files checked against the manifest."""
-    import pandas as pd
-
     out = Path(out)
     try:
         man = json.loads((out / "manifest.json").read_text())

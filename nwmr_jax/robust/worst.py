@@ -48,14 +48,16 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
+from .. import __version__, outdir
 from .. import config as _cfg
 from .. import metrics as _metrics
-from .. import outdir
 from ..batching import batched_scenario
 from ..dtype import float_dtype
 from ..progress import bar as progress_bar
 from ..requirements import Requirement
+from ..results import save_figure, signals_frame, write_csv, write_json, write_parquet
 from ..schemes import SCHEMES
 from ..sim import make_rollout
 from ..specs import ConfigError, read_toml, set_path
@@ -63,6 +65,7 @@ from ..sweep import versions
 from ..sweep_spec import NOISE_DRAW, SweepSpec, from_any, noise_keys, resolve, spec_from_table
 from ..tuning.output import dumps_toml
 from .box import Box, Evaluator, from_spec
+from .output import worst_figure
 from .settings import WorstSettings
 
 FILES = ("worst.csv", "worst_history.csv", "worst_runs.parquet", "manifest.json")
@@ -192,8 +195,6 @@ class WorstResult:
     def replay(self) -> dict:
         """Run each worst scenario once, recorded, as `nwmr run` would (its file's table);
         {scheme: (metrics, signals DataFrame)}; adds a `replayed` column to `table`."""
-        from ..results import signals_frame
-
         vals = []
         for scheme, table in self.scenarios.items():
             if scheme not in self.replays:
@@ -208,8 +209,8 @@ class WorstResult:
 
     def figures(self) -> list[tuple[str, object]]:
         """(file name, Figure): the progress figure and, after `replay()`, each worst run."""
+        # deferred: matplotlib, only when figures are drawn
         from ..plots import run_figure, run_info
-        from .output import worst_figure
 
         figs = [("worst_progress.png", worst_figure(self.table, self.history, self.manifest))]
         for scheme, (_, traj, cfg) in self.replays.items():
@@ -222,8 +223,6 @@ class WorstResult:
         worst_<scheme>.toml, the figures (with `figures`) and manifest.json into `out`,
         staged and moved into place, manifest last; an earlier search's files are removed
         first."""
-        from ..results import save_figure, write_csv, write_json, write_parquet
-
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr worst"):
             outdir.claim(out, "worst")  # whatever study was there goes (with a warning)
@@ -253,8 +252,6 @@ class WorstResult:
         return out
 
     def _toml(self, scheme: str, table: dict) -> str:
-        from .. import __version__
-
         r = self.table[self.table.scheme == scheme].iloc[0]
         man = self.manifest
         head = [
@@ -290,8 +287,6 @@ def worst_case(
     spec's [worst] table. Returns a `WorstResult`: `.table` and `.history` are DataFrames,
     `.write(out)` writes what `nwmr worst` writes, `.figures()` the figures.
     """
-    import pandas as pd
-
     t0 = time.perf_counter()
     spec = from_any(spec)
     check_runnable(spec)
@@ -326,7 +321,7 @@ def worst_case(
 def _search(spec, ev, box: Box, obj: Objective, s: WorstSettings, scheme: str, u_random, bar):
     """The random baseline and the search of one scheme: its worst.csv row, history and
     every run."""
-    import pandas as pd
+    # deferred: cmaes, as in tuning/cmaes.py: only the search needs it
     from cmaes import CMA
 
     B, P, n0 = s.budget, ev.size, s.initial
@@ -520,8 +515,6 @@ def _short(v: float) -> float:
 
 
 def _manifest(spec, s: WorstSettings, obj: Objective, box: Box, ev: Evaluator, wall: float):
-    from .. import __version__
-
     cfg0 = spec.configs[spec.schemes[0]]
     info = ev.info()
     q = obj.requirement
@@ -563,8 +556,6 @@ def _manifest(spec, s: WorstSettings, obj: Objective, box: Box, ev: Evaluator, w
 def read(out: str | Path) -> WorstResult:
     """The worst-case search in folder `out` (worst.csv, worst_history.csv, manifest.json),
     its files checked against the manifest; a ConfigError when it is not one."""
-    import pandas as pd
-
     out = Path(out)
     try:
         man = json.loads((out / "manifest.json").read_text())
