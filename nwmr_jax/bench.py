@@ -25,10 +25,18 @@ import resource
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from . import budget, config
+from .batching import batched_rollout, batched_scenario
+from .config import MAX_STEPS, ConfigError
+from .dtype import float_dtype
 from .machine import machine
+from .outdir import Lock, claim, prepare
+from .robot import PLANTS
 from .schemes import SCHEMES
+from .tables import markdown_table
 
 DT = 0.001
 DEFAULT_SIZES = (1, 64, 1024, 8192, 65536)
@@ -64,8 +72,6 @@ def bench_table(scheme: str, steps: int) -> dict:
             },
         ],  # fmt: skip
     }
-    from .robot import PLANTS
-
     if not PLANTS[SCHEMES[scheme].plant].has_motors:
         t["disturbances"] = []  # the kinematic plant has no velocity dynamics to disturb
     return t
@@ -104,11 +110,7 @@ def best_time(run, repeats: int = REPEATS, budget_s: float = REPEAT_BUDGET_S) ->
 def measure(scheme: str, n: int, steps: int, devices, noisy: bool = False) -> dict:
     """Compile and time one metrics-only batch of `n` draws on `devices` (with the sensor
     noise of `NOISY[scheme]` and one noise stream per draw if `noisy`): `best_time`."""
-    import jax
-
-    from . import config
-    from .batching import batched_rollout, batched_scenario
-    from .dtype import float_dtype
+    # deferred: pandas (sweep_spec loads it); bench imports no pandas at the top
     from .sweep_spec import DEFAULT_PLOT_METRICS, NOISE_DRAW
 
     table = bench_table(scheme, steps)
@@ -270,8 +272,6 @@ def numpy_kanayama_pi(cfg, values: dict[str, np.ndarray], steps: int) -> dict[st
 
 
 def measure_numpy(n: int, steps: int) -> dict:
-    from . import config
-
     cfg = config.from_table(bench_table("kanayama_pi", steps), "<bench>")
     vals = draws(n, np.float64)
     t0 = time.perf_counter()
@@ -298,8 +298,6 @@ def run(sizes, steps: int, schemes, quick: bool, progress=print) -> tuple[list[d
     """Every measurement: kanayama_pi over sizes x {1, all devices} x {float32, float64}, every
     scheme at the largest size <= 8192 (float32, all devices), the noisy variants of `NOISY`
     at that size, and the NumPy peer."""
-    import jax
-
     all_dev = jax.local_devices()
     sets = [all_dev] if quick or len(all_dev) == 1 else [all_dev[:1], all_dev]
     dtypes = [False] if quick else [False, True]
@@ -347,8 +345,6 @@ def _line(r: dict, width: int = 0) -> str:
 
 def markdown(rows: list[dict], info: dict) -> str:
     """The results as a Markdown table whose columns fit their longest cell."""
-    from .tables import markdown_table
-
     header = ["scheme", "impl", "batch", "devices", "dtype", "robot-steps/s", "compile s", "XLA MB"]
     cells = [
         [
@@ -396,8 +392,6 @@ def markdown(rows: list[dict], info: dict) -> str:
 
 def check_sizes(sizes, steps: int, schemes, quick: bool) -> None:
     """Refuse, before compiling, a batch size whose memory cannot fit (`budget`)."""
-    from . import budget, config
-
     main_n = max([s for s in sizes if s <= 8192] or [min(sizes)])
     itemsize = 4 if quick else 8
     limit = budget.device_bytes()
@@ -409,9 +403,8 @@ def check_sizes(sizes, steps: int, schemes, quick: bool) -> None:
 
 
 def main(args) -> int:
-    from .config import MAX_STEPS, ConfigError
-
     if getattr(args, "tune", False):  # gradient costs and the tuners' race (tuning/bench.py)
+        # deferred: the tuning package (pandas), only for --tune
         from .tuning.bench import main as tune_main
 
         return tune_main(args)
@@ -425,17 +418,15 @@ def main(args) -> int:
             raise ConfigError(f"--schemes {s}: unknown scheme; allowed: {', '.join(SCHEMES)}")
     out = None
     if args.out:
-        from .outdir import prepare
-
         out = prepare(args.out)
     check_sizes(sizes, args.n_steps, schemes, args.quick)
     rows, info = run(sizes, args.n_steps, schemes, args.quick)
     table = markdown(rows, info)
     print("\n" + table)
     if out is not None:
+        # deferred: pandas, only to write --out
         import pandas as pd
 
-        from .outdir import Lock, claim
         from .results import atomic_write, write_csv, write_json
 
         with Lock(out, "nwmr bench"):

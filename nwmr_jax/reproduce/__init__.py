@@ -9,9 +9,12 @@ atomically; arguments are checked before anything runs.
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
+from .. import __version__, outdir
 from ..shipped import config_dir
+from ..specs import ConfigError, read_toml
 
 # name -> (module:function, the configs/ stems it runs, a line for `nwmr reproduce --help`);
 # a function takes (out: Path, horizon: float | None, plot: bool) and returns the paths it
@@ -46,8 +49,6 @@ TARGETS: dict[str, tuple[str, tuple[str, ...], str]] = {
 
 
 def check(name: str, horizon: float | None) -> None:
-    from ..specs import ConfigError  # not at import: the CLI reads TARGETS before jax loads
-
     if name not in TARGETS:
         raise ConfigError(f"reproduce {name!r}: unknown target; allowed: {', '.join(TARGETS)}")
     if horizon is not None and not (0 < horizon < 1e7):  # also NaN and inf
@@ -62,8 +63,8 @@ def check(name: str, horizon: float | None) -> None:
 def _check_horizon(name: str, horizon: float) -> None:
     """`ConfigError` for a --horizon shorter than one recorded sample of a target's config
     (it would be rounded up to that one sample and run as if it were the horizon)."""
+    # deferred: jax; the CLI imports this package before it sets XLA_FLAGS
     from ..config import SimSettings
-    from ..specs import ConfigError, read_toml
 
     for stem in TARGETS[name][1]:
         sim = read_toml(config_dir() / f"{stem}.toml").get("sim", {})
@@ -85,9 +86,7 @@ def run(name: str, out: Path, horizon: float | None = None, plot: bool = True) -
     SHA-256) is written last: a folder with that manifest holds one finished reproduction,
     which `nwmr report` checks before it shows a table.
     """
-    import importlib
-
-    from .. import __version__, outdir
+    # deferred: jax and pandas; the CLI imports this package before it sets XLA_FLAGS
     from ..results import write_json
     from ..sweep import versions
     from .printed import explain

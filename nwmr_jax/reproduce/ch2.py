@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..results import save_figure
+from ..results import save_figure, write_csv
 from . import check
 from .common import estimate_figure, run_config
 
@@ -34,8 +34,8 @@ CH2_RUNS = (  # label, config, the estimates of that observer
 
 def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     """Run the four chapter-2 configs and write the figures and `ch2_observers.csv`."""
+    # deferred: jax (the reproduce targets import no jax at the top)
     from .. import metrics as met
-    from ..results import write_csv
 
     check("ch2", horizon)
     rows, runs = [], {}

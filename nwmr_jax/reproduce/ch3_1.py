@@ -31,6 +31,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..results import save_figure, write_csv
 from .common import errors_figure, estimate_figure, paths_figure, run_config
 
 STEMS = ("ch3_1_case1", "ch3_1_case2")
@@ -41,6 +42,7 @@ METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 def has_fault(scenario) -> bool:
     """Whether any fault window of `scenario` changes anything (not only its timing)."""
+    # deferred: jax (the reproduce targets import no jax at the top)
     from ..faults import FaultWindow
 
     timing = dict(t_on=0.0, t_off=math.inf, v_freq=0.0, v_phase=0.0, w_freq=0.0, w_phase=0.0)
@@ -63,8 +65,6 @@ def metrics_row(case: str, stem: str, scheme: str, cfg, m: dict) -> dict:
 
 
 def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
-    from ..results import save_figure, write_csv
-
     rows, traj, onset = [], {}, {}
     for case, stem in CASES:
         for scheme in SCHEMES:

@@ -30,6 +30,9 @@ import numpy as np
 import pandas as pd
 
 from .. import style
+from ..results import save_figure, write_csv
+from . import check
+from .common import run_config
 
 # reading -> config: "base" starts 1.12 m / 1 rad off; "far" scales that 3x so that the start
 # satisfies the peak error the printed numbers imply (ISE / IAE, `reproduce_printed`)
@@ -68,10 +71,6 @@ def table_rows(
 
 def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
     """Run the three schemes on `configs/ch3_2.toml`; write the table and Figs 3.11-3.14."""
-    from ..results import save_figure, write_csv
-    from . import check
-    from .common import run_config
-
     check("ch3_2", horizon)
     out = Path(out)
     printed = printed_tables()

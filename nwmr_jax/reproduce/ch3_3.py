@@ -25,6 +25,9 @@ from pathlib import Path
 
 import pandas as pd
 
+from .. import style
+from ..results import save_figure, write_csv
+from ..stats import wilson
 from .common import errors_figure, estimate_figure, paths_figure, run_config
 
 STEMS = ("ch3_3_case1", "ch3_3_case2")
@@ -34,8 +37,6 @@ METRICS = ("mse", "mae", "rmse", "iae", "ise", "max")
 
 
 def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
-    from ..results import save_figure, write_csv
-
     rows, traj, onset = [], {}, {}
     for case, stem in CASES:
         for scheme in SCHEMES:
@@ -85,8 +86,6 @@ def offset_angle_table(
     where its `metric` is smaller), with a Wilson interval; one row per angle, then one row
     "all" (angle NaN). Diverged draws count as losses of the scheme that diverged and are
     left out of the mean difference."""
-    from ..stats import wilson
-
     a, b = (draws[draws.scheme == s].set_index("draw").sort_index() for s in pair)
     if not a.index.equals(b.index):
         raise ValueError(f"{pair}: the two schemes do not share the same draws")
@@ -126,8 +125,8 @@ def offset_angle_figure(table: pd.DataFrame, metric: str = "pos_iae", pair=OFFSE
     """Two panels against the offset direction: the mean paired difference of `metric`
     (first minus second scheme of `pair`, < 0: the first is better) and the first scheme's
     win rate with its Wilson interval. Returns the matplotlib Figure (not saved)."""
+    # deferred: jax (the reproduce targets import no jax at the top)
     from .. import metrics as met
-    from .. import style
     from ..study import with_unit
 
     t = table[table.offset_angle_rad.notna()]

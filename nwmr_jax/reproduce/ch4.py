@@ -29,6 +29,7 @@ import pandas as pd
 
 from .. import style
 from ..results import save_figure as _save
+from ..results import write_csv
 from .ch3_2 import printed_tables
 from .common import errors_figure, paths_figure, run_config
 
@@ -53,6 +54,7 @@ def ranks(table: pd.DataFrame) -> pd.DataFrame:
 
 def funnel_excess(cfg, traj: pd.DataFrame) -> float:
     """max over t and both CoM channels of |e_c| - rho(t) (< 0: inside the funnel)."""
+    # deferred: jax (the reproduce targets import no jax at the top)
     from ..controllers.ppc import funnel
 
     d = float(cfg.scenario.model.d)
@@ -74,8 +76,6 @@ def _alarm_delay(cfg, traj: pd.DataFrame) -> float:
 
 
 def run(out: Path, horizon: float | None = None, plot: bool = True) -> list[Path]:
-    from ..results import write_csv
-
     out = Path(out)
     printed = printed_tables()
     printed = printed[printed.table == "4.3"]

@@ -10,6 +10,10 @@ import numpy as np
 import pandas as pd
 
 from .. import style
+from ..budget import check, recorded_bytes
+from ..diverged import masked
+from ..results import signals_frame
+from ..specs import ConfigError
 from . import config_dir
 
 _COMPILED: dict = {}
@@ -21,11 +25,10 @@ def run_config(
     """Run `configs/<stem>.toml` recorded, optionally as another `scheme`: the config's
     `[gains]` belong to its own scheme, so another scheme runs at its default gains, or at
     `gains` (a `[gains]` table) when given. Returns (config, spec, metrics, signals frame)."""
+    # deferred: jax (the reproduce targets import no jax at the top)
     import jax
 
     from .. import config as cfgmod
-    from ..diverged import masked
-    from ..results import signals_frame
     from ..sim import make_rollout
 
     path = config_dir() / f"{stem}.toml"
@@ -44,9 +47,8 @@ def run_config(
         n = max(1, round(horizon / spec.dt))
         n -= n % spec.record_every
         spec = dataclasses.replace(spec, n_steps=max(n, spec.record_every))
-        from ..budget import check, recorded_bytes
+        # deferred: jax (the reproduce targets import no jax at the top)
         from ..config import MAX_STEPS
-        from ..specs import ConfigError
 
         if spec.n_steps > MAX_STEPS:
             raise ConfigError(

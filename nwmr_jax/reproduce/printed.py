@@ -19,9 +19,12 @@ the values the committed configs use (read from them, defaults filled in).
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pandas as pd
+
+from ..results import write_csv
 
 # target -> (choice, config key or "" for a fixed resolution, why it is open / where from)
 _COMMON = (
@@ -131,8 +134,6 @@ def _lookup(table: dict, scenario, key: str):
 
 
 def _fmt(v) -> str:
-    import dataclasses
-
     if dataclasses.is_dataclass(v):
         v = {f.name: getattr(v, f.name) for f in dataclasses.fields(v)}
     if isinstance(v, dict):
@@ -155,6 +156,7 @@ def _flat(d: dict, prefix: str):
 
 def open_choices(target: str, stems: tuple[str, ...], config_dir: Path) -> pd.DataFrame:
     """Per config of `target` and open choice: the config key and the value used."""
+    # deferred: jax (printed imports no jax at the top)
     from .. import config as cfgmod
 
     rows = []
@@ -183,7 +185,7 @@ PRINTED_TABLES = {"ch3_2": "3.5-3.6", "ch4": "4.3"}  # target -> its table in th
 def explain(target: str, stems: tuple[str, ...], config_dir: Path, out: Path) -> list[Path]:
     """Write and print, beside the target's own outputs, `printed_implications.csv` (targets
     with a printed table) and `open_choices.csv`; returns the paths written."""
-    from ..results import write_csv
+    # deferred: matplotlib (ch3_2's figures); printed imports none at the top
     from .ch3_2 import printed_tables
 
     written = []

@@ -32,10 +32,13 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 from ..batching import local_mesh
 from ..machine import machine
 from ..metrics import MetricParams
+from ..outdir import Lock, claim, prepare
+from ..results import atomic_write, write_csv, write_json
 from ..shipped import shipped_dir
 from ..specs import ConfigError, read_toml
 from .cmaes import make_population_value, population_size
@@ -342,8 +345,6 @@ def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
 def main(args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_only=False):
     root = shipped_dir("tunes").parent
     if getattr(args, "out", None):  # checked before the bench runs, not after
-        from ..outdir import prepare
-
         prepare(args.out)
     load0 = " ".join(f"{x:.1f}" for x in os.getloadavg())
     gcosts = [] if race_only else gradient_costs(root)
@@ -354,11 +355,6 @@ def main(args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_
     text = markdown(gcosts, table, info)
     print("\n" + text)
     if getattr(args, "out", None):
-        import pandas as pd
-
-        from ..outdir import Lock, claim, prepare
-        from ..results import atomic_write, write_csv, write_json
-
         out = prepare(args.out)
         with Lock(out, "nwmr bench --tune"):
             claim(out, "bench")  # an earlier study's files never sit beside the bench's

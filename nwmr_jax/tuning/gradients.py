@@ -52,6 +52,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import PartitionSpec as P
 
 from ..batching import local_mesh
 from .objective import Batch, finish, make_sums
@@ -129,8 +130,6 @@ def sharded_value_and_grad(spec: TuneSpec, mode: str, mesh, values) -> Callable:
     pass and gismc's 74x (`nwmr bench --tune`; flops per device were already halved). Here
     each device accumulates its cotangent locally, and the program's only all-reduce is the
     final one: 3-6x."""
-    from jax.sharding import PartitionSpec as P
-
     local = _sums_value_and_grad(spec, mode)
 
     def per_device(x, vals, mask):

@@ -37,6 +37,7 @@ class TuneState(NamedTuple):
 
 
 def make_optimizer(name: str, s: OptimizerSettings):
+    # deferred: optax, only a gradient phase needs it (as in lbfgs.py)
     import optax
 
     if name == "adam":

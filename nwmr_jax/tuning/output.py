@@ -8,13 +8,17 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pandas as pd
 import tomli_w
 
+from .. import __version__, outdir
 from .. import config as _cfg
 from ..dtype import float_dtype
+from ..results import atomic_write, save_figure, signals_deferred, write_csv, write_json
 from ..specs import set_path
 from ..sweep import versions
 from ..sweep_spec import describe
+from .heldout import heldout
 from .spec import TuneSpec
 
 # --- outputs -------------------------------------------------------------------------------
@@ -38,11 +42,6 @@ def write_tuned(spec: TuneSpec, best: dict, history: list[dict], out: str | Path
     """Write tuned.toml (the best gains) and history.csv atomically; the tuned config.
 
     Called after every new best step (`tune(on_accept=...)`) and at the end."""
-    import pandas as pd
-
-    from .. import __version__
-    from ..results import atomic_write, signals_deferred, write_csv
-
     out = Path(out)
     init = history[0]
     gains = {k: _short(best[k], float_dtype()) for k in spec.keys}
@@ -68,11 +67,6 @@ def write_tuned(spec: TuneSpec, best: dict, history: list[dict], out: str | Path
 def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = True) -> dict:
     """Write tuned.toml, history.csv, heldout.csv (the held-out check, `heldout.py`, run
     here unless `result` has it), manifest.json (and figures); return the manifest."""
-    import pandas as pd
-
-    from .. import __version__
-    from ..results import write_csv, write_json
-
     out = Path(out)
     dtype = float_dtype()
     best, init = result["best"], result["initial"]
@@ -81,8 +75,6 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
     hist = pd.DataFrame(result["history"])
     held = result.get("heldout")
     if held is None:
-        from .heldout import heldout
-
         x0 = [init[k] for k in spec.keys]
         held = heldout(spec, x0, [gains[k] for k in spec.keys])
     files = ["tuned.toml", "history.csv"]
@@ -91,12 +83,10 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         files.append("heldout.csv")
     figures = []
     if plot:
-        from ..results import save_figure
+        # deferred: matplotlib, only when figures are drawn
         from .plots import tune_figures
 
         figures = [save_figure(fig, out / name) for name, fig in tune_figures(spec, cfg, hist)]
-    from .. import outdir
-
     manifest = {
         "kind": "tune",  # whose folder this is (outdir.claim, nwmr report)
         "spec": spec.source,

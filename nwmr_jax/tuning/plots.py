@@ -10,10 +10,14 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Any
 
+import jax
 import numpy as np
 import pandas as pd
 
 from .. import style
+from ..plots import INPUT_LABELS, run_info
+from ..results import signals_frame
+from ..sim import make_rollout
 
 
 def tune_figures(spec, tuned_cfg, hist: pd.DataFrame) -> Iterator[tuple[str, Any]]:
@@ -85,12 +89,6 @@ def history_figure(spec, hist: pd.DataFrame):
 
 
 def compare_figure(spec, tuned_cfg, hist: pd.DataFrame):
-    import jax
-
-    from ..plots import INPUT_LABELS, run_info
-    from ..results import signals_frame
-    from ..sim import make_rollout
-
     rollout = jax.jit(make_rollout(spec.config.spec, record=True))
     before = signals_frame(rollout(spec.config.scenario)[1])
     after = signals_frame(rollout(tuned_cfg.scenario)[1])
