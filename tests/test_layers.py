@@ -6,12 +6,19 @@ than removing it). Each module belongs to exactly one declared layer; no module 
 a higher layer; and the modules form no circle (a package's `__init__` importing its own parts,
 or a part importing its package's `__init__`, is by design and left out, as
 `import_cycles.py` of the workplace does).
+
+An import inside a function is kept only where it defers a heavy dependency (jax, matplotlib,
+pandas, an optional extra), with a comment containing "deferred" that says so: on the import's
+line, on a line of the run of import lines (blank lines allowed) above it in the function, or
+on the line just above that run.
 """
 
 from __future__ import annotations
 
 import ast
+import io
 import re
+import tokenize
 from pathlib import Path
 
 import pytest
@@ -131,6 +138,38 @@ def circles(edges: dict[str, set[str]]) -> list[list[str]]:
     return comps
 
 
+def _import_or_blank(line: str) -> bool:
+    text = line.strip()
+    return not text or text.startswith(("import ", "from "))
+
+
+def undocumented_imports(pkg: Path = PKG) -> list[str]:
+    """The imports inside functions that no "deferred" comment covers (module docstring), as
+    "path:line: import"."""
+    out = []
+    for f in package_modules(pkg).values():
+        src = f.read_text()
+        lines = src.split("\n")
+        noted = {
+            tok.start[0]
+            for tok in tokenize.generate_tokens(io.StringIO(src).readline)
+            if tok.type == tokenize.COMMENT and "deferred" in tok.string
+        }
+        for fn in ast.walk(ast.parse(src, str(f))):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for imp in ast.walk(fn):
+                if not isinstance(imp, (ast.Import, ast.ImportFrom)):
+                    continue
+                first = imp.lineno  # the run of import lines it ends, inside `fn`
+                while first - 1 > fn.lineno and _import_or_blank(lines[first - 2]):
+                    first -= 1
+                if noted.isdisjoint(range(first - 1, (imp.end_lineno or imp.lineno) + 1)):
+                    where = f"{f.relative_to(pkg.parent)}:{imp.lineno}"
+                    out.append(f"{where}: {lines[imp.lineno - 1].strip()}")
+    return list(dict.fromkeys(out))  # an import in a nested function is seen once per function
+
+
 @pytest.fixture(scope="module")
 def graph():
     mods = package_modules()
@@ -174,3 +213,29 @@ def test_the_scan_sees_imports_inside_functions_and_finds_a_circle(tmp_path):
     assert circles(edges) == [["high", "low"]]
     where = layer_of(package_modules(pkg), [("base", ["low"]), ("top", ["high"])])
     assert where == {"low": 0, "high": 1}
+
+
+def test_imports_inside_functions_defer_a_heavy_dependency():
+    """Every import inside a function says, in a "deferred" comment, what heavy dependency it
+    defers (module docstring); any other import belongs at the top of its module."""
+    bad = undocumented_imports()
+    assert not bad, "imports inside functions without a 'deferred' comment:\n" + "\n".join(bad)
+
+
+def test_the_deferred_scan_finds_an_undocumented_import(tmp_path):
+    """The test can fail: an import inside a function without a "deferred" comment is
+    reported; one under such a comment, or in a run of imports below it, is not."""
+    pkg = tmp_path / "nwmr_jax"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "mod.py").write_text(
+        "def f():\n"
+        "    # deferred: jax\n"
+        "    import jax\n"
+        "\n"
+        "    import numpy\n"
+        "    x = 1\n"
+        "    import json\n"
+        "    import math  # deferred: nothing\n"
+    )
+    assert undocumented_imports(pkg) == ["nwmr_jax/mod.py:7: import json"]
