@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..outdir import STUDIES
+from ..outdir import STUDIES, claim
 from ..specs import ConfigError
 from . import common
 
@@ -72,7 +72,7 @@ def execute(args) -> int:
 
 
 def _tune(args, tune, spec, out: Path) -> int:
-    from ..outdir import claim
+    # deferred: summary imports jax, which starts after --devices sets XLA_FLAGS
     from ..summary import gain_table
 
     claim(out, "tune")  # an earlier study's files never sit beside this tune's
