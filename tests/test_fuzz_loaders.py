@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from nwmr_jax import config, tune
+from nwmr_jax import config, tuning
 from nwmr_jax.specs import ConfigError, NwmrWarning
 from nwmr_jax.sweep_spec import spec_from_table
 
@@ -152,7 +152,7 @@ def test_mutated_sweep_specs_raise_only_config_error(data):
 def test_mutated_tune_specs_raise_only_config_error(data):
     table = _mutate(TUNE, data)
     try:
-        spec = tune.spec_from_table(table, "fuzz.toml", ROOT / "tunes")
+        spec = tuning.spec_from_table(table, "fuzz.toml", ROOT / "tunes")
     except ConfigError as exc:
         assert "\n" not in str(exc)
         return
@@ -164,7 +164,7 @@ def test_mutated_tune_specs_raise_only_config_error(data):
 @given(base=st.one_of(st.text(max_size=12), st.sampled_from(["\x00", ".", "..", "/", "~"])))
 def test_any_base_name_raises_only_config_error(base):
     for loader, table, root in ((spec_from_table, SWEEP, "sweeps"),
-                                (tune.spec_from_table, TUNE, "tunes")):  # fmt: skip
+                                (tuning.spec_from_table, TUNE, "tunes")):  # fmt: skip
         try:
             loader({**table, "base": base}, "fuzz.toml", ROOT / root)
         except ConfigError as exc:
