@@ -313,20 +313,28 @@ def test_sigterm_during_reproduce_exits_130_not_sigsegv(tmp_path):
 
 
 def test_a_signal_after_the_command_is_done_ends_with_its_status():
-    """A SIGTERM during Python's shutdown, after `main` has returned (an exit handler sends
-    it here, deterministically), ends the process with the command's status: before, the
-    default handler was back and the process died of the signal (-15; the campaign's
-    `report: SIGTERM` case saw it when the signal came just after report.html was written)."""
+    """A SIGTERM while Python shuts down after `main` has returned is ignored, and the process
+    ends with the command's status. Sent here from an exit handler. The disposition matters
+    after the last Python code too: Python's signal finalization puts SIG_DFL back for every
+    signal that has a Python handler, not for an ignored one, and jax's client is destroyed
+    after it; before, a SIGTERM there killed the process (-15: the campaign's
+    `report: SIGTERM` and `run: SIGTERM` cases, the signal arriving just as the command
+    finished). So the exit handler also reports the disposition: SIG_IGN."""
     probe = (
-        "import atexit, os, signal, sys, time; "
-        "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGTERM), time.sleep(5))); "
-        "from nwmr_jax import cli; sys.argv[0] = 'nwmr'; cli.entry()"
+        "import atexit, os, signal, sys, time\n"
+        "def kill():\n"
+        "    ign = signal.getsignal(signal.SIGTERM) is signal.SIG_IGN\n"
+        "    print('SIGTERM', ign, file=sys.stderr)\n"
+        "    os.kill(os.getpid(), signal.SIGTERM); time.sleep(0.3)\n"
+        "atexit.register(kill)\n"
+        "from nwmr_jax import cli; sys.argv[0] = 'nwmr'; cli.entry()\n"
     )
     p = subprocess.run(
         [sys.executable, "-c", probe, "list"], env=_env(), capture_output=True, text=True,
         timeout=120,
     )  # fmt: skip
     assert p.returncode == 0, (p.returncode, p.stderr)
+    assert "SIGTERM True" in p.stderr, p.stderr
     assert "kanayama" in p.stdout and "Traceback" not in p.stderr
 
 

@@ -241,9 +241,10 @@ class Fixtures:
         self.long_tune = self.write("long_tune.toml", LONG_TUNE)
         self.run = self.write("run.toml", RUN)
         # long enough to be interrupted 2 s in also when the compile comes from the cache
-        # (60000 steps ran in 1.2 s then, and the SIGTERM case found the run finished)
+        # (60000 steps ran in 1.2 s then, 600000 in about 3 s, and the SIGTERM case found the
+        # run finished)
         long_run = RUN.replace(
-            "horizon = 0.2, record_every = 1", "horizon = 6000, record_every = 100"
+            "horizon = 0.2, record_every = 1", "horizon = 60000, record_every = 1000"
         )
         self.long_run = self.write("long_run.toml", long_run)
         self._sweep = self._tune = self._cmp = self._repro = None

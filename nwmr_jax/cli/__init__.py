@@ -94,11 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         return _os_error(exc)
     finally:
-        for sig, handler in old_handlers.items():
-            signal.signal(sig, handler)
-        for t in _REDELIVER:
+        for t in _REDELIVER:  # first: a re-delivery must not meet the old handlers
             t.cancel()
         _REDELIVER.clear()
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
         warnings.showwarning = old_show
 
 
@@ -117,17 +117,25 @@ def entry() -> None:
     line. Nothing is left to clean up in Python by then: `main`'s own `with` and `finally`
     blocks have released the lock and removed the staging folders.
 
-    Once `main` has returned, the command is done: a SIGINT or SIGTERM during Python's
-    shutdown (jax's exit handlers, the final garbage collection: up to a second or so) ends
-    the process at once with the command's own status, instead of killing it by the signal
-    (exit -15, as `nwmr report` did when the signal came just after the report was written).
+    Once `main` has returned, the command is done, and SIGINT and SIGTERM are ignored while
+    Python shuts down (jax's exit handlers, the final garbage collection: a second or so), so
+    that the process ends with the command's own status. A Python handler would not do:
+    Python's finalization puts SIG_DFL back for every signal with a Python handler (not for
+    an ignored one), after which jax's client is still being destroyed, and a SIGTERM there
+    killed the process (exit -15: the campaign's `report: SIGTERM` and `run: SIGTERM` cases,
+    the signal arriving just as the command finished). Before `main` installs its own
+    handler, a signal ends the process at once with 130.
     """
+    main_thread = threading.current_thread() is threading.main_thread()  # handlers live there
+    if main_thread:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: _flush_and_exit(EXIT_INTERRUPTED))
     status = main()
+    if main_thread:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
     if status == EXIT_INTERRUPTED:
         _flush_and_exit(status)
-    if threading.current_thread() is threading.main_thread():  # handlers live there only
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda signum, frame: _flush_and_exit(status))
     sys.exit(status)
 
 
