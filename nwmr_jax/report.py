@@ -422,14 +422,16 @@ def sweep_detection(f: Folder) -> Section | None:
 
 
 def _with_intervals(table: pd.DataFrame) -> pd.DataFrame:
-    """A table with its `X`, `X_ci_low`, `X_ci_high` columns as one "X [95 % CI]" column."""
+    """A table with its `X`, `X_ci_low`, `X_ci_high` columns as one "X [95 % CI]" column,
+    the interval under the value (a line break: a table of five intervals, curves.csv, was
+    1890 px wide on one line)."""
     out = {}
     for c in table.columns:
         if c.endswith(("_ci_low", "_ci_high")):
             continue
         if f"{c}_ci_low" in table and f"{c}_ci_high" in table:
             out[f"{c} [95 % CI]"] = [
-                _Num(interval(m, lo, hi))
+                _Num(interval(m, lo, hi).replace(" [", "\n[", 1))
                 for m, lo, hi in zip(
                     table[c], table[f"{c}_ci_low"], table[f"{c}_ci_high"], strict=True
                 )  # fmt: skip
@@ -983,11 +985,22 @@ def _table(df: pd.DataFrame, name: str) -> str:
     )
 
 
+# columns of a folder's CSV that the page leaves out (they stay in the file): the bin's index
+# and centre beside its bounds, counts that are 0 or constant in every row of a finished study
+HIDDEN = {
+    "curves.csv": ("bin", "x", "n_nonfinite", "n_boot"),
+    "curves_paired.csv": ("bin", "x", "n_boot"),
+    "pass_rates.csv": ("bin", "x"),
+}
+
+
 def _csv_section(path: Path, open_: bool) -> str:
     df = _read_csv(path)
-    note = ""
+    hidden = [c for c in HIDDEN.get(path.name, ()) if c in df]
+    df = df.drop(columns=hidden)
+    note = f"<p>not shown (in the file): {', '.join(hidden)}</p>" if hidden else ""
     if len(df) > MAX_ROWS:
-        note = f"<p>first {MAX_ROWS} of {len(df)} rows</p>"
+        note += f"<p>first {MAX_ROWS} of {len(df)} rows</p>"
         df = df.head(MAX_ROWS)
     return _details(
         f"{path.name} ({len(df)} rows)", note + _table(_with_intervals(df), path.stem), open_
@@ -1009,9 +1022,9 @@ max-width:1320px;padding:0 1em;color:#222}
 h1{font-size:1.5em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
 table{border-collapse:collapse;margin:.5em 0;font-size:.85em}
 td,th{border:1px solid #ddd;padding:.2em .45em;vertical-align:top}
-th{background:#f3f3f3;text-align:left;font-weight:600}
+th{background:#f3f3f3;text-align:left;font-weight:600;overflow-wrap:anywhere}
 table.data th{cursor:pointer}td.n{text-align:right;font-variant-numeric:tabular-nums;
-white-space:nowrap}
+white-space:pre}
 table.kv th{width:13em}figure{margin:1em 0}img{max-width:100%;border:1px solid #eee}
 figcaption{font-size:.85em;color:#444;max-width:60em}pre{background:#f7f7f7;padding:.6em;
 overflow:auto}.sw{display:inline-block;width:.9em;height:.9em;margin:0 .3em 0 .8em;
