@@ -164,7 +164,7 @@ SWEEP_FIGURES = (
     "curve_*.png",
     "margins.png",
 )
-# the one list of what each command writes (sweep.RESULT_FILES, sweep.FIGURE_PATTERNS and the
+# the one list of what each command writes (sweep.RESULT_FILES and the
 # commands' FILES must be in it: tests/test_trust.py holds them to it)
 STUDIES: dict[str, Footprint] = {
     "run": Footprint(("trajectory.parquet", "metrics.json", "run.png")),

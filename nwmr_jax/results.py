@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import tempfile
 import threading
@@ -14,6 +15,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
+from .outdir import checksums
 
 
 def atomic_write(path: str | Path, write: Callable[[str], None]) -> Path:
@@ -106,6 +109,24 @@ def write_json(obj: Any, path: str | Path) -> Path:
             fh.write("\n")
 
     return atomic_write(path, write)
+
+
+def publish(out: Path, manifest: dict, write: Callable[[Path], list[str]]) -> None:
+    """A study's files into `out`, all or none: `write(stage)` writes them into a staging
+    folder of `out` and returns their names; their SHA-256 go into `manifest["files"]`, the
+    manifest is written, and everything is moved into place, the manifest last, so `out`
+    holds either no manifest or a complete study (`outdir.verify` checks it). The staging
+    folder is removed whatever happens."""
+    stage = Path(out) / f".staging-{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        names = list(write(stage))
+        manifest["files"] = checksums(stage, tuple(names))
+        write_json(manifest, stage / "manifest.json")
+        for name in (*names, "manifest.json"):
+            os.replace(stage / name, Path(out) / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _plain(obj: Any) -> Any:

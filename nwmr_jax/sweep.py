@@ -22,7 +22,6 @@ import json
 import math
 import os
 import platform
-import shutil
 import time
 from pathlib import Path
 
@@ -53,7 +52,7 @@ from .progress import bar as progress_bar
 from .report import write_report
 from .requirements import Requirement, from_tables
 from .requirements import describe as describe_requirements
-from .results import write_csv, write_json, write_parquet
+from .results import publish, write_csv, write_json, write_parquet
 from .robust import curves as rc
 from .robust import margins as rm
 from .robust.curves import Axis, cell_differences
@@ -70,7 +69,19 @@ DETECTION_FILES = ("detection.csv", "detection_summary.csv")  # with [detection]
 ROBUST_FILES = ("curves.csv", "curves_paired.csv", "margins.csv", "pass_rates.csv")
 RESULT_FILES = (*DATA_FILES, *DETECTION_FILES, *ROBUST_FILES, "manifest.json")
 # what the CLI draws from a result (removed with an earlier run's results): outdir's list
-FIGURE_PATTERNS = (*outdir.SWEEP_FIGURES, "report.html")
+
+
+def _stored(table, key, bins, metrics):
+    """The rows of a stored curves table for severity `key` (all of them for None), or None
+    where they must be recomputed: other `bins` or `metrics` asked for, no table, or `key`
+    not one of its axes."""
+    if bins is not None or metrics is not None or table is None:
+        return None
+    if key is None:
+        return table
+    if key in set(table["axis"]):
+        return table[table["axis"] == key].reset_index(drop=True)
+    return None
 
 
 @dataclasses.dataclass
@@ -183,29 +194,7 @@ class SweepResult:
         with outdir.Lock(out, "nwmr sweep"):
             # whatever study was in `out` goes (its chunks stay: they may be this sweep's)
             outdir.claim(out, "sweep", keep=("chunks",))
-            outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
-            stage = out / f".staging-{os.getpid()}"
-            shutil.rmtree(stage, ignore_errors=True)
-            try:
-                write_parquet(self.draws, stage / "draws.parquet")
-                write_csv(self.summary, stage / "summary.csv")
-                write_csv(self.paired, stage / "paired.csv")
-                write_csv(self.sensitivity, stage / "sensitivity.csv")
-                files = list(DATA_FILES)
-                if self.detection is not None:
-                    write_csv(self.detection, stage / "detection.csv")
-                    write_csv(self.detection_summary, stage / "detection_summary.csv")
-                    files += DETECTION_FILES
-                for name, table in zip(ROBUST_FILES, self._robust_tables(), strict=True):
-                    if table is not None:
-                        write_csv(table, stage / name)
-                        files.append(name)
-                self.manifest["files"] = outdir.checksums(stage, tuple(files))
-                write_json(self.manifest, stage / "manifest.json")
-                for name in (*files, "manifest.json"):
-                    os.replace(stage / name, out / name)
-            finally:
-                shutil.rmtree(stage, ignore_errors=True)
+            publish(out, self.manifest, self._write_files)
             if figures:
                 # deferred: matplotlib, only when figures are drawn (sweep's top level has none)
                 from .figures import write_sweep_figures
@@ -214,6 +203,22 @@ class SweepResult:
             if report:
                 write_report(out)
         return out
+
+    def _write_files(self, stage: Path) -> list[str]:
+        write_parquet(self.draws, stage / "draws.parquet")
+        write_csv(self.summary, stage / "summary.csv")
+        write_csv(self.paired, stage / "paired.csv")
+        write_csv(self.sensitivity, stage / "sensitivity.csv")
+        files = list(DATA_FILES)
+        if self.detection is not None:
+            write_csv(self.detection, stage / "detection.csv")
+            write_csv(self.detection_summary, stage / "detection_summary.csv")
+            files += DETECTION_FILES
+        for name, table in zip(ROBUST_FILES, self._robust_tables(), strict=True):
+            if table is not None:
+                write_csv(table, stage / name)
+                files.append(name)
+        return files
 
     def _robust_tables(self) -> tuple:
         return self.curves_table, self.curves_paired, self.margins_table, self.pass_rates
@@ -258,12 +263,9 @@ class SweepResult:
         """The degradation curves (`curves.csv`) as a DataFrame: all of them, or those of
         severity `key`; recomputed from the draws for `bins` equal-count bins, other
         `metrics` or a drawn key that is no severity axis of the spec."""
-        stored = self.curves_table
-        if bins is None and metrics is None and stored is not None:
-            if key is None:
-                return stored
-            if key in set(stored["axis"]):
-                return stored[stored["axis"] == key].reset_index(drop=True)
+        stored = _stored(self.curves_table, key, bins, metrics)
+        if stored is not None:
+            return stored
         ax = self._axis(key, bins, metrics)
         m = self.manifest
         return rc.curves(
@@ -272,12 +274,9 @@ class SweepResult:
 
     def curve_pairs(self, key: str | None = None, bins: int | None = None, metrics=None):
         """The paired comparisons per bin (`curves_paired.csv`), as `curves` selects them."""
-        stored = self.curves_paired
-        if bins is None and metrics is None and stored is not None:
-            if key is None:
-                return stored
-            if key in set(stored["axis"]):
-                return stored[stored["axis"] == key].reset_index(drop=True)
+        stored = _stored(self.curves_paired, key, bins, metrics)
+        if stored is not None:
+            return stored
         ax = self._axis(key, bins, metrics)
         m = self.manifest
         return rc.curve_pairs(
@@ -694,7 +693,6 @@ def sweep_folder(
             # whatever study was in `out` goes, before the first chunk (run_chunks keeps or
             # clears chunks/ itself: --resume reuses them)
             outdir.claim(out, "sweep", keep=("chunks",))
-            outdir.remove_stale(out, RESULT_FILES, FIGURE_PATTERNS)
         t0 = time.perf_counter()
         info = run_chunks(spec, out, chunk, resume, progress, stop_after)
         if stop_after is not None and info["chunks_run"] < info["n_chunks"]:

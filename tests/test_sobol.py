@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from fnmatch import fnmatch
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ import pytest
 from probe_scheme import ishigami_indices, registered
 
 import nwmr_jax as nw
-from nwmr_jax import cli
+from nwmr_jax import cli, outdir
 from nwmr_jax.draws import Draw
 from nwmr_jax.robust.sobol import blocks, quantile
 from nwmr_jax.specs import ConfigError
@@ -132,6 +133,8 @@ def test_a_sobol_sweep_writes_its_files_and_an_ordinary_sweep_removes_them(tmp_p
     names = {p.name for p in out.iterdir()}
     assert {"draws.parquet", "sobol.csv", "sobol_effort.png", "manifest.json",
             "report.html"} <= names and "summary.csv" not in names  # fmt: skip
+    fp = outdir.STUDIES["sobol"]  # every file is one the one list knows (claim removes it)
+    assert all(n in fp.files or any(fnmatch(n, q) for q in fp.patterns) for n in names), names
     man = json.loads((out / "manifest.json").read_text())
     assert man["kind"] == "sobol" and man["sobol"]["runs_per_scheme"] == 6 * N_BASE
     assert "Sobol indices" in (out / "report.html").read_text()

@@ -200,18 +200,13 @@ def test_an_interrupted_tuned_comparison_leaves_nothing_of_the_old_one(
 
 
 def test_every_written_name_is_in_the_one_list():
+    """The files the writers name are in outdir.STUDIES (a worst-case search's and a Sobol
+    study's folders are checked name by name in test_worst.py and test_sobol.py)."""
     from nwmr_jax.cli import run as run_cmd
-    from nwmr_jax.cli import tune as tune_cmd
 
     names = {k: set(fp.files) for k, fp in outdir.STUDIES.items()}
     assert set(sw.RESULT_FILES) <= names["sweep"]
-    assert set(sw.FIGURE_PATTERNS) <= {*outdir.STUDIES["sweep"].patterns, "report.html"}
-    assert set(run_cmd.FILES) <= names["run"] and set(tune_cmd.FILES) <= names["tune"]
-    from nwmr_jax.robust import sobol, worst
-
-    for kind, mod in (("worst", worst), ("sobol", sobol)):
-        assert set(mod.FILES) <= names[kind]
-        assert set(mod.PATTERNS) <= {*outdir.STUDIES[kind].patterns, "report.html"}
+    assert set(run_cmd.FILES) <= names["run"]
 
 
 def test_a_lock_that_is_a_folder_is_one_line(tmp_path, capsys):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import tomllib
+from fnmatch import fnmatch
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ import pytest
 from probe_scheme import PEAK, WEIGHTS, registered
 
 import nwmr_jax as nw
-from nwmr_jax import cli
+from nwmr_jax import cli, outdir
 from nwmr_jax.robust.box import from_spec
 from nwmr_jax.robust.worst import to_box
 from nwmr_jax.specs import ConfigError
@@ -191,6 +192,9 @@ def test_nwmr_worst_writes_a_scenario_that_nwmr_run_replays(tmp_path, capsys):
     t = pd.read_csv(out / "worst.csv")
     man = json.loads((out / "manifest.json").read_text())
     assert man["kind"] == "worst" and set(man["files"]) >= {"worst.csv", "worst_kanayama.toml"}
+    fp = outdir.STUDIES["worst"]  # every file is one the one list knows (claim removes it)
+    for name in (p.name for p in out.iterdir()):
+        assert name in fp.files or any(fnmatch(name, q) for q in fp.patterns), name
     r = t.iloc[0]
     toml = tomllib.loads((out / "worst_kanayama.toml").read_text())
     assert toml["sensors"]["draw"] == r["draw_index"] and toml["sensors"]["seed"] == 5

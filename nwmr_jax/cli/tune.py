@@ -5,13 +5,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..outdir import STUDIES, claim
+from ..outdir import claim
 from ..specs import ConfigError
 from . import common
 
 NAME = "tune"
 HELP = "tune a scheme's gains (CMA-ES and L-BFGS on autodiff gradients)"
-FILES = STUDIES["tune"].files  # what a tune writes: outdir's one list
 
 
 def add_arguments(p) -> None:

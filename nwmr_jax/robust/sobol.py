@@ -37,8 +37,6 @@ import dataclasses
 import importlib.util
 import json
 import math
-import os
-import shutil
 import time
 import warnings
 from pathlib import Path
@@ -53,7 +51,7 @@ from .. import metrics as _metrics
 from ..draws import Draw
 from ..dtype import float_dtype
 from ..progress import bar as progress_bar
-from ..results import save_figure, write_csv, write_json, write_parquet
+from ..results import publish, save_figure, write_csv, write_parquet
 from ..schemes import SCHEMES
 from ..specs import ConfigError
 from ..sweep import versions
@@ -61,8 +59,6 @@ from ..sweep_spec import SweepSpec, describe, from_any, resolve, spec_from_table
 from .box import Evaluator
 from .output import sobol_figure
 
-FILES = ("draws.parquet", "sobol.csv", "manifest.json")
-PATTERNS = ("sobol_*.png", "report.html")
 U_EDGE = 1e-12  # unit coordinates are kept in [U_EDGE, 1 - U_EDGE] (finite normal quantiles)
 
 
@@ -121,22 +117,17 @@ class SobolResult:
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr sweep (sobol)"):
             outdir.claim(out, "sobol")  # whatever study was there goes (with a warning)
-            stage = out / f".staging-{os.getpid()}"
-            shutil.rmtree(stage, ignore_errors=True)
-            try:
+
+            def files(stage: Path) -> list[str]:
                 write_parquet(self.draws, stage / "draws.parquet")
                 write_csv(self.indices, stage / "sobol.csv")
                 names = ["draws.parquet", "sobol.csv"]
-                if figures:
-                    for name, fig in self.figures():
-                        save_figure(fig, stage / name)
-                        names.append(name)
-                self.manifest["files"] = outdir.checksums(stage, tuple(names))
-                write_json(self.manifest, stage / "manifest.json")
-                for name in (*names, "manifest.json"):
-                    os.replace(stage / name, out / name)
-            finally:
-                shutil.rmtree(stage, ignore_errors=True)
+                for name, fig in self.figures() if figures else ():
+                    save_figure(fig, stage / name)
+                    names.append(name)
+                return names
+
+            publish(out, self.manifest, files)
         return out
 
 

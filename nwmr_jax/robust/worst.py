@@ -39,8 +39,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -57,7 +55,7 @@ from ..batching import batched_scenario
 from ..dtype import float_dtype
 from ..progress import bar as progress_bar
 from ..requirements import Requirement
-from ..results import save_figure, signals_frame, write_csv, write_json, write_parquet
+from ..results import publish, save_figure, signals_frame, write_csv, write_parquet
 from ..schemes import SCHEMES
 from ..sim import make_rollout
 from ..specs import ConfigError, read_toml, set_path
@@ -67,9 +65,6 @@ from ..tuning.output import dumps_toml
 from .box import Box, Evaluator, from_spec
 from .output import worst_figure
 from .settings import WorstSettings
-
-FILES = ("worst.csv", "worst_history.csv", "worst_runs.parquet", "manifest.json")
-PATTERNS = ("worst_*.toml", "worst_*.png", "report.html")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,9 +221,8 @@ class WorstResult:
         out = outdir.prepare(out)
         with outdir.Lock(out, "nwmr worst"):
             outdir.claim(out, "worst")  # whatever study was there goes (with a warning)
-            stage = out / f".staging-{os.getpid()}"
-            shutil.rmtree(stage, ignore_errors=True)
-            try:
+
+            def files(stage: Path) -> list[str]:
                 write_csv(self.table, stage / "worst.csv")
                 write_csv(self.history, stage / "worst_history.csv")
                 names = ["worst.csv", "worst_history.csv"]
@@ -239,16 +233,12 @@ class WorstResult:
                     name = f"worst_{scheme}.toml"
                     (stage / name).write_text(self._toml(scheme, table))
                     names.append(name)
-                if figures:
-                    for name, fig in self.figures():
-                        save_figure(fig, stage / name)
-                        names.append(name)
-                self.manifest["files"] = outdir.checksums(stage, tuple(names))
-                write_json(self.manifest, stage / "manifest.json")
-                for name in (*names, "manifest.json"):
-                    os.replace(stage / name, out / name)
-            finally:
-                shutil.rmtree(stage, ignore_errors=True)
+                for name, fig in self.figures() if figures else ():
+                    save_figure(fig, stage / name)
+                    names.append(name)
+                return names
+
+            publish(out, self.manifest, files)
         return out
 
     def _toml(self, scheme: str, table: dict) -> str:
