@@ -384,6 +384,7 @@ def test_tune_cli_lowers_the_objective_and_writes_loadable_outputs(
     assert list(hist.columns[: 2 + len(KEYS) + 1]) == ["step", "objective", *KEYS, "grad_norm"]
     assert len(hist) == 5 and hist.accepted.all()
     assert man["stop_reason"] == "steps" and man["gradient_mode"] == "forward"
+    assert man["auto"] is None  # adam, named: nothing chosen
     assert man["final_objective"] < 0.97 * man["initial_objective"]
     assert man["final_objective"] == hist.objective.min()
     assert {"history.png", "compare.png", "report.html"} <= {p.name for p in out.iterdir()}
@@ -444,8 +445,8 @@ def test_every_shipped_tune_spec_loads_and_is_in_the_race():
     names = sorted(p.stem for p in (ROOT / "tunes").glob("*.toml"))
     assert names == sorted(RACE_SPECS)
     gains = {n: len(T.load_spec(ROOT / "tunes" / f"{n}.toml").gains) for n in names}
-    assert gains == {"fuzzy_ifo_smc_eso": 10, "gismc": 4, "kanayama_pi": 7,
-                     "kanayama_pi_schedule": 24, "mfc_ipid": 6}  # fmt: skip
+    assert gains == {"b_smc": 6, "fuzzy_ifo_smc_eso": 10, "gismc": 4, "kanayama_pi": 7,
+                     "kanayama_pi_schedule": 24, "mfc_ipid": 6, "offset_pid": 8}  # fmt: skip
 
 
 def test_shipped_spec_is_valid():
@@ -507,7 +508,7 @@ BAD = {
     ),
     "unknown optimizer": (
         dict(rest='[optimizer]\nname = "adan"\n'),
-        "optimizer.name = 'adan': unknown optimizer (did you mean 'adam'?); allowed: adam",
+        "optimizer.name = 'adan': unknown optimizer (did you mean 'adam'?); allowed: auto, adam",
     ),
     "unknown top-level key": (
         dict(rest="[objectiv]\npos_ise = 1.0\n"),
@@ -537,7 +538,7 @@ BAD = {
     ),
     "population without cmaes": (
         dict(rest='[optimizer]\nname = "adam"\npopulation = 8\n'),
-        "optimizer.population: only for name = 'cmaes' (name is 'adam')",
+        "optimizer.population: only for name = 'cmaes' or 'auto' (name is 'adam')",
     ),
     "population of one": (
         dict(rest='[optimizer]\nname = "cmaes"\npopulation = 1\n'),
@@ -549,7 +550,7 @@ BAD = {
     ),
     "restarts without cmaes": (
         dict(rest='[optimizer]\nname = "lbfgs"\nrestarts = 2\n'),
-        "optimizer.restarts: only for name = 'cmaes' (name is 'lbfgs')",
+        "optimizer.restarts: only for name = 'cmaes' or 'auto' (name is 'lbfgs')",
     ),
     "learning rate for cmaes": (
         dict(rest='[optimizer]\nname = "cmaes"\nlearning_rate = 0.1\n'),

@@ -395,14 +395,89 @@ def _schedule_table(spec):
     return t
 
 
-def test_default_method_is_the_races_winner(spec):
-    """No optimizer.name: L-BFGS (the best mean of the race over the shipped specs,
-    docs/tuning.md), for few gains and many."""
+def test_default_method_is_auto(spec):
+    """No optimizer.name: "auto" (the race's default, docs/tuning.md), for few gains and many."""
     table = {k: v for k, v in spec.table.items() if k != "optimizer"}
-    assert T.spec_from_table(table, "t.toml").optimizer == "lbfgs"
+    assert T.spec_from_table(table, "t.toml").optimizer == "auto"
     many = _schedule_table(spec)
     many["gain"] = [{"key": f"gains.schedule.{n}_{i}"} for n in ("k_x", "k_y", "k_theta")
                     for i in range(8)]  # fmt: skip
     many["plugin"] = "nwmr_jax.tuning.schedule"
     many["optimizer"] = {}
-    assert T.spec_from_table(many, "t.toml").optimizer == "lbfgs"
+    assert T.spec_from_table(many, "t.toml").optimizer == "auto"
+
+
+def test_auto_chooses_by_the_gradients_price_against_finite_differences():
+    """`choose`: L-BFGS at n / c >= 1.25, CMA-ES with the polish's share in [1, 1.25), CMA-ES
+    alone below 1 (n gains, a gradient c forward passes); the race's five specs fall where
+    the race says (docs/tuning.md: their measured n and c)."""
+    from nwmr_jax.tuning.loop import choose
+
+    assert choose(5, 4.0).method == "lbfgs" and choose(5, 4.0).polish == 0.0
+    assert choose(5, 4.0 + 1e-9).method == "cmaes" and choose(5, 4.0 + 1e-9).polish == 0.2
+    assert choose(5, 5.0, polish=0.3).polish == 0.3
+    assert choose(5, 5.0 + 1e-9) == choose(5, 5.0 + 1e-9)._replace(method="cmaes", polish=0.0)
+    race = {(7, 3.04): "lbfgs", (6, 3.17): "lbfgs", (24, 15.87): "lbfgs",
+            (4, 3.73): "cmaes", (10, 11.82): "cmaes"}  # fmt: skip
+    assert {k: choose(*k).method for k in race} == race
+    assert choose(4, 3.73).polish == 0.2 and choose(10, 11.82).polish == 0.0
+
+
+def test_auto_runs_what_it_chose(spec):
+    """auto on Rosenbrock (4 free gains) is exactly the method it chose: at a gradient of 2.5
+    forward passes L-BFGS from the start (the same history as name = "lbfgs" while L-BFGS
+    runs to the budget), at 3.5 CMA-ES and the polish on 20 % of the budget (as name =
+    "cmaes", polish = 0.2), at 6 CMA-ES on the whole budget (as polish = 0); the stop
+    reason says why."""
+    value, vg = stand_ins(rosenbrock)
+    common = dict(steps=100000, budget=120.0, tol=0.0, population=6, seed=3)
+    cases = {2.5: ("lbfgs", {}), 3.5: ("cmaes", {"polish": 0.2}), 6.0: ("cmaes", {"polish": 0.0})}
+    for cost, (method, extra) in cases.items():
+        auto = T.tune(_on(spec, _free(4, 0.0), "auto", **common), progress=False, value=value,
+                      vg=vg, gradient_cost=cost)  # fmt: skip
+        same = T.tune(_on(spec, _free(4, 0.0), method, **common, **extra), progress=False,
+                      value=value, vg=vg, gradient_cost=cost)  # fmt: skip
+        a, b = pd.DataFrame(auto["history"]), pd.DataFrame(same["history"])
+        pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
+        assert auto["auto"]["method"] == method and auto["stop_reason"].startswith(
+            f"auto chose {method}"
+        ), auto["stop_reason"]
+        assert auto["cost"]["forward_equivalents"] <= 120.0
+    assert set(a.phase) == {"cmaes"}  # at 6: no gradient was charged
+    assert auto["cost"]["gradients"] == 0
+
+
+def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
+    """auto's L-BFGS (a cheap gradient) on Rastrigin in 3 gains stops in a local minimum
+    well inside its budget; CMA-ES from its best gains gets the rest: the history goes on
+    (steps and costs), its first row is L-BFGS's best again, the result is never worse than
+    L-BFGS's and here better, within the budget."""
+    value, vg = stand_ins(rastrigin)
+    s = _on(spec, _boxed(3, -5.12, 5.12, 2.2), "auto", steps=100000, budget=600.0, tol=1e-6,
+            window=5, population=8, seed=1)  # fmt: skip
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1.0)
+    hist = pd.DataFrame(r["history"])
+    lb, cm = hist[hist.phase == "lbfgs"], hist[hist.phase == "cmaes"]
+    assert len(lb) and len(cm) and (hist.step.to_numpy() == np.arange(len(hist))).all()
+    assert r["stop_reason"].startswith("auto chose lbfgs") and "; cmaes: " in r["stop_reason"]
+    best_lb = lb[lb.accepted].objective.min()
+    assert cm.objective.iloc[0] == pytest.approx(best_lb, rel=1e-12, abs=1e-12)
+    assert r["best"]["objective"] <= best_lb and cm.objective.min() < best_lb
+    assert r["cost"]["forward_equivalents"] <= 600.0 and set(r["cost"]["phases"]) == {
+        "lbfgs", "cmaes"}  # fmt: skip
+    for col in ("forward_equivalents", "candidates", "gradients", "wall_s"):
+        assert (np.diff(hist[col].to_numpy()) >= 0).all(), col
+
+
+def test_auto_hands_a_stalled_cmaes_the_rest_of_the_budget(spec):
+    """auto's CMA-ES alone (a dear gradient) on Rosenbrock with a stall test: when CMA-ES
+    converges with budget left, the polish gets the rest; never worse than CMA-ES's best."""
+    value, vg = stand_ins(rosenbrock)
+    s = _on(spec, _free(3, 0.0), "auto", steps=100000, budget=3000.0, tol=1e-2, window=5,
+            population=6)  # fmt: skip
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=10.0)
+    cm, po = _phases(r)
+    assert r["auto"]["polish"] == 0.0 and len(po) > 0
+    assert r["stop_reason"].split("; ")[1] == "cmaes: converged", r["stop_reason"]
+    assert r["best"]["objective"] <= cm.objective.min()
+    assert r["cost"]["forward_equivalents"] <= 3000.0

@@ -158,5 +158,25 @@ def test_race_summary_means_spreads_and_the_defaults_gap():
     assert d["mean"] == pytest.approx(1.001) and d["gap_pct"] == 0.0 and d["runs"] == 3
     assert table["cmaes"]["gap_pct"] == pytest.approx(100 * 0.099 / 1.001)
     (t,) = tb.targets(list(table.values()))
-    assert t["met"] and t["best"] == tb.default_method(7)
-    assert t["gradient_beats_free"] == (tb.default_method(7) in tb.GRADIENT_METHODS)
+    assert t["met"] and t["best"] == tb.default_method(7) == "auto"
+    assert not t["gradient_beats_free"]  # adam (1.5) against cmaes (1.1); auto is neither
+    rows.append(row("lbfgs", None, 1.05))
+    (t,) = tb.targets(tb.summary(rows))
+    assert t["gradient_beats_free"]
+
+
+def test_race_merges_an_earlier_races_rows_at_the_same_gradient_cost():
+    """`--merge`: an earlier race's rows of the methods this one did not run join its table;
+    a row of a method it ran is replaced; one charged another gradient cost is refused."""
+    from nwmr_jax.specs import ConfigError
+    from nwmr_jax.tuning import bench as tb
+
+    def row(method, best, cost=3.0):
+        return {"spec": "gismc", "gains": 4, "method": method, "seed": None, "budget": 200,
+                "best": best, "initial": 1.0, "wall_s": 1.0, "gradient_cost": cost}  # fmt: skip
+
+    now = [row("auto", 0.5)]
+    both = tb.merged(now, [row("cmaes", 0.6), row("auto", 0.7)])
+    assert sorted((r["method"], r["best"]) for r in both) == [("auto", 0.5), ("cmaes", 0.6)]
+    with pytest.raises(ConfigError, match="gismc=3.2"):
+        tb.merged(now, [row("cmaes", 0.6, cost=3.2)])

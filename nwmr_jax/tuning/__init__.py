@@ -46,9 +46,11 @@ moved inwards by one normal-float step), so every value, also at z = +-1e4, is a
 value; a start on a bound (log or logit infinite) is rejected. A learning rate is thus a step
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
-Optimizers (docs/tuning.md): L-BFGS (the default: the best mean of `nwmr bench --tune`'s
-race over the shipped specs), CMA-ES (`cmaes.py`, a generation as one jitted batch, IPOP restarts
-with `optimizer.restarts`, then the L-BFGS polish on `optimizer.polish` of the budget),
+Optimizers (docs/tuning.md): "auto" (the default, `loop.choose`: L-BFGS where a gradient is
+at least 1.25x cheaper than finite differences, else CMA-ES, with the polish where it is no
+dearer; what `nwmr bench --tune`'s race says), CMA-ES (`cmaes.py`, a generation as one
+jitted batch, IPOP restarts with `optimizer.restarts`, then the L-BFGS polish on
+`optimizer.polish` of the budget),
 L-BFGS itself (`lbfgs.py`: optax's direction, a host line search that accepts only
 decreases), and adam / sgd / rmsprop, with gradients by forward mode or checkpointed reverse mode
 (`gradients.py`, `optimizer.gradient`). One `ledger.Ledger` counts a tune's cost across its

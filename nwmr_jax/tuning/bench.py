@@ -25,6 +25,7 @@ reproducibility.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from pathlib import Path
@@ -44,12 +45,15 @@ from ..specs import ConfigError, read_toml
 from .cmaes import make_population_value, population_size
 from .gradients import make_value_and_grad
 from .ledger import cpu_times, measure_gradient_cost
-from .loop import tune
+from .loop import choose, tune
 from .objective import make_batch, make_objective, make_value
 from .spec import DEFAULT_OPTIMIZER, TuneSpec, spec_from_table
 
 COST_SPECS = ("kanayama_pi", "gismc")
-RACE_SPECS = ("kanayama_pi", "gismc", "mfc_ipid", "fuzzy_ifo_smc_eso", "kanayama_pi_schedule")
+RACE_SPECS = (
+    "kanayama_pi", "gismc", "mfc_ipid", "fuzzy_ifo_smc_eso", "kanayama_pi_schedule",
+    "offset_pid", "b_smc",
+)  # fmt: skip
 BUDGETS = (200, 600)
 SEEDS = (0, 1, 2)
 # method -> (tune-spec changes, stochastic, budget-free: its run at a lower budget is the
@@ -62,6 +66,8 @@ METHODS = {
     "ipop + polish": ({"optimizer": "cmaes", "restarts": 9, "polish": 0.2}, True, False),
     "lbfgs": ({"optimizer": "lbfgs", "sigma": 0.5}, False, True),
     "adam": ({"optimizer": "adam", "learning_rate": 0.1, "clip": 1.0, "tol": 0.0}, False, True),
+    # the default (`loop.choose`): seeded, and run at each budget
+    "auto": ({"optimizer": "auto"}, None, None),
 }
 MODES = ("forward", "reverse")
 HORIZONS = (5.0, 45.0)
@@ -175,6 +181,11 @@ def race(
         value = value.lower(probe, batch.values, batch.mask).compile()
         for label in methods or METHODS:
             changes, stochastic, prefix = METHODS[label]
+            chose = None
+            if changes["optimizer"] == "auto":
+                chose = choose(len(spec.gains), cost)
+                # its L-BFGS is deterministic until it stops early and CMA-ES takes over
+                stochastic, prefix = True, False
             for seed in seeds if stochastic else (None,):
                 for b in (top,) if prefix else budgets:
                     s = _with(
@@ -201,6 +212,7 @@ def race(
                                 "wall_s": upto[-1]["wall_s"] if prefix else wall,
                                 "gradient_cost": cost,
                                 "restarts": r.get("restarts", 0),
+                                "chose": chose.reason.split(" (")[0] if chose else "",
                                 "stop_reason": r["stop_reason"],
                             }
                         )
@@ -242,6 +254,7 @@ def summary(rows: list[dict]) -> list[dict]:
                     "wall_s": float(np.mean([r["wall_s"] for r in rs])),
                     "initial": rs[0]["initial"],
                     "gradient_cost": rs[0]["gradient_cost"],
+                    "chose": rs[0].get("chose", ""),
                 }
             )
     return out
@@ -260,7 +273,7 @@ def targets(table: list[dict]) -> list[dict]:
         rows = [r for r in table if (r["spec"], r["budget"]) == (w["spec"], w["budget"])]
         d = next(r for r in rows if r["method"] == default_method(r["gains"]))
         grad = min(r["mean"] for r in rows if r["method"] in GRADIENT_METHODS)
-        free = min(r["mean"] for r in rows if r["method"] not in GRADIENT_METHODS)
+        free = min(r["mean"] for r in rows if r["method"] in FREE_METHODS)
         out.append(
             {
                 "spec": w["spec"],
@@ -287,6 +300,7 @@ def winners(table: list[dict]) -> list[dict]:
 
 
 GRADIENT_METHODS = ("lbfgs", "adam")  # the polish uses gradients too, after CMA-ES
+FREE_METHODS = ("cmaes", "ipop")  # auto is one of the others
 
 
 def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
@@ -319,8 +333,10 @@ def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
         for r in table:
             win = tops[(r["spec"], r["budget"])] == r["method"]
             mean = f"**{r['mean']:.6g}**" if win else f"{r['mean']:.6g}"
-            method = r["method"] + (
-                " (default)" if r["method"] == default_method(r["gains"]) else ""
+            method = (
+                r["method"]
+                + (f": {r['chose']}" if r.get("chose") else "")
+                + (" (default)" if r["method"] == default_method(r["gains"]) else "")
             )
             lines.append(
                 f"| {r['spec']} ({r['gains']}, {r['gradient_cost']:.1f}x) | {r['budget']} | "
@@ -342,13 +358,51 @@ def markdown(costs: list[dict], table: list[dict], info: dict) -> str:
     return "\n".join(lines)
 
 
-def main(args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_only=False):
+def merged(rows: list[dict], earlier: list[dict]) -> list[dict]:
+    """`rows` with the rows of an earlier race (its tune_race.csv) whose (spec, method) this
+    race did not run; an earlier row charged another gradient cost for the spec is refused
+    (its budget would mean something else)."""
+    ran = {(r["spec"], r["method"]) for r in rows}
+    cost = {r["spec"]: r["gradient_cost"] for r in rows}
+    out = list(rows)
+    for r in earlier:
+        if (r["spec"], r["method"]) in ran:
+            continue
+        if r["spec"] in cost and not math.isclose(r["gradient_cost"], cost[r["spec"]]):
+            raise ConfigError(
+                f"--merge: {r['spec']} was charged a gradient of {r['gradient_cost']:.6g} "
+                f"forward passes there and {cost[r['spec']]:.6g} here; fix it with "
+                f"--gradient-cost {r['spec']}={r['gradient_cost']!r}"
+            )
+        out.append(r)
+    return out
+
+
+def read_race(paths) -> list[dict]:
+    """The rows of earlier races' tune_race.csv files (`--merge`)."""
+    rows = []
+    for path in paths or ():
+        frame = pd.read_csv(path, keep_default_na=False, na_values={"seed": [""]})
+        for r in frame.to_dict("records"):
+            r["seed"] = None if pd.isna(r["seed"]) else int(r["seed"])
+            r.setdefault("chose", "")
+            rows.append(r)
+    return rows
+
+
+def main(
+    args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_only=False,
+    methods=None, merge=(),
+):  # fmt: skip
     root = shipped_dir("tunes").parent
     if getattr(args, "out", None):  # checked before the bench runs, not after
         prepare(args.out)
     load0 = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    earlier = read_race(merge)
+    costs = {**{r["spec"]: r["gradient_cost"] for r in earlier}, **(costs or {})}
     gcosts = [] if race_only else gradient_costs(root)
-    rows, charged = race(root, specs, budgets, seeds, costs=costs)
+    rows, charged = race(root, specs, budgets, seeds, methods, costs=costs)
+    rows = merged(rows, earlier)
     table = summary(rows)
     info = machine()
     info["load"] = f"{load0} at the start, {info['load']} at the end (1, 5, 15 min)"
@@ -385,6 +439,13 @@ if __name__ == "__main__":
         "--gradient-cost", nargs="+", default=[], metavar="SPEC=X",
         help="fix a spec's gradient cost (forward-equivalents) instead of measuring it",
     )  # fmt: skip
+    p.add_argument("--methods", nargs="+", choices=list(METHODS), help="race these only")
+    p.add_argument(
+        "--merge", nargs="+", default=[], metavar="CSV",
+        help="add an earlier race's rows (its tune_race.csv) of the methods this one did not "
+        "run; each spec keeps the gradient cost it was charged there",
+    )  # fmt: skip
     a = p.parse_args()
     fixed = {k: float(v) for k, v in (c.split("=", 1) for c in a.gradient_cost)}
-    raise SystemExit(main(a, a.specs, a.budgets, a.seeds, fixed, a.race_only))
+    code = main(a, a.specs, a.budgets, a.seeds, fixed, a.race_only, a.methods, a.merge)
+    raise SystemExit(code)

@@ -89,6 +89,7 @@ def search(
     on_accept=None,
     ledger: Ledger | None = None,
     reserve: tuple[float, int] = (0.0, 0),
+    first_step: int = 0,
 ) -> dict:
     """Run CMA-ES (and its restarts); the result dict of `loop.tune` (history, best, stop
     reason, ...) plus `best_z` and `scale` (sigma B D of the run that found the best), which
@@ -97,6 +98,7 @@ def search(
     value: the population objective (default `make_population_value`, compiled here).
     ledger: the tune's running cost (default: a new one with the spec's caps). reserve:
     (forward-equivalents, rows) the search leaves for a later phase (the polish).
+    first_step: the history's step of its first row (a search after an earlier phase).
     """
     from cmaes import CMA  # deferred: only a cmaes tune needs it
 
@@ -165,7 +167,7 @@ def search(
         i = int(np.argmin(np.where(ok, j, np.inf))) if ok.any() else 0
         cost = ledger.charge(f"cmaes.{restart}" if restart else "cmaes", candidates=len(j))
         row = {
-            "step": gen,
+            "step": first_step + gen,
             "phase": "cmaes",
             "restart": restart,
             "population": len(j),

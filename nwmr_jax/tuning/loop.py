@@ -3,6 +3,7 @@ one running cost (`ledger.Ledger`) through all of them, rejected steps, the best
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -94,6 +95,39 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
     }
 
 
+# optimizer.name = "auto" (the default): chosen by what a gradient costs against finite
+# differences, n / c (n gains, a value-and-gradient c forward passes; forward differences cost
+# n + 1). The thresholds are the race's (`nwmr bench --tune`, docs/tuning.md "The default"):
+# L-BFGS won where n / c was 1.5-2.3, CMA-ES with the polish at 1.08, CMA-ES alone at 0.85.
+AUTO_LBFGS = 1.25  # n / c at or above: L-BFGS from the start
+AUTO_POLISH = 1.0  # n / c at or above (and below AUTO_LBFGS): CMA-ES, then the polish
+
+
+class Choice(NamedTuple):
+    """What `optimizer.name = "auto"` ran: the method, the polish's share and why."""
+
+    method: str  # "lbfgs" or "cmaes"
+    polish: float  # the share of the budget kept for the polish (cmaes)
+    advantage: float  # n / c: how many times cheaper the gradient is than finite differences
+    reason: str
+
+
+def choose(n_gains: int, gradient_cost: float, polish: float = 0.2) -> Choice:
+    """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of
+    `gradient_cost` forward passes: L-BFGS where the gradient is at least `AUTO_LBFGS` times
+    cheaper than finite differences, CMA-ES with `polish` of the budget kept for the L-BFGS
+    polish where it is no dearer (`AUTO_POLISH`), CMA-ES alone where it is dearer (a stall
+    then hands what is left to the polish)."""
+    a = n_gains / gradient_cost
+    why = f"{n_gains} gains, a gradient {gradient_cost:.2f} forward passes: n / c = {a:.2f}"
+    if a >= AUTO_LBFGS:
+        return Choice("lbfgs", 0.0, a, f"lbfgs ({why} >= {AUTO_LBFGS:g})")
+    if a >= AUTO_POLISH:
+        return Choice("cmaes", polish, a, f"cmaes + polish ({why} in [{AUTO_POLISH:g}, "
+                      f"{AUTO_LBFGS:g}))")  # fmt: skip
+    return Choice("cmaes", 0.0, a, f"cmaes ({why} < {AUTO_POLISH:g})")
+
+
 def polish_reserve(spec: TuneSpec) -> tuple[float, int]:
     """(forward-equivalents, rows) CMA-ES leaves for the polish: `optimizer.polish` of the
     budget and of the step cap (none without a polish)."""
@@ -133,10 +167,19 @@ def tune(
     s = spec.settings
     ledger = Ledger(s.budget, s.steps)
     ledger.t0 = t_start
+    grads, choice = None, None
+    if spec.optimizer == "auto":  # the gradient's cost decides (`choose`)
+        grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
+        choice = choose(len(spec.gains), ledger.gradient_cost, s.polish)
+        spec = dataclasses.replace(spec, optimizer=choice.method)
+        spec = spec.with_overrides(polish=choice.polish)
+        s = spec.settings
     if spec.optimizer == "cmaes":
         res = search(spec, batch, mesh, progress, value, on_accept, ledger, polish_reserve(spec))
-        if s.polish and ledger.refusal() == "":
-            grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
+        # auto's CMA-ES alone hands what a stall leaves to the polish
+        stalled = choice is not None and res["stop_reason"] == "converged"
+        if (s.polish or stalled) and ledger.refusal() == "":
+            grads = grads or _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
             pol = _quasi_newton(
                 spec,
                 grads,
@@ -151,14 +194,26 @@ def tune(
         else:
             res["stop_reason"] = f"cmaes: {res['stop_reason']}"
     else:
-        grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
+        grads = grads or _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
         if spec.optimizer == "lbfgs":
             start = np.asarray([g.start for g in spec.gains], np.float64)
             z0 = grads.transform.inverse(start)
             scale = s.sigma * np.eye(len(z0))
             res = _quasi_newton(spec, grads, z0, scale, "lbfgs", 0, progress, on_accept, start)
+            if choice is not None and res["stopped_early"] and ledger.refusal() == "":
+                # auto's L-BFGS hands what it leaves to CMA-ES, from its best gains
+                best = res["best"]
+                gains = tuple(dataclasses.replace(g, start=best[g.key]) for g in spec.gains)
+                again = dataclasses.replace(spec, gains=gains)
+                after = _after(on_accept, res["history"])
+                first = len(res["history"])
+                more = search(again, batch, mesh, progress, value, after, ledger, (0.0, 0), first)
+                res = _join(res, more, ("lbfgs", "cmaes"))
         else:
             res = _descend(spec, grads, spec.optimizer, progress, on_accept)
+    if choice is not None:
+        res["auto"] = choice._asdict()
+        res["stop_reason"] = f"auto chose {choice.reason}; {res['stop_reason']}"
     res["batch"] = batch
     res["cost"] = ledger.report()
     res["evaluations"] = ledger.candidates + ledger.gradients
@@ -175,17 +230,19 @@ def _after(on_accept, earlier: list):
     return lambda step, best, rows: on_accept(step, best, earlier + rows)
 
 
-def _join(search: dict, polish: dict) -> dict:
-    """CMA-ES followed by its polish: one history; the best of both."""
-    out = dict(polish)
-    out["history"] = search["history"] + polish["history"]
-    out["initial"] = search["initial"]
-    best = [r for r in (search["best"], polish["best"]) if r is not None]
+def _join(first: dict, then: dict, names=("cmaes", "polish")) -> dict:
+    """Two phases, one after the other (CMA-ES and its polish; auto's L-BFGS and CMA-ES after
+    it): one history, the best of both, the gradient of the one that took gradients."""
+    out = {**first, **{k: v for k, v in then.items() if v is not None}}
+    out["history"] = first["history"] + then["history"]
+    out["initial"] = first["initial"]
+    best = [r for r in (first["best"], then["best"]) if r is not None]
     out["best"] = min(best, key=lambda r: r["objective"])
-    out["rejected"] = search["rejected"] + polish["rejected"]
-    out["stop_reason"] = f"cmaes: {search['stop_reason']}; polish: {polish['stop_reason']}"
-    out["compile_s"] = search["compile_s"] + polish["compile_s"]
-    out["run_s"] = search["run_s"] + polish["run_s"]
+    out["rejected"] = first["rejected"] + then["rejected"]
+    out["stop_reason"] = f"{names[0]}: {first['stop_reason']}; {names[1]}: {then['stop_reason']}"
+    out["compile_s"] = first["compile_s"] + then["compile_s"]
+    out["run_s"] = first["run_s"] + then["run_s"]
+    search = first if names[0] == "cmaes" else then
     out["population"], out["restarts"] = search["population"], search["restarts"]
     return out
 

@@ -132,6 +132,8 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "rejected_candidates": result["rejected_candidates"],
         "stopped_early": result["stopped_early"],
         "stop_reason": result["stop_reason"],
+        # optimizer.name = "auto": the method it ran, its polish share, n / c and why
+        "auto": result.get("auto"),
         # forward-equivalents, candidates, gradients, wall time: the totals and each phase's
         "cost": result["cost"],
         "objective_evaluations": result["evaluations"],

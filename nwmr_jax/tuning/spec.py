@@ -33,6 +33,8 @@ from ..sweep_spec import SweepSpec, resolve
 from ..sweep_spec import spec_from_table as sweep_spec_from_table
 
 OPTIMIZERS = {
+    "auto": "lbfgs where a gradient is at least 1.25x cheaper than finite differences, "
+    "else cmaes (with the polish where it is no dearer); `loop.choose`",
     "adam": "optax.adam(learning_rate)",
     "sgd": "optax.sgd(learning_rate, momentum) (momentum 0: plain gradient descent)",
     "rmsprop": "optax.rmsprop(learning_rate)",
@@ -46,10 +48,10 @@ GRADIENTS = {
 }
 # keys that mean something for some optimizers only (set for another: an error)
 ONLY_FOR = {
-    "population": ("cmaes",),
-    "restarts": ("cmaes",),
-    "polish": ("cmaes",),
-    "sigma": ("cmaes", "lbfgs"),
+    "population": ("cmaes", "auto"),
+    "restarts": ("cmaes", "auto"),
+    "polish": ("cmaes", "auto"),
+    "sigma": ("cmaes", "lbfgs", "auto"),
     "learning_rate": ("adam", "sgd", "rmsprop"),
     "clip": ("adam", "sgd", "rmsprop"),
     "momentum": ("sgd",),
@@ -57,11 +59,11 @@ ONLY_FOR = {
 MAX_BATCH = 4096
 
 
-# the default method follows the race (`nwmr bench --tune`, docs/tuning.md): L-BFGS had the
-# best mean over the shipped specs at budgets of 200 and 600 forward-equivalents (it won on
-# the smooth ones, kanayama_pi, mfc_ipid and the 24-gain schedule; CMA-ES on gismc and
-# fuzzy_ifo_smc_eso, where L-BFGS stalls)
-DEFAULT_OPTIMIZER = "lbfgs"
+# the default method follows the race (`nwmr bench --tune`, docs/tuning.md "The default"):
+# no single method was within 0.1 % of the best everywhere (L-BFGS won on kanayama_pi,
+# mfc_ipid and the 24-gain schedule, CMA-ES on gismc and fuzzy_ifo_smc_eso), and what
+# separated them was the gradient's price against finite differences: "auto" chooses by it
+DEFAULT_OPTIMIZER = "auto"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,7 +144,8 @@ class OptimizerSettings:
     )
     polish: float = leaf(
         0.2,
-        "cmaes: the share of the budget and of `steps` kept for the polish, L-BFGS from the "
+        "cmaes (and auto where it runs cmaes + polish): the share of the budget and of "
+        "`steps` kept for the polish, L-BFGS from the "
         "best candidate in the coordinates of CMA-ES's final step size and covariance "
         "(0: no polish); it gets all that is left when CMA-ES converges earlier",
         ge=0,
@@ -189,8 +192,9 @@ GAIN_KEYS = {
     "high": "upper end of the tuning box (default: the key's upper bound)",
 }
 OPTIMIZER_KEYS = {
-    "name": "lbfgs (the default: L-BFGS with a line search), cmaes (CMA-ES, then the L-BFGS "
-    "polish), adam, sgd or rmsprop",
+    "name": "auto (the default: lbfgs where a gradient costs at most n / 1.25 forward passes "
+    "for n gains, else cmaes, with the polish where it costs at most n), lbfgs (L-BFGS with "
+    "a line search), cmaes (CMA-ES, then the L-BFGS polish), adam, sgd or rmsprop",
     "gradient": "auto, forward or reverse (gradient methods and cmaes' polish)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(OptimizerSettings)},
 }
