@@ -569,3 +569,10 @@ def test_progress_bar_draws_its_final_line_once():
     assert sum("3.00/3.00" in x for x in lines) == 1, lines
     assert "1e6 robot-steps/s" in lines[-1] and "2.00/3.00" in " ".join(lines)
     assert bar(False, 3, "sweep", "draw") is None
+
+
+def test_python_m_nwmr_jax_is_the_nwmr_command():
+    """`python -m nwmr_jax` runs the command line, as the `nwmr` script does."""
+    out = subprocess.run([sys.executable, "-m", "nwmr_jax", "--version"], capture_output=True,
+                         text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 0 and nw.__version__ in out.stdout + out.stderr, out
