@@ -449,7 +449,8 @@ def test_auto_runs_what_it_chose(spec):
 
 def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
     """auto's L-BFGS (a cheap gradient) on Rastrigin in 3 gains stops in a local minimum
-    well inside its budget; CMA-ES from its best gains gets the rest: the history goes on
+    well inside its budget; CMA-ES from its best gains, restarting while the budget lasts,
+    gets the rest: the history goes on
     (steps and costs), its first row is L-BFGS's best again, the result is never worse than
     L-BFGS's and here better, within the budget."""
     value, vg = stand_ins(rastrigin)
@@ -463,8 +464,14 @@ def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
     best_lb = lb[lb.accepted].objective.min()
     assert cm.objective.iloc[0] == pytest.approx(best_lb, rel=1e-12, abs=1e-12)
     assert r["best"]["objective"] <= best_lb and cm.objective.min() < best_lb
-    assert r["cost"]["forward_equivalents"] <= 600.0 and set(r["cost"]["phases"]) == {
-        "lbfgs", "cmaes"}  # fmt: skip
+    # CMA-ES restarted (IPOP, from L-BFGS's best) while the budget lasted
+    phases = r["cost"]["phases"]
+    assert r["cost"]["forward_equivalents"] <= 600.0 and {"lbfgs", "cmaes", "cmaes.1"} <= set(
+        phases
+    )
+    assert sum(p["forward_equivalents"] for p in phases.values()) == pytest.approx(
+        r["cost"]["forward_equivalents"]
+    )
     for col in ("forward_equivalents", "candidates", "gradients", "wall_s"):
         assert (np.diff(hist[col].to_numpy()) >= 0).all(), col
 

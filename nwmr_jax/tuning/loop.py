@@ -101,6 +101,7 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
 # L-BFGS won where n / c was 1.5-2.3, CMA-ES with the polish at 1.08, CMA-ES alone at 0.85.
 AUTO_LBFGS = 1.25  # n / c at or above: L-BFGS from the start
 AUTO_POLISH = 1.0  # n / c at or above (and below AUTO_LBFGS): CMA-ES, then the polish
+AUTO_RESTARTS = 9  # IPOP restarts of the CMA-ES that takes over from auto's L-BFGS
 
 
 class Choice(NamedTuple):
@@ -155,7 +156,10 @@ def tune(
     cmaes runs `cmaes.search` (with `optimizer.restarts` IPOP restarts) and then, with
     `optimizer.polish > 0`, L-BFGS (`lbfgs.py`) from its best point in the coordinates of its
     final step size and covariance, on what is left of the budget; lbfgs runs L-BFGS from the
-    start; adam, sgd and rmsprop run `_descend`. Every phase draws on one `Ledger`: the budget
+    start; adam, sgd and rmsprop run `_descend`; auto measures the gradient's cost and runs
+    what `choose` says, and a phase of it that stops early (L-BFGS converged or stalled,
+    CMA-ES alone converged) hands what is left to the next (CMA-ES from L-BFGS's best with
+    IPOP restarts; the polish). Every phase draws on one `Ledger`: the budget
     (`optimizer.budget` forward-equivalents) and the step cap (`optimizer.steps` rows) are
     the whole tune's. A gradient is charged `gradient_cost` forward passes (default:
     `optimizer.gradient_cost`, or measured once here when that is 0).
@@ -201,10 +205,13 @@ def tune(
             scale = s.sigma * np.eye(len(z0))
             res = _quasi_newton(spec, grads, z0, scale, "lbfgs", 0, progress, on_accept, start)
             if choice is not None and res["stopped_early"] and ledger.refusal() == "":
-                # auto's L-BFGS hands what it leaves to CMA-ES, from its best gains
+                # auto's L-BFGS hands what it leaves to CMA-ES from its best gains, with IPOP
+                # restarts (from there, the population doubled) while the budget lasts
                 best = res["best"]
                 gains = tuple(dataclasses.replace(g, start=best[g.key]) for g in spec.gains)
-                again = dataclasses.replace(spec, gains=gains)
+                again = dataclasses.replace(spec, gains=gains).with_overrides(
+                    restarts=AUTO_RESTARTS
+                )
                 after = _after(on_accept, res["history"])
                 first = len(res["history"])
                 more = search(again, batch, mesh, progress, value, after, ledger, (0.0, 0), first)
