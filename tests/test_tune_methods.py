@@ -488,3 +488,18 @@ def test_auto_hands_a_stalled_cmaes_the_rest_of_the_budget(spec):
     assert r["stop_reason"].split("; ")[1] == "cmaes: converged", r["stop_reason"]
     assert r["best"]["objective"] <= cm.objective.min()
     assert r["cost"]["forward_equivalents"] <= 3000.0
+
+
+def test_crossover_specs_are_one_problem_at_several_sizes():
+    """`bench --crossover`: the many-gain spec with 3, 6, 12 and 24 knots tuned, each a
+    subset of the next but 6 (2 and 5 of each gain's 8), the same draws and objective."""
+    from nwmr_jax.shipped import shipped_dir
+    from nwmr_jax.tuning import bench as tb
+
+    specs = dict(tb.knot_specs(shipped_dir("tunes").parent))
+    assert {k: len(s.gains) for k, s in specs.items()} == {
+        "schedule_3": 3, "schedule_6": 6, "schedule_12": 12, "schedule_24": 24}  # fmt: skip
+    full = specs["schedule_24"]
+    for s in specs.values():
+        assert set(s.keys) <= set(full.keys) and s.objective == full.objective
+        assert s.n_total == full.n_total and s.config == full.config

@@ -164,7 +164,7 @@ def race(
     mesh = local_mesh()
     top = max(budgets)
     for name in specs:
-        spec = shipped(name, root)
+        name, spec = (name, shipped(name, root)) if isinstance(name, str) else name
         batch = make_batch(spec, mesh)
         x0 = jnp.asarray([g.start for g in spec.gains], jnp.float32)
         args = (x0, batch.values, batch.mask)
@@ -224,12 +224,30 @@ def race(
     return rows, charged
 
 
+KNOTS = {3: (3,), 6: (2, 5), 12: (0, 2, 4, 6), 24: tuple(range(8))}  # the crossover's
+CROSSOVER_METHODS = ("cmaes", "cmaes + polish", "lbfgs", "auto")
+
+
+def knot_specs(root: Path, sizes=tuple(KNOTS)) -> list[tuple[str, TuneSpec]]:
+    """The many-gain spec (tunes/kanayama_pi_schedule.toml) with n of its 24 knots tuned
+    (`KNOTS[n]` of each of k_x, k_y, k_theta; the others stay at their defaults): one problem
+    at several numbers of gains, for where gradients start to win."""
+    path = root / "tunes" / "kanayama_pi_schedule.toml"
+    out = []
+    for n in sizes:
+        table = read_toml(path)
+        table["gain"] = [{"key": f"gains.schedule.{k}_{i}"} for k in ("k_x", "k_y", "k_theta")
+                         for i in KNOTS[n]]  # fmt: skip
+        out.append((f"schedule_{n}", spec_from_table(table, str(path), path.parent)))
+    return out
+
+
 def summary(rows: list[dict]) -> list[dict]:
     """Per spec, budget and method: the mean, min and max best objective over the seeds, and
     its gap to the best mean of that spec and budget."""
     out = []
     keys = sorted({(r["spec"], r["budget"]) for r in rows}, key=lambda k: (k[1], k[0]))
-    order = {s: i for i, s in enumerate(RACE_SPECS)}
+    order = {s: i for i, s in enumerate(RACE_SPECS + tuple(f"schedule_{n}" for n in KNOTS))}
     keys.sort(key=lambda k: (order.get(k[0], 99), k[1]))
     for spec, budget in keys:
         group = [r for r in rows if r["spec"] == spec and r["budget"] == budget]
@@ -392,7 +410,7 @@ def read_race(paths) -> list[dict]:
 
 def main(
     args, specs=RACE_SPECS, budgets=BUDGETS, seeds=SEEDS, costs=None, race_only=False,
-    methods=None, merge=(),
+    methods=None, merge=(), crossover=False,
 ):  # fmt: skip
     root = shipped_dir("tunes").parent
     if getattr(args, "out", None):  # checked before the bench runs, not after
@@ -401,6 +419,9 @@ def main(
     earlier = read_race(merge)
     costs = {**{r["spec"]: r["gradient_cost"] for r in earlier}, **(costs or {})}
     gcosts = [] if race_only else gradient_costs(root)
+    if crossover:  # one problem at 3 to 24 gains instead of the shipped specs
+        specs = knot_specs(root)
+        methods = methods or CROSSOVER_METHODS
     rows, charged = race(root, specs, budgets, seeds, methods, costs=costs)
     rows = merged(rows, earlier)
     table = summary(rows)
@@ -445,7 +466,11 @@ if __name__ == "__main__":
         help="add an earlier race's rows (its tune_race.csv) of the methods this one did not "
         "run; each spec keeps the gradient cost it was charged there",
     )  # fmt: skip
+    p.add_argument(
+        "--crossover", action="store_true",
+        help="race on the many-gain spec with 3, 6, 12 and 24 of its knots tuned instead",
+    )  # fmt: skip
     a = p.parse_args()
     fixed = {k: float(v) for k, v in (c.split("=", 1) for c in a.gradient_cost)}
-    code = main(a, a.specs, a.budgets, a.seeds, fixed, a.race_only, a.methods, a.merge)
+    code = main(a, a.specs, a.budgets, a.seeds, fixed, a.race_only, a.methods, a.merge, a.crossover)
     raise SystemExit(code)
