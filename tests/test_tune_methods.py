@@ -408,30 +408,29 @@ def test_default_method_is_auto(spec):
 
 
 def test_auto_chooses_by_the_gradients_price_against_finite_differences():
-    """`choose`: L-BFGS at n / c >= 1.25, CMA-ES with the polish's share in [1, 1.25), CMA-ES
-    alone below 1 (n gains, a gradient c forward passes); the race's five specs fall where
-    the race says (docs/tuning.md: their measured n and c)."""
+    """`choose`: L-BFGS at n / c >= 1.25, else CMA-ES with the polish's share (n gains, a
+    gradient c forward passes); the race's specs fall where the race says, at the gradient
+    costs measured in its two runs (docs/tuning.md)."""
     from nwmr_jax.tuning.loop import choose
 
     assert choose(5, 4.0).method == "lbfgs" and choose(5, 4.0).polish == 0.0
     assert choose(5, 4.0 + 1e-9).method == "cmaes" and choose(5, 4.0 + 1e-9).polish == 0.2
     assert choose(5, 5.0, polish=0.3).polish == 0.3
-    assert choose(5, 5.0 + 1e-9) == choose(5, 5.0 + 1e-9)._replace(method="cmaes", polish=0.0)
-    race = {(7, 3.04): "lbfgs", (6, 3.17): "lbfgs", (24, 15.87): "lbfgs",
-            (4, 3.73): "cmaes", (10, 11.82): "cmaes"}  # fmt: skip
+    race = {(7, 3.04): "lbfgs", (7, 2.91): "lbfgs", (6, 3.17): "lbfgs", (6, 3.00): "lbfgs",
+            (24, 15.87): "lbfgs", (8, 3.04): "lbfgs", (6, 2.97): "lbfgs",
+            (4, 3.73): "cmaes", (4, 3.75): "cmaes", (10, 11.82): "cmaes",
+            (10, 9.52): "cmaes"}  # fmt: skip
     assert {k: choose(*k).method for k in race} == race
-    assert choose(4, 3.73).polish == 0.2 and choose(10, 11.82).polish == 0.0
 
 
 def test_auto_runs_what_it_chose(spec):
     """auto on Rosenbrock (4 free gains) is exactly the method it chose: at a gradient of 2.5
     forward passes L-BFGS from the start (the same history as name = "lbfgs" while L-BFGS
     runs to the budget), at 3.5 CMA-ES and the polish on 20 % of the budget (as name =
-    "cmaes", polish = 0.2), at 6 CMA-ES on the whole budget (as polish = 0); the stop
-    reason says why."""
+    "cmaes", polish = 0.2); the stop reason says why."""
     value, vg = stand_ins(rosenbrock)
     common = dict(steps=100000, budget=120.0, tol=0.0, population=6, seed=3)
-    cases = {2.5: ("lbfgs", {}), 3.5: ("cmaes", {"polish": 0.2}), 6.0: ("cmaes", {"polish": 0.0})}
+    cases = {2.5: ("lbfgs", {}), 3.5: ("cmaes", {"polish": 0.2})}
     for cost, (method, extra) in cases.items():
         auto = T.tune(_on(spec, _free(4, 0.0), "auto", **common), progress=False, value=value,
                       vg=vg, gradient_cost=cost)  # fmt: skip
@@ -443,8 +442,7 @@ def test_auto_runs_what_it_chose(spec):
             f"auto chose {method}"
         ), auto["stop_reason"]
         assert auto["cost"]["forward_equivalents"] <= 120.0
-    assert set(a.phase) == {"cmaes"}  # at 6: no gradient was charged
-    assert auto["cost"]["gradients"] == 0
+    assert list(dict.fromkeys(a.phase)) == ["cmaes", "polish"]
 
 
 def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
@@ -474,20 +472,6 @@ def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
     )
     for col in ("forward_equivalents", "candidates", "gradients", "wall_s"):
         assert (np.diff(hist[col].to_numpy()) >= 0).all(), col
-
-
-def test_auto_hands_a_stalled_cmaes_the_rest_of_the_budget(spec):
-    """auto's CMA-ES alone (a dear gradient) on Rosenbrock with a stall test: when CMA-ES
-    converges with budget left, the polish gets the rest; never worse than CMA-ES's best."""
-    value, vg = stand_ins(rosenbrock)
-    s = _on(spec, _free(3, 0.0), "auto", steps=100000, budget=3000.0, tol=1e-2, window=5,
-            population=6)  # fmt: skip
-    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=10.0)
-    cm, po = _phases(r)
-    assert r["auto"]["polish"] == 0.0 and len(po) > 0
-    assert r["stop_reason"].split("; ")[1] == "cmaes: converged", r["stop_reason"]
-    assert r["best"]["objective"] <= cm.objective.min()
-    assert r["cost"]["forward_equivalents"] <= 3000.0
 
 
 def test_crossover_specs_are_one_problem_at_several_sizes():

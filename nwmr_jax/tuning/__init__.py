@@ -47,8 +47,8 @@ value; a start on a bound (log or logit infinite) is rejected. A learning rate i
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
 Optimizers (docs/tuning.md): "auto" (the default, `loop.choose`: L-BFGS where a gradient is
-at least 1.25x cheaper than finite differences, else CMA-ES, with the polish where it is no
-dearer; what `nwmr bench --tune`'s race says), CMA-ES (`cmaes.py`, a generation as one
+at least 1.25x cheaper than finite differences, CMA-ES on what it leaves, else CMA-ES and the
+polish; what `nwmr bench --tune`'s race says), CMA-ES (`cmaes.py`, a generation as one
 jitted batch, IPOP restarts with `optimizer.restarts`, then the L-BFGS polish on
 `optimizer.polish` of the budget),
 L-BFGS itself (`lbfgs.py`: optax's direction, a host line search that accepts only

@@ -97,10 +97,9 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
 
 # optimizer.name = "auto" (the default): chosen by what a gradient costs against finite
 # differences, n / c (n gains, a value-and-gradient c forward passes; forward differences cost
-# n + 1). The thresholds are the race's (`nwmr bench --tune`, docs/tuning.md "The default"):
-# L-BFGS won where n / c was 1.5-2.3, CMA-ES with the polish at 1.08, CMA-ES alone at 0.85.
-AUTO_LBFGS = 1.25  # n / c at or above: L-BFGS from the start
-AUTO_POLISH = 1.0  # n / c at or above (and below AUTO_LBFGS): CMA-ES, then the polish
+# n + 1). The threshold is the race's (`nwmr bench --tune`, docs/tuning.md "The default"):
+# L-BFGS won where n / c was 1.5-2.6, CMA-ES with the polish or alone where it was 0.85-1.07.
+AUTO_LBFGS = 1.25  # n / c at or above: L-BFGS from the start; below: CMA-ES and the polish
 AUTO_RESTARTS = 9  # IPOP restarts of the CMA-ES that takes over from auto's L-BFGS
 
 
@@ -116,17 +115,13 @@ class Choice(NamedTuple):
 def choose(n_gains: int, gradient_cost: float, polish: float = 0.2) -> Choice:
     """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of
     `gradient_cost` forward passes: L-BFGS where the gradient is at least `AUTO_LBFGS` times
-    cheaper than finite differences, CMA-ES with `polish` of the budget kept for the L-BFGS
-    polish where it is no dearer (`AUTO_POLISH`), CMA-ES alone where it is dearer (a stall
-    then hands what is left to the polish)."""
+    cheaper than finite differences, else CMA-ES with `polish` of the budget kept for the
+    L-BFGS polish."""
     a = n_gains / gradient_cost
     why = f"{n_gains} gains, a gradient {gradient_cost:.2f} forward passes: n / c = {a:.2f}"
     if a >= AUTO_LBFGS:
         return Choice("lbfgs", 0.0, a, f"lbfgs ({why} >= {AUTO_LBFGS:g})")
-    if a >= AUTO_POLISH:
-        return Choice("cmaes", polish, a, f"cmaes + polish ({why} in [{AUTO_POLISH:g}, "
-                      f"{AUTO_LBFGS:g}))")  # fmt: skip
-    return Choice("cmaes", 0.0, a, f"cmaes ({why} < {AUTO_POLISH:g})")
+    return Choice("cmaes", polish, a, f"cmaes + polish ({why} < {AUTO_LBFGS:g})")
 
 
 def polish_reserve(spec: TuneSpec) -> tuple[float, int]:
@@ -157,12 +152,12 @@ def tune(
     `optimizer.polish > 0`, L-BFGS (`lbfgs.py`) from its best point in the coordinates of its
     final step size and covariance, on what is left of the budget; lbfgs runs L-BFGS from the
     start; adam, sgd and rmsprop run `_descend`; auto measures the gradient's cost and runs
-    what `choose` says, and a phase of it that stops early (L-BFGS converged or stalled,
-    CMA-ES alone converged) hands what is left to the next (CMA-ES from L-BFGS's best with
-    IPOP restarts; the polish). Every phase draws on one `Ledger`: the budget
-    (`optimizer.budget` forward-equivalents) and the step cap (`optimizer.steps` rows) are
-    the whole tune's. A gradient is charged `gradient_cost` forward passes (default:
-    `optimizer.gradient_cost`, or measured once here when that is 0).
+    what `choose` says; where that is L-BFGS and it stops early (converged or stalled), CMA-ES
+    from its best gains, with IPOP restarts, gets what is left. Every phase draws on one
+    `Ledger`: the budget (`optimizer.budget` forward-equivalents) and the step cap
+    (`optimizer.steps` rows) are the whole tune's. A gradient is charged `gradient_cost`
+    forward passes (default: `optimizer.gradient_cost`, or measured once here when that is
+    0).
     vg, value: stand-ins for the compiled value-and-gradient and population objective.
     """
     t_start = time.perf_counter()
@@ -180,9 +175,7 @@ def tune(
         s = spec.settings
     if spec.optimizer == "cmaes":
         res = search(spec, batch, mesh, progress, value, on_accept, ledger, polish_reserve(spec))
-        # auto's CMA-ES alone hands what a stall leaves to the polish
-        stalled = choice is not None and res["stop_reason"] == "converged"
-        if (s.polish or stalled) and ledger.refusal() == "":
+        if s.polish and ledger.refusal() == "":
             grads = grads or _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
             pol = _quasi_newton(
                 spec,

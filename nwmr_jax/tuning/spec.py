@@ -33,8 +33,8 @@ from ..sweep_spec import SweepSpec, resolve
 from ..sweep_spec import spec_from_table as sweep_spec_from_table
 
 OPTIMIZERS = {
-    "auto": "lbfgs where a gradient is at least 1.25x cheaper than finite differences, "
-    "else cmaes (with the polish where it is no dearer); `loop.choose`",
+    "auto": "lbfgs where a gradient is at least 1.25x cheaper than finite differences "
+    "(then cmaes on what it leaves), else cmaes with the polish; `loop.choose`",
     "adam": "optax.adam(learning_rate)",
     "sgd": "optax.sgd(learning_rate, momentum) (momentum 0: plain gradient descent)",
     "rmsprop": "optax.rmsprop(learning_rate)",
@@ -193,8 +193,8 @@ GAIN_KEYS = {
 }
 OPTIMIZER_KEYS = {
     "name": "auto (the default: lbfgs where a gradient costs at most n / 1.25 forward passes "
-    "for n gains, else cmaes, with the polish where it costs at most n), lbfgs (L-BFGS with "
-    "a line search), cmaes (CMA-ES, then the L-BFGS polish), adam, sgd or rmsprop",
+    "for n gains, then cmaes on what it leaves, else cmaes with the polish), lbfgs (L-BFGS "
+    "with a line search), cmaes (CMA-ES, then the L-BFGS polish), adam, sgd or rmsprop",
     "gradient": "auto, forward or reverse (gradient methods and cmaes' polish)",
     **{f.name: f.metadata["doc"] for f in dataclasses.fields(OptimizerSettings)},
 }
