@@ -408,32 +408,50 @@ def test_default_method_is_auto(spec):
 
 
 def test_auto_chooses_by_the_gradients_price_against_finite_differences():
-    """`choose`: L-BFGS at n / c >= 1.25, else CMA-ES with the polish's share (n gains, a
-    gradient c forward passes); the race's specs fall where the race says, at the gradient
-    costs measured in its two runs (docs/tuning.md)."""
+    """`choose`: L-BFGS at n / r >= 0.8, else CMA-ES with the polish's share (n gains, a
+    gradient of r forward passes' flops); the race's seven specs fall where the race says at
+    their flops ratios (docs/tuning.md "The default")."""
     from nwmr_jax.tuning.loop import choose
 
-    assert choose(5, 4.0).method == "lbfgs" and choose(5, 4.0).polish == 0.0
-    assert choose(5, 4.0 + 1e-9).method == "cmaes" and choose(5, 4.0 + 1e-9).polish == 0.2
-    assert choose(5, 5.0, polish=0.3).polish == 0.3
-    race = {(7, 3.04): "lbfgs", (7, 2.91): "lbfgs", (6, 3.17): "lbfgs", (6, 3.00): "lbfgs",
-            (24, 15.87): "lbfgs", (8, 3.04): "lbfgs", (6, 2.97): "lbfgs",
-            (4, 3.73): "cmaes", (4, 3.75): "cmaes", (10, 11.82): "cmaes",
-            (10, 9.52): "cmaes"}  # fmt: skip
+    assert choose(4, 5.0).method == "lbfgs" and choose(4, 5.0).polish == 0.0
+    assert choose(4, 5.0 + 1e-9).method == "cmaes" and choose(4, 5.0 + 1e-9).polish == 0.2
+    assert choose(4, 6.0, polish=0.3).polish == 0.3
+    race = {(7, 5.52): "lbfgs", (6, 6.00): "lbfgs", (24, 4.60): "lbfgs", (8, 6.67): "lbfgs",
+            (6, 5.41): "lbfgs", (4, 6.02): "cmaes", (10, 15.57): "cmaes"}  # fmt: skip
     assert {k: choose(*k).method for k in race} == race
+
+
+def test_auto_prices_the_gradient_by_the_compiled_programs_flops(spec):
+    """Without a given price, auto chooses by `ledger.flops_ratio` of the compiled forward
+    pass and value-and-gradient (the same on every compile, unlike their CPU times), here
+    the tiny spec's 7-gain forward mode: more than one pass, less than one per gain and
+    pass; a stand-in without XLA's flops has none, and the charged cost stands in."""
+    from nwmr_jax.tuning.ledger import flops_ratio
+
+    s = dataclasses.replace(spec, optimizer="auto").with_overrides(steps=2, gradient_cost=3.0)
+    r = T.tune(s, progress=False)
+    a = r["auto"]
+    batch = r["batch"]
+    x0 = jnp.asarray([g.start for g in s.gains])
+    args = (x0, batch.values, batch.mask)
+    fwd = T.make_value(s, batch).lower(*args).compile()
+    ratio = flops_ratio(fwd, r["vg"])
+    assert 1.0 < ratio < 1 + 2 * len(s.gains)
+    assert a["advantage"] == pytest.approx(len(s.gains) / ratio, rel=1e-12)
+    assert flops_ratio(lambda *a: 0, lambda *a: 0) is None
 
 
 def test_auto_runs_what_it_chose(spec):
     """auto on Rosenbrock (4 free gains) is exactly the method it chose: at a gradient of 2.5
     forward passes L-BFGS from the start (the same history as name = "lbfgs" while L-BFGS
-    runs to the budget), at 3.5 CMA-ES and the polish on 20 % of the budget (as name =
+    runs to the budget), at 6 CMA-ES and the polish on 20 % of the budget (as name =
     "cmaes", polish = 0.2); the stop reason says why."""
     value, vg = stand_ins(rosenbrock)
     common = dict(steps=100000, budget=120.0, tol=0.0, population=6, seed=3)
-    cases = {2.5: ("lbfgs", {}), 3.5: ("cmaes", {"polish": 0.2})}
+    cases = {2.5: ("lbfgs", {}), 6.0: ("cmaes", {"polish": 0.2})}
     for cost, (method, extra) in cases.items():
         auto = T.tune(_on(spec, _free(4, 0.0), "auto", **common), progress=False, value=value,
-                      vg=vg, gradient_cost=cost)  # fmt: skip
+                      vg=vg, gradient_cost=cost, price=cost)  # fmt: skip
         same = T.tune(_on(spec, _free(4, 0.0), method, **common, **extra), progress=False,
                       value=value, vg=vg, gradient_cost=cost)  # fmt: skip
         a, b = pd.DataFrame(auto["history"]), pd.DataFrame(same["history"])
@@ -454,7 +472,7 @@ def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
     value, vg = stand_ins(rastrigin)
     s = _on(spec, _boxed(3, -5.12, 5.12, 2.2), "auto", steps=100000, budget=600.0, tol=1e-6,
             window=5, population=8, seed=1)  # fmt: skip
-    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1.0)
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1.0, price=1.0)
     hist = pd.DataFrame(r["history"])
     lb, cm = hist[hist.phase == "lbfgs"], hist[hist.phase == "cmaes"]
     assert len(lb) and len(cm) and (hist.step.to_numpy() == np.arange(len(hist))).all()

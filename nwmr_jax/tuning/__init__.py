@@ -46,9 +46,9 @@ moved inwards by one normal-float step), so every value, also at z = +-1e4, is a
 value; a start on a bound (log or logit infinite) is rejected. A learning rate is thus a step
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
-Optimizers (docs/tuning.md): "auto" (the default, `loop.choose`: L-BFGS where a gradient is
-at least 1.25x cheaper than finite differences, CMA-ES on what it leaves, else CMA-ES and the
-polish; what `nwmr bench --tune`'s race says), CMA-ES (`cmaes.py`, a generation as one
+Optimizers (docs/tuning.md): "auto" (the default, `loop.choose`: L-BFGS where a gradient's
+flops are at most 1.25 n forward passes' for n gains, CMA-ES on what it leaves, else CMA-ES
+and the polish; what `nwmr bench --tune`'s race says), CMA-ES (`cmaes.py`, a generation as one
 jitted batch, IPOP restarts with `optimizer.restarts`, then the L-BFGS polish on
 `optimizer.polish` of the budget),
 L-BFGS itself (`lbfgs.py`: optax's direction, a host line search that accepts only

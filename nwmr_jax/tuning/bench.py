@@ -44,7 +44,7 @@ from ..shipped import shipped_dir
 from ..specs import ConfigError, read_toml
 from .cmaes import make_population_value, population_size
 from .gradients import make_value_and_grad
-from .ledger import cpu_times, measure_gradient_cost
+from .ledger import cpu_times, flops_ratio, measure_gradient_cost
 from .loop import choose, tune
 from .objective import make_batch, make_objective, make_value
 from .spec import DEFAULT_OPTIMIZER, TuneSpec, spec_from_table
@@ -169,12 +169,14 @@ def race(
         x0 = jnp.asarray([g.start for g in spec.gains], jnp.float32)
         args = (x0, batch.values, batch.mask)
         vg = make_value_and_grad(spec, batch, mesh).lower(*args).compile()
-        cost = (costs or {}).get(name)
-        if not cost:
-            fwd = make_value(spec, batch, mesh).lower(*args).compile()
-            cost = measure_gradient_cost(fwd, vg, *args, rounds=ROUNDS)
+        fwd = make_value(spec, batch, mesh).lower(*args).compile()
+        cost = (costs or {}).get(name) or measure_gradient_cost(fwd, vg, *args, rounds=ROUNDS)
+        price = flops_ratio(fwd, vg)  # what auto chooses by
         charged[name] = cost
-        progress(f"{name}: {len(spec.gains)} gains, a gradient charged {cost:.2f} forward passes")
+        progress(
+            f"{name}: {len(spec.gains)} gains, a gradient charged {cost:.2f} forward passes "
+            f"({price:.2f} in flops)"
+        )
         pop = population_size(spec)
         probe = jnp.zeros((pop, len(spec.gains)), jnp.float32)
         value = make_population_value(spec, batch, mesh)
@@ -183,7 +185,7 @@ def race(
             changes, stochastic, prefix = METHODS[label]
             chose = None
             if changes["optimizer"] == "auto":
-                chose = choose(len(spec.gains), cost)
+                chose = choose(len(spec.gains), price)
                 # its L-BFGS is deterministic until it stops early and CMA-ES takes over
                 stochastic, prefix = True, False
             for seed in seeds if stochastic else (None,):
@@ -193,7 +195,7 @@ def race(
                         **({"seed": seed} if seed is not None else {}),
                     )  # fmt: skip
                     t0 = time.perf_counter()
-                    r = tune(s, progress=False, vg=vg, batch=batch, value=value)
+                    r = tune(s, progress=False, vg=vg, batch=batch, value=value, price=price)
                     wall = time.perf_counter() - t0
                     hist = r["history"]
                     for q in budgets if prefix else (b,):
@@ -211,6 +213,7 @@ def race(
                                 "spent": upto[-1]["forward_equivalents"],
                                 "wall_s": upto[-1]["wall_s"] if prefix else wall,
                                 "gradient_cost": cost,
+                                "flops_ratio": price,
                                 "restarts": r.get("restarts", 0),
                                 "chose": chose.reason.split(" (")[0] if chose else "",
                                 "stop_reason": r["stop_reason"],

@@ -116,3 +116,21 @@ def measure_gradient_cost(forward: Callable, vg: Callable, *args, rounds: int = 
     """The value-and-gradient's CPU time over the forward pass's (`cpu_times`), at least 1."""
     t = cpu_times({"forward": forward, "vg": vg}, *args, rounds=rounds)
     return max(1.0, t["vg"] / max(t["forward"], 1e-9))
+
+
+def flops_ratio(forward, vg) -> float | None:
+    """The compiled value-and-gradient's flops over the forward pass's (XLA's cost analysis of
+    the two compiled programs): the gradient's price in arithmetic, the same on every run of
+    a program (its CPU time is not: docs/tuning.md "The default"); None where XLA gives no
+    flops (a stand-in without them)."""
+
+    def flops(c) -> float:
+        a = c.cost_analysis()
+        a = a[0] if isinstance(a, list) else a
+        return float((a or {}).get("flops", 0.0))
+
+    try:
+        f, g = flops(forward), flops(vg)
+    except (AttributeError, TypeError):  # not a compiled program
+        return None
+    return g / f if f > 0 and g > 0 else None

@@ -21,7 +21,7 @@ from ..specs import ConfigError
 from .cmaes import search
 from .gradients import gradient_mode, make_value_and_grad
 from .lbfgs import minimize
-from .ledger import Ledger, measure_gradient_cost
+from .ledger import Ledger, flops_ratio, measure_gradient_cost
 from .objective import make_batch, make_value
 from .param import Transform, make_transform
 from .spec import OptimizerSettings, TuneSpec, leaf_value
@@ -96,10 +96,12 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
 
 
 # optimizer.name = "auto" (the default): chosen by what a gradient costs against finite
-# differences, n / c (n gains, a value-and-gradient c forward passes; forward differences cost
-# n + 1). The threshold is the race's (`nwmr bench --tune`, docs/tuning.md "The default"):
-# L-BFGS won where n / c was 1.5-2.6, CMA-ES with the polish or alone where it was 0.85-1.07.
-AUTO_LBFGS = 1.25  # n / c at or above: L-BFGS from the start; below: CMA-ES and the polish
+# differences, n / r (n gains; r the value-and-gradient's flops over the forward pass's, XLA's
+# cost analysis: forward differences cost n + 1 passes). Flops, not CPU time: the same
+# program's measured time ratio moved by 20-26 % between two races on one machine, its flops
+# do not. The threshold is the race's (`nwmr bench --tune`, docs/tuning.md "The default"):
+# n / r was 0.64-0.66 where CMA-ES won (fuzzy_ifo_smc_eso, gismc), 1.0-5.2 where L-BFGS did.
+AUTO_LBFGS = 0.8  # n / r at or above: L-BFGS from the start; below: CMA-ES and the polish
 AUTO_RESTARTS = 9  # IPOP restarts of the CMA-ES that takes over from auto's L-BFGS
 
 
@@ -108,17 +110,16 @@ class Choice(NamedTuple):
 
     method: str  # "lbfgs" or "cmaes"
     polish: float  # the share of the budget kept for the polish (cmaes)
-    advantage: float  # n / c: how many times cheaper the gradient is than finite differences
+    advantage: float  # n / r: finite differences' price over the gradient's
     reason: str
 
 
-def choose(n_gains: int, gradient_cost: float, polish: float = 0.2) -> Choice:
-    """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of
-    `gradient_cost` forward passes: L-BFGS where the gradient is at least `AUTO_LBFGS` times
-    cheaper than finite differences, else CMA-ES with `polish` of the budget kept for the
-    L-BFGS polish."""
-    a = n_gains / gradient_cost
-    why = f"{n_gains} gains, a gradient {gradient_cost:.2f} forward passes: n / c = {a:.2f}"
+def choose(n_gains: int, price: float, polish: float = 0.2) -> Choice:
+    """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of `price`
+    forward passes (its flops over the forward pass's): L-BFGS where n / price is at least
+    `AUTO_LBFGS`, else CMA-ES with `polish` of the budget kept for the L-BFGS polish."""
+    a = n_gains / price
+    why = f"{n_gains} gains, a gradient of {price:.2f} forward passes' flops: n / r = {a:.2f}"
     if a >= AUTO_LBFGS:
         return Choice("lbfgs", 0.0, a, f"lbfgs ({why} >= {AUTO_LBFGS:g})")
     return Choice("cmaes", polish, a, f"cmaes + polish ({why} < {AUTO_LBFGS:g})")
@@ -141,6 +142,7 @@ def tune(
     value=None,
     on_accept=None,
     gradient_cost: float | None = None,
+    price: float | None = None,
 ) -> dict:
     """Run the optimizer; return the history, the best gains and the cost (nothing is written).
 
@@ -159,6 +161,9 @@ def tune(
     forward passes (default: `optimizer.gradient_cost`, or measured once here when that is
     0).
     vg, value: stand-ins for the compiled value-and-gradient and population objective.
+    price: the gradient's price in forward passes that auto chooses by (default: the flops
+    ratio of the compiled programs, `ledger.flops_ratio`; the charged cost where XLA has no
+    flops for them).
     """
     t_start = time.perf_counter()
     mesh = local_mesh()
@@ -168,8 +173,9 @@ def tune(
     ledger.t0 = t_start
     grads, choice = None, None
     if spec.optimizer == "auto":  # the gradient's cost decides (`choose`)
-        grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
-        choice = choose(len(spec.gains), ledger.gradient_cost, s.polish)
+        grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost, price is None)
+        price = price or grads.flops_ratio or ledger.gradient_cost
+        choice = choose(len(spec.gains), price, s.polish)
         spec = dataclasses.replace(spec, optimizer=choice.method)
         spec = spec.with_overrides(polish=choice.polish)
         s = spec.settings
@@ -250,7 +256,7 @@ def _join(first: dict, then: dict, names=("cmaes", "polish")) -> dict:
 class _Gradients:
     """The compiled value-and-gradient of a tune, its measured cost and the parametrization."""
 
-    def __init__(self, spec, batch, mesh, vg, ledger: Ledger, cost: float | None):
+    def __init__(self, spec, batch, mesh, vg, ledger: Ledger, cost, flops: bool = False):
         t0 = time.perf_counter()
         dtype = float_dtype()
         self.spec, self.batch, self.mesh, self.ledger = spec, batch, mesh, ledger
@@ -264,8 +270,11 @@ class _Gradients:
         self.vg = vg
         cost = cost or spec.settings.gradient_cost
         self.measured = not cost
-        if not cost:  # the value-and-gradient against the forward pass, on this run
+        fwd, self.flops_ratio = None, None
+        if not cost or flops:  # the forward pass: the cost's measure and auto's price
             fwd = make_value(spec, batch, mesh).lower(x0, batch.values, batch.mask).compile()
+            self.flops_ratio = flops_ratio(fwd, vg) if flops else None
+        if not cost:  # the value-and-gradient against the forward pass, on this run
             cost = measure_gradient_cost(fwd, vg, x0, batch.values, batch.mask)
         ledger.gradient_cost = float(cost)
         self.transform = make_transform(spec.gains, dtype)
