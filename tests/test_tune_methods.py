@@ -419,6 +419,11 @@ def test_auto_chooses_by_the_gradients_price_against_finite_differences():
     race = {(7, 5.52): "lbfgs", (6, 6.00): "lbfgs", (24, 4.60): "lbfgs", (8, 6.67): "lbfgs",
             (6, 5.41): "lbfgs", (4, 6.02): "cmaes", (10, 15.57): "cmaes"}  # fmt: skip
     assert {k: choose(*k).method for k in race} == race
+    # CMA-ES keeps the polish only where its share pays for n gradients at their charged cost
+    assert choose(4, 6.02, 0.2, budget=200.0, cost=3.75).polish == 0.2  # 40 >= 15
+    assert choose(10, 15.57, 0.2, budget=200.0, cost=9.52).polish == 0.0  # 40 < 95.2
+    assert choose(10, 15.57, 0.2, budget=600.0, cost=9.52).polish == 0.2  # 120 >= 95.2
+    assert choose(10, 15.57, 0.2, budget=0.0, cost=9.52).polish == 0.2  # no budget: steps
 
 
 def test_auto_prices_the_gradient_by_the_compiled_programs_flops(spec):
@@ -490,6 +495,21 @@ def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
     )
     for col in ("forward_equivalents", "candidates", "gradients", "wall_s"):
         assert (np.diff(hist[col].to_numpy()) >= 0).all(), col
+
+
+def test_auto_hands_a_stalled_cmaes_the_rest_of_the_budget(spec):
+    """auto's CMA-ES alone (a dear gradient: the polish's share pays for fewer than n of
+    them) on Rosenbrock with a stall test: when CMA-ES converges with budget left, the
+    polish gets the rest; never worse than CMA-ES's best, within the budget."""
+    value, vg = stand_ins(rosenbrock)
+    s = _on(spec, _free(3, 0.0), "auto", steps=100000, budget=3000.0, tol=1e-2, window=5,
+            population=6)  # fmt: skip
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1500.0, price=10.0)
+    cm, po = _phases(r)
+    assert r["auto"]["method"] == "cmaes" and r["auto"]["polish"] == 0.0 and len(po) > 0
+    assert r["stop_reason"].split("; ")[1] == "cmaes: converged", r["stop_reason"]
+    assert r["best"]["objective"] <= cm.objective.min()
+    assert r["cost"]["forward_equivalents"] <= 3000.0
 
 
 def test_crossover_specs_are_one_problem_at_several_sizes():

@@ -45,7 +45,7 @@ from ..specs import ConfigError, read_toml
 from .cmaes import make_population_value, population_size
 from .gradients import make_value_and_grad
 from .ledger import cpu_times, flops_ratio, measure_gradient_cost
-from .loop import choose, tune
+from .loop import tune
 from .objective import make_batch, make_objective, make_value
 from .spec import DEFAULT_OPTIMIZER, TuneSpec, spec_from_table
 
@@ -67,7 +67,7 @@ METHODS = {
     "lbfgs": ({"optimizer": "lbfgs", "sigma": 0.5}, False, True),
     "adam": ({"optimizer": "adam", "learning_rate": 0.1, "clip": 1.0, "tol": 0.0}, False, True),
     # the default (`loop.choose`): seeded, and run at each budget
-    "auto": ({"optimizer": "auto"}, None, None),
+    "auto": ({"optimizer": "auto", "polish": 0.2}, None, None),  # the default's polish
 }
 MODES = ("forward", "reverse")
 HORIZONS = (5.0, 45.0)
@@ -183,10 +183,7 @@ def race(
         value = value.lower(probe, batch.values, batch.mask).compile()
         for label in methods or METHODS:
             changes, stochastic, prefix = METHODS[label]
-            chose = None
-            if changes["optimizer"] == "auto":
-                chose = choose(len(spec.gains), price)
-                # its L-BFGS is deterministic until it stops early and CMA-ES takes over
+            if changes["optimizer"] == "auto":  # seeded where it runs CMA-ES, per budget
                 stochastic, prefix = True, False
             for seed in seeds if stochastic else (None,):
                 for b in (top,) if prefix else budgets:
@@ -215,7 +212,9 @@ def race(
                                 "gradient_cost": cost,
                                 "flops_ratio": price,
                                 "restarts": r.get("restarts", 0),
-                                "chose": chose.reason.split(" (")[0] if chose else "",
+                                "chose": r["auto"]["reason"].split(" (")[0]
+                                if r.get("auto")
+                                else "",
                                 "stop_reason": r["stop_reason"],
                             }
                         )

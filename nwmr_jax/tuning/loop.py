@@ -114,15 +114,23 @@ class Choice(NamedTuple):
     reason: str
 
 
-def choose(n_gains: int, price: float, polish: float = 0.2) -> Choice:
+def choose(
+    n_gains: int, price: float, polish: float = 0.2, budget: float = 0.0, cost: float = 0.0
+) -> Choice:
     """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of `price`
     forward passes (its flops over the forward pass's): L-BFGS where n / price is at least
-    `AUTO_LBFGS`, else CMA-ES with `polish` of the budget kept for the L-BFGS polish."""
+    `AUTO_LBFGS`, else CMA-ES with `polish` of the budget kept for the L-BFGS polish where
+    that pays for at least n gradients at their charged `cost` (fewer cannot give L-BFGS
+    the curvature it is for; without a budget, always), else CMA-ES alone."""
     a = n_gains / price
     why = f"{n_gains} gains, a gradient of {price:.2f} forward passes' flops: n / r = {a:.2f}"
     if a >= AUTO_LBFGS:
         return Choice("lbfgs", 0.0, a, f"lbfgs ({why} >= {AUTO_LBFGS:g})")
-    return Choice("cmaes", polish, a, f"cmaes + polish ({why} < {AUTO_LBFGS:g})")
+    why = f"{why} < {AUTO_LBFGS:g}"
+    if polish and budget and polish * budget < n_gains * cost:
+        short = f"the polish's {polish * budget:.0f} forward-equivalents < {n_gains} gradients"
+        return Choice("cmaes", 0.0, a, f"cmaes ({why}, and {short})")
+    return Choice("cmaes", polish, a, f"cmaes + polish ({why})")
 
 
 def polish_reserve(spec: TuneSpec) -> tuple[float, int]:
@@ -155,7 +163,8 @@ def tune(
     final step size and covariance, on what is left of the budget; lbfgs runs L-BFGS from the
     start; adam, sgd and rmsprop run `_descend`; auto measures the gradient's cost and runs
     what `choose` says; where that is L-BFGS and it stops early (converged or stalled), CMA-ES
-    from its best gains, with IPOP restarts, gets what is left. Every phase draws on one
+    from its best gains, with IPOP restarts, gets what is left, and where it is CMA-ES alone,
+    a stall hands what is left to the polish. Every phase draws on one
     `Ledger`: the budget (`optimizer.budget` forward-equivalents) and the step cap
     (`optimizer.steps` rows) are the whole tune's. A gradient is charged `gradient_cost`
     forward passes (default: `optimizer.gradient_cost`, or measured once here when that is
@@ -175,13 +184,15 @@ def tune(
     if spec.optimizer == "auto":  # the gradient's cost decides (`choose`)
         grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost, price is None)
         price = price or grads.flops_ratio or ledger.gradient_cost
-        choice = choose(len(spec.gains), price, s.polish)
+        choice = choose(len(spec.gains), price, s.polish, s.budget, ledger.gradient_cost)
         spec = dataclasses.replace(spec, optimizer=choice.method)
         spec = spec.with_overrides(polish=choice.polish)
         s = spec.settings
     if spec.optimizer == "cmaes":
         res = search(spec, batch, mesh, progress, value, on_accept, ledger, polish_reserve(spec))
-        if s.polish and ledger.refusal() == "":
+        # auto's CMA-ES alone hands what a stall leaves to the polish
+        stalled = choice is not None and res["stop_reason"] == "converged"
+        if (s.polish or stalled) and ledger.refusal() == "":
             grads = grads or _Gradients(spec, batch, mesh, vg, ledger, gradient_cost)
             pol = _quasi_newton(
                 spec,
