@@ -427,10 +427,10 @@ def test_auto_chooses_by_the_gradients_price_against_finite_differences():
 
 
 def test_auto_prices_the_gradient_by_the_compiled_programs_flops(spec):
-    """Without a given price, auto chooses by `ledger.flops_ratio` of the compiled forward
-    pass and value-and-gradient (the same on every compile, unlike their CPU times), here
-    the tiny spec's 7-gain forward mode: more than one pass, less than one per gain and
-    pass; a stand-in without XLA's flops has none, and the charged cost stands in."""
+    """Without a given price, auto chooses by the dearer of `ledger.flops_ratio` of the
+    compiled forward pass and value-and-gradient (the same on every compile, unlike their
+    CPU times) and the charged cost, here the tiny spec's 7-gain forward mode: more than
+    one pass, less than one per gain and pass; a stand-in without XLA's flops has none."""
     from nwmr_jax.tuning.ledger import flops_ratio
 
     s = dataclasses.replace(spec, optimizer="auto").with_overrides(steps=2, gradient_cost=3.0)
@@ -442,7 +442,8 @@ def test_auto_prices_the_gradient_by_the_compiled_programs_flops(spec):
     fwd = T.make_value(s, batch).lower(*args).compile()
     ratio = flops_ratio(fwd, r["vg"])
     assert 1.0 < ratio < 1 + 2 * len(s.gains)
-    assert a["advantage"] == pytest.approx(len(s.gains) / ratio, rel=1e-12)
+    assert a["advantage"] == pytest.approx(len(s.gains) / max(ratio, 3.0), rel=1e-12)
+    assert max(ratio, 3.0) == ratio  # here the flops are the dearer
     assert flops_ratio(lambda *a: 0, lambda *a: 0) is None
 
 

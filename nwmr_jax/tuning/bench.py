@@ -171,11 +171,12 @@ def race(
         vg = make_value_and_grad(spec, batch, mesh).lower(*args).compile()
         fwd = make_value(spec, batch, mesh).lower(*args).compile()
         cost = (costs or {}).get(name) or measure_gradient_cost(fwd, vg, *args, rounds=ROUNDS)
-        price = flops_ratio(fwd, vg)  # what auto chooses by
+        flops = flops_ratio(fwd, vg)
+        price = max(flops or 0.0, cost)  # what auto chooses by (`loop.tune`)
         charged[name] = cost
         progress(
             f"{name}: {len(spec.gains)} gains, a gradient charged {cost:.2f} forward passes "
-            f"({price:.2f} in flops)"
+            f"({flops:.2f} in flops)"
         )
         pop = population_size(spec)
         probe = jnp.zeros((pop, len(spec.gains)), jnp.float32)
@@ -210,7 +211,7 @@ def race(
                                 "spent": upto[-1]["forward_equivalents"],
                                 "wall_s": upto[-1]["wall_s"] if prefix else wall,
                                 "gradient_cost": cost,
-                                "flops_ratio": price,
+                                "flops_ratio": flops,
                                 "restarts": r.get("restarts", 0),
                                 "chose": r["auto"]["reason"].split(" (")[0]
                                 if r.get("auto")

@@ -2,7 +2,9 @@
 polish after CMA-ES).
 
 The direction is optax's L-BFGS (`optax.scale_by_lbfgs`: the two-loop recursion over the last
-`MEMORY` steps, the first step scaled to length <= 1), a tiny jitted function; the line
+`MEMORY` steps), a tiny jitted function, and its first step after a start or a reset of the
+memory has length 1 (optax's is the gradient itself below length 1: a gradient of 1e-3 in u
+took steps of 1e-3, and every reset on a kinked objective went back to them); the line
 search runs here, on the host, one call of the tune's compiled value-and-gradient per trial
 point (forward mode for few gains). Why not `optax.lbfgs` as it is: its zoom line search runs
 inside the update as a `while_loop` that traces the objective a second time (a second compile
@@ -66,7 +68,7 @@ def minimize(
     f, g = float(f0), np.asarray(g0, np.float64)
     state = tx.init(jnp.asarray(u))
     direction, state = update(jnp.asarray(g), state, jnp.asarray(u))
-    bests, fails = [f], 0
+    bests, fails, fresh = [f], 0, True
     while True:
         if not np.any(g):
             return "converged"
@@ -76,7 +78,10 @@ def minimize(
             state = tx.init(jnp.asarray(u))
             direction, state = update(jnp.asarray(g), state, jnp.asarray(u))
             d = -np.asarray(direction, np.float64)
-            slope = float(g @ d)
+            slope, fresh = float(g @ d), True
+        if fresh:  # without curvature pairs the first trial step has length 1 (sigma in z)
+            d, slope = d / np.linalg.norm(d), slope / np.linalg.norm(d)
+            fresh = False
         t, shortened = 1.0, 0
         while True:
             if reason := refuse():
@@ -99,7 +104,7 @@ def minimize(
         fails = 0
         u_new, g_new = u + t * d, np.asarray(g_t, np.float64)
         if float((u_new - u) @ (g_new - g)) <= 0:  # no curvature: forget the memory
-            state = tx.init(jnp.asarray(u_new))
+            state, fresh = tx.init(jnp.asarray(u_new)), True
         direction, state = update(jnp.asarray(g_new), state, jnp.asarray(u_new))
         u, f, g = u_new, float(f_t), g_new
         bests.append(f)

@@ -96,11 +96,13 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
 
 
 # optimizer.name = "auto" (the default): chosen by what a gradient costs against finite
-# differences, n / r (n gains; r the value-and-gradient's flops over the forward pass's, XLA's
-# cost analysis: forward differences cost n + 1 passes). Flops, not CPU time: the same
-# program's measured time ratio moved by 20-26 % between two races on one machine, its flops
-# do not. The threshold is the race's (`nwmr bench --tune`, docs/tuning.md "The default"):
-# n / r was 0.64-0.66 where CMA-ES won (fuzzy_ifo_smc_eso, gismc), 1.0-5.2 where L-BFGS did.
+# differences, n / r (n gains; r the dearer of the value-and-gradient's flops over the forward
+# pass's, XLA's cost analysis, and its charged CPU-time ratio: forward differences cost n + 1
+# passes). Flops, because the same program's CPU-time ratio moved by 20-26 % between two
+# races on one machine and its flops do not; time too, because reverse mode is bound by its
+# kernels, not its flops (4.6 in flops, 16-20 in time for the 24-gain schedule). The
+# threshold is the race's (`nwmr bench --tune`, docs/tuning.md "The default"): n / r was
+# 0.64-0.66 where CMA-ES won (fuzzy_ifo_smc_eso, gismc), 1.0-1.3 where L-BFGS did.
 AUTO_LBFGS = 0.8  # n / r at or above: L-BFGS from the start; below: CMA-ES and the polish
 AUTO_RESTARTS = 9  # IPOP restarts of the CMA-ES that takes over from auto's L-BFGS
 
@@ -118,12 +120,12 @@ def choose(
     n_gains: int, price: float, polish: float = 0.2, budget: float = 0.0, cost: float = 0.0
 ) -> Choice:
     """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of `price`
-    forward passes (its flops over the forward pass's): L-BFGS where n / price is at least
+    forward passes (the dearer of flops and time): L-BFGS where n / price is at least
     `AUTO_LBFGS`, else CMA-ES with `polish` of the budget kept for the L-BFGS polish where
     that pays for at least n gradients at their charged `cost` (fewer cannot give L-BFGS
     the curvature it is for; without a budget, always), else CMA-ES alone."""
     a = n_gains / price
-    why = f"{n_gains} gains, a gradient of {price:.2f} forward passes' flops: n / r = {a:.2f}"
+    why = f"{n_gains} gains, a gradient of {price:.2f} forward passes: n / r = {a:.2f}"
     if a >= AUTO_LBFGS:
         return Choice("lbfgs", 0.0, a, f"lbfgs ({why} >= {AUTO_LBFGS:g})")
     why = f"{why} < {AUTO_LBFGS:g}"
@@ -170,9 +172,9 @@ def tune(
     forward passes (default: `optimizer.gradient_cost`, or measured once here when that is
     0).
     vg, value: stand-ins for the compiled value-and-gradient and population objective.
-    price: the gradient's price in forward passes that auto chooses by (default: the flops
-    ratio of the compiled programs, `ledger.flops_ratio`; the charged cost where XLA has no
-    flops for them).
+    price: the gradient's price in forward passes that auto chooses by (default: the dearer
+    of the flops ratio of the compiled programs, `ledger.flops_ratio`, and the charged
+    cost).
     """
     t_start = time.perf_counter()
     mesh = local_mesh()
@@ -183,7 +185,7 @@ def tune(
     grads, choice = None, None
     if spec.optimizer == "auto":  # the gradient's cost decides (`choose`)
         grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost, price is None)
-        price = price or grads.flops_ratio or ledger.gradient_cost
+        price = price or max(grads.flops_ratio or 0.0, ledger.gradient_cost)
         choice = choose(len(spec.gains), price, s.polish, s.budget, ledger.gradient_cost)
         spec = dataclasses.replace(spec, optimizer=choice.method)
         spec = spec.with_overrides(polish=choice.polish)
