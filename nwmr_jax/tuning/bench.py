@@ -6,20 +6,24 @@
    value-and-gradient (`gradients.py`), and the plain reverse mode at 5 s; per draw-step CPU
    time (`ledger.cpu_times`: the fastest of 7 interleaved rounds) and XLA's memory analysis
    (arguments + outputs + temp).
-2. The race, on every spec of `RACE_SPECS` as shipped (the two shipped specs, the two unseen
-   ones and the many-gain one): the best objective at equal budgets of `BUDGETS`
-   forward-equivalents (`ledger.py`: a candidate 1, a gradient its cost, measured once per
-   spec here with interleaved CPU timings and then fixed for every run of that spec, so all
-   methods and seeds pay the same price), for each method of `METHODS`, the stochastic ones
-   over the search seeds `SEEDS` (`optimizer.seed`; the draws stay the spec's). A method
-   whose result at budget 200 is the first 200 forward-equivalents of its 600 run (CMA-ES
-   without restarts or polish at tol 0, L-BFGS, adam: nothing in them depends on the budget)
-   is run once, at the largest budget. The table gives each method's mean over the seeds and
-   its spread (min and max), and per spec and budget the winner and every method's gap to it.
+2. The race, on every spec of `RACE_SPECS` as shipped (the first round's two, the two the
+   second round was set against, the many-gain one, and offset_pid and b_smc, written to
+   check the default on problems it was not chosen on): the best objective at equal budgets
+   of `BUDGETS` forward-equivalents (`ledger.py`: a candidate 1, a gradient its cost,
+   measured once per spec here with interleaved CPU timings and then fixed for every run of
+   that spec, so all methods and seeds pay the same price), for each method of `METHODS`,
+   the stochastic ones over the search seeds `SEEDS` (`optimizer.seed`; the draws stay the
+   spec's). A method whose result at budget 200 is the first 200 forward-equivalents of its
+   600 run (CMA-ES without restarts or polish at tol 0, L-BFGS, adam: nothing in them
+   depends on the budget) is run once, at the largest budget. The table gives each method's
+   mean over the seeds and its spread (min and max), and per spec and budget the winner and
+   every method's gap to it.
 
 `python -m nwmr_jax.tuning.bench --race-only --specs gismc --budgets 200 --seeds 0 1 2
 --gradient-cost gismc=3.4` runs a part of the race, with a gradient cost fixed for
-reproducibility.
+reproducibility; `--methods auto --merge OLD/tune_race.csv` re-runs one method and keeps an
+earlier race's rows of the others; `--crossover` races one problem at several numbers of
+gains instead (`knot_specs`).
 """
 
 from __future__ import annotations
