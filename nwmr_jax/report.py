@@ -621,15 +621,45 @@ def tune_study(f: Folder) -> Section:
             f"(step {man.get('best_step')})"
         ),
     }
+    if (man.get("auto") or {}).get("reason"):  # optimizer.name = "auto": what it ran, why
+        facts["auto chose"] = man["auto"]["reason"]
+    if man.get("stop_reason"):
+        facts["stopped"] = man["stop_reason"]
     parts = [_kv(facts)]
     if man.get("gains"):
         parts.append("<h3>Gains</h3>")
         parts.append(_table(pd.DataFrame(man["gains"]).astype(object), "gains"))
+    if (man.get("cost") or {}).get("phases"):
+        parts.append("<h3>Cost</h3>")
+        parts.append(_tune_cost(man["cost"], man.get("rejected_candidates")))
     if man.get("draws"):
         parts.append("<h3>What is drawn</h3>")
         parts.append(_table(_draws_table(man["draws"], None).drop(columns="what"), "draws"))
     parts += _spec_and_base(man)
     return Section("Study", "\n".join(parts), f.figures(("compare.png", COMPARE_CAPTION)))
+
+
+def _tune_cost(cost: dict, rejected) -> str:
+    """The manifest's `cost`: each phase's forward-equivalents, candidates, gradients and
+    history rows, then the total against the budget and the step cap."""
+    rows = [
+        {"phase": name, **{k: _Num(fmt(v)) for k, v in p.items()}}
+        for name, p in cost["phases"].items()
+    ]
+    rows.append(
+        {"phase": "total", "forward_equivalents": _Num(fmt(cost["forward_equivalents"])),
+         "candidates": _Num(cost["candidates"]), "gradients": _Num(cost["gradients"]),
+         "rows": _Num(sum(p.get("rows", 0) for p in cost["phases"].values()))}
+    )  # fmt: skip
+    cap = f"the budget {fmt(cost['budget'])}" if cost.get("budget") else "no budget"
+    note = (
+        f"<p>One forward-equivalent is one candidate's objective over the draws; a gradient "
+        f"is charged {fmt(cost.get('gradient_cost_x_forward'))} of them (its CPU time over "
+        f"the forward pass's on this run). Caps: {cap}, {cost.get('steps')} steps; "
+        f"{rejected if rejected is not None else 0} rejected (non-finite) candidate(s); "
+        f"{fmt(cost.get('wall_s'))} s of wall time.</p>"
+    )
+    return note + _table(_frame(rows), "cost")
 
 
 def tune_heldout(f: Folder) -> Section | None:

@@ -404,15 +404,28 @@ def test_report_of_a_tune_and_a_reproduce_folder(tmp_path):
     held = pd.DataFrame({"gains": ["start", "tuned"], "pos_iae": [0.719, 0.636]})
     write_csv(hist, tune / "history.csv")
     write_csv(held, tune / "heldout.csv")
+    cost = {"forward_equivalents": 47.5, "candidates": 40, "gradients": 3, "wall_s": 12.0,
+            "gradient_cost_x_forward": 2.5, "budget": 50.0, "steps": 100,
+            "phases": {"cmaes": {"candidates": 40, "gradients": 0, "forward_equivalents": 40.0,
+                                 "rows": 6},
+                       "polish": {"candidates": 0, "gradients": 3, "forward_equivalents": 7.5,
+                                  "rows": 3}}}  # fmt: skip
     write_json(
         {"spec": "tunes/x.toml", "scheme": "gismc", "gains": [{"key": "gains.k1", "final": 2.5}],
-         "objective": {"pos_iae": 1.0}, "dtype": "float64", "wall_s": 64.0},
+         "objective": {"pos_iae": 1.0}, "dtype": "float64", "wall_s": 64.0, "cost": cost,
+         "rejected_candidates": 2, "stop_reason": "auto chose cmaes + polish (x); cmaes: budget",
+         "auto": {"method": "cmaes", "polish": 0.2, "advantage": 0.66,
+                  "reason": "cmaes + polish (4 gains)"}},
         tune / "manifest.json",
     )  # fmt: skip
     page = _parse(report.write_report(tune))
     text = " ".join(page.text)
     assert "History" in text and "Held-out draws" in text and "gains.k1" in text
     assert {"0.7125", "0.636", "2.5", "float64"} <= set(page.cells) | set(page.text)
+    # the cost block: each phase, the total (the sum of the phases), the caps, auto's choice
+    assert {"cmaes", "polish", "total", "47.5", "7.5", "9"} <= set(page.cells), page.cells
+    assert "cmaes + polish (4 gains)" in set(page.cells) | set(page.text)
+    assert any("2 rejected" in t for t in page.text)
     # heldout.csv as a tune writes it: the change in % as the printed summary has it; a
     # polish step's missing CMA-ES mean is blank, not nan
     held = pd.DataFrame({"horizon_s": [15.0], "quantity": ["objective"], "n_draws": [256],
