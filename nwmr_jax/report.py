@@ -18,7 +18,7 @@ section is a function and a line in `SECTIONS`.
   [detection]: the operating points, ROC and delay figures, before everything else), the
   summary with the distribution figures, the paired comparison with the forest plot and
   the paired figures, the sensitivity;
-- tune (`manifest.json` with `gains`): the study and gains, the held-out draws, the history;
+- tune (`manifest.json` with `gains`): the study, gains and cost, the held-out draws, the history;
 - reproduce (no manifest, or one without either): the printed-vs-ours tables, every CSV.
 
 The file is written atomically.
