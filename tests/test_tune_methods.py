@@ -408,22 +408,28 @@ def test_default_method_is_auto(spec):
 
 
 def test_auto_chooses_by_the_gradients_price_against_finite_differences():
-    """`choose`: L-BFGS at n / r >= 0.8, else CMA-ES with the polish's share (n gains, a
-    gradient of r forward passes' flops); the race's seven specs fall where the race says at
-    their flops ratios (docs/tuning.md "The default")."""
+    """`choose`: L-BFGS at n / r >= 0.8, else CMA-ES with the polish's share (n gains, r the
+    dearer of the gradient's flops ratio and charged cost); the race's seven specs and the
+    crossover's 12-gain one fall where the race says at their measured ratios (docs/tuning.md
+    "The default")."""
     from nwmr_jax.tuning.loop import choose
 
-    assert choose(4, 5.0).method == "lbfgs" and choose(4, 5.0).polish == 0.0
-    assert choose(4, 5.0 + 1e-9).method == "cmaes" and choose(4, 5.0 + 1e-9).polish == 0.2
-    assert choose(4, 6.0, polish=0.3).polish == 0.3
-    race = {(7, 5.52): "lbfgs", (6, 6.00): "lbfgs", (24, 4.60): "lbfgs", (8, 6.67): "lbfgs",
-            (6, 5.41): "lbfgs", (4, 6.02): "cmaes", (10, 15.57): "cmaes"}  # fmt: skip
+    assert choose(4, 5.0, 1.0).method == "lbfgs" and choose(4, 5.0, 1.0).polish == 0.0
+    assert choose(4, 1.0, 5.0).method == "lbfgs" and choose(4, None, 5.0).advantage == 0.8
+    c = choose(4, 5.0 + 1e-9, 1.0)
+    assert c.method == "cmaes" and c.polish == 0.2
+    assert choose(4, 1.0, 5.0 + 1e-9).method == "cmaes"  # the time is the dearer here
+    assert choose(4, 6.0, 1.0, polish=0.3).polish == 0.3
+    race = {(7, 5.52, 2.91): "lbfgs", (6, 6.00, 3.00): "lbfgs", (24, 4.60, 19.97): "lbfgs",
+            (8, 6.67, 2.94): "lbfgs", (6, 5.41, 2.97): "lbfgs", (4, 6.02, 3.75): "cmaes",
+            (10, 15.57, 9.52): "cmaes", (12, 4.55, 40.15): "cmaes"}  # fmt: skip
     assert {k: choose(*k).method for k in race} == race
+    assert choose(24, 4.60, 19.97).advantage == pytest.approx(24 / 19.97)
     # CMA-ES keeps the polish only where its share pays for n gradients at their charged cost
-    assert choose(4, 6.02, 0.2, budget=200.0, cost=3.75).polish == 0.2  # 40 >= 15
-    assert choose(10, 15.57, 0.2, budget=200.0, cost=9.52).polish == 0.0  # 40 < 95.2
-    assert choose(10, 15.57, 0.2, budget=600.0, cost=9.52).polish == 0.2  # 120 >= 95.2
-    assert choose(10, 15.57, 0.2, budget=0.0, cost=9.52).polish == 0.2  # no budget: steps
+    assert choose(4, 6.02, 3.75, 0.2, budget=200.0).polish == 0.2  # 40 >= 15
+    assert choose(10, 15.57, 9.52, 0.2, budget=200.0).polish == 0.0  # 40 < 95.2
+    assert choose(10, 15.57, 9.52, 0.2, budget=600.0).polish == 0.2  # 120 >= 95.2
+    assert choose(10, 15.57, 9.52, 0.2, budget=0.0).polish == 0.2  # no budget: steps
 
 
 def test_auto_prices_the_gradient_by_the_compiled_programs_flops(spec):
@@ -457,7 +463,7 @@ def test_auto_runs_what_it_chose(spec):
     cases = {2.5: ("lbfgs", {}), 6.0: ("cmaes", {"polish": 0.2})}
     for cost, (method, extra) in cases.items():
         auto = T.tune(_on(spec, _free(4, 0.0), "auto", **common), progress=False, value=value,
-                      vg=vg, gradient_cost=cost, price=cost)  # fmt: skip
+                      vg=vg, gradient_cost=cost, flops=cost)  # fmt: skip
         same = T.tune(_on(spec, _free(4, 0.0), method, **common, **extra), progress=False,
                       value=value, vg=vg, gradient_cost=cost)  # fmt: skip
         a, b = pd.DataFrame(auto["history"]), pd.DataFrame(same["history"])
@@ -478,7 +484,7 @@ def test_auto_hands_what_lbfgs_leaves_to_cmaes(spec):
     value, vg = stand_ins(rastrigin)
     s = _on(spec, _boxed(3, -5.12, 5.12, 2.2), "auto", steps=100000, budget=600.0, tol=1e-6,
             window=5, population=8, seed=1)  # fmt: skip
-    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1.0, price=1.0)
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1.0, flops=1.0)
     hist = pd.DataFrame(r["history"])
     lb, cm = hist[hist.phase == "lbfgs"], hist[hist.phase == "cmaes"]
     assert len(lb) and len(cm) and (hist.step.to_numpy() == np.arange(len(hist))).all()
@@ -505,7 +511,7 @@ def test_auto_hands_a_stalled_cmaes_the_rest_of_the_budget(spec):
     value, vg = stand_ins(rosenbrock)
     s = _on(spec, _free(3, 0.0), "auto", steps=100000, budget=3000.0, tol=1e-2, window=5,
             population=6)  # fmt: skip
-    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1500.0, price=10.0)
+    r = T.tune(s, progress=False, value=value, vg=vg, gradient_cost=1500.0, flops=10.0)
     cm, po = _phases(r)
     assert r["auto"]["method"] == "cmaes" and r["auto"]["polish"] == 0.0 and len(po) > 0
     assert r["stop_reason"].split("; ")[1] == "cmaes: converged", r["stop_reason"]

@@ -46,19 +46,19 @@ moved inwards by one normal-float step), so every value, also at z = +-1e4, is a
 value; a start on a bound (log or logit infinite) is rejected. A learning rate is thus a step
 in log-gain (0.05: about 5 % per step for a one-sided gain).
 
-Optimizers (docs/tuning.md): "auto" (the default, `loop.choose`: L-BFGS where a gradient's
-flops are at most 1.25 n forward passes' for n gains, CMA-ES on what it leaves, else CMA-ES
-and the polish; what `nwmr bench --tune`'s race says), CMA-ES (`cmaes.py`, a generation as one
-jitted batch, IPOP restarts with `optimizer.restarts`, then the L-BFGS polish on
-`optimizer.polish` of the budget),
-L-BFGS itself (`lbfgs.py`: optax's direction, a host line search that accepts only
-decreases), and adam / sgd / rmsprop, with gradients by forward mode or checkpointed reverse mode
+Optimizers (docs/tuning.md): "auto" (the default, `loop.choose`: L-BFGS where a gradient
+costs at most 1.25 n forward passes for n gains (the dearer of its flops and time ratios),
+CMA-ES on what it leaves, else CMA-ES and the polish; what `nwmr bench --tune`'s race says),
+CMA-ES (`cmaes.py`, a generation as one jitted batch, IPOP restarts with
+`optimizer.restarts`, then the L-BFGS polish on `optimizer.polish` of the budget), L-BFGS
+itself (`lbfgs.py`: optax's direction, a host line search that accepts only decreases), and
+adam / sgd / rmsprop, with gradients by forward mode or checkpointed reverse mode
 (`gradients.py`, `optimizer.gradient`). One `ledger.Ledger` counts a tune's cost across its
 phases in forward-equivalents (a candidate's objective 1, a gradient its measured cost) and
-caps it: `optimizer.budget` and `optimizer.steps` are the whole tune's. Every method stops on
-those caps or on convergence (`optimizer.tol` over `optimizer.window`), and every tune ends
-with the held-out check (`heldout.py`: `heldout_draws` fresh draws at the tune and the base
-horizon, start vs tuned, paired).
+caps it: `optimizer.budget` and `optimizer.steps` are the whole tune's. Every method stops
+on those caps or on convergence (`optimizer.tol` over `optimizer.window`), and every tune
+ends with the held-out check (`heldout.py`: `heldout_draws` fresh draws at the tune and the
+base horizon, start vs tuned, paired).
 
 The gradient loop: the jitted value and gradient of the batched objective in physical gains
 is compiled once (the batch axis sharded over the local devices, padded to a multiple of

@@ -51,7 +51,7 @@ from .gradients import make_value_and_grad
 from .ledger import cpu_times, flops_ratio, measure_gradient_cost
 from .loop import tune
 from .objective import make_batch, make_objective, make_value
-from .spec import DEFAULT_OPTIMIZER, TuneSpec, spec_from_table
+from .spec import DEFAULT_OPTIMIZER, OptimizerSettings, TuneSpec, spec_from_table
 
 COST_SPECS = ("kanayama_pi", "gismc")
 RACE_SPECS = (
@@ -70,8 +70,9 @@ METHODS = {
     "ipop + polish": ({"optimizer": "cmaes", "restarts": 9, "polish": 0.2}, True, False),
     "lbfgs": ({"optimizer": "lbfgs", "sigma": 0.5}, False, True),
     "adam": ({"optimizer": "adam", "learning_rate": 0.1, "clip": 1.0, "tol": 0.0}, False, True),
-    # the default (`loop.choose`): seeded, and run at each budget
-    "auto": ({"optimizer": "auto", "polish": 0.2}, None, None),  # the default's polish
+    # the default (`loop.choose`) at the default polish (not a shipped spec's own): seeded,
+    # and run at each budget (what it runs, and so its prefix, depends on the budget)
+    "auto": ({"optimizer": "auto", "polish": OptimizerSettings().polish}, True, False),
 }
 MODES = ("forward", "reverse")
 HORIZONS = (5.0, 45.0)
@@ -175,8 +176,7 @@ def race(
         vg = make_value_and_grad(spec, batch, mesh).lower(*args).compile()
         fwd = make_value(spec, batch, mesh).lower(*args).compile()
         cost = (costs or {}).get(name) or measure_gradient_cost(fwd, vg, *args, rounds=ROUNDS)
-        flops = flops_ratio(fwd, vg)
-        price = max(flops or 0.0, cost)  # what auto chooses by (`loop.tune`)
+        flops = flops_ratio(fwd, vg)  # auto reads it with the cost (`loop.choose`)
         charged[name] = cost
         progress(
             f"{name}: {len(spec.gains)} gains, a gradient charged {cost:.2f} forward passes "
@@ -188,8 +188,6 @@ def race(
         value = value.lower(probe, batch.values, batch.mask).compile()
         for label in methods or METHODS:
             changes, stochastic, prefix = METHODS[label]
-            if changes["optimizer"] == "auto":  # seeded where it runs CMA-ES, per budget
-                stochastic, prefix = True, False
             for seed in seeds if stochastic else (None,):
                 for b in (top,) if prefix else budgets:
                     s = _with(
@@ -197,7 +195,7 @@ def race(
                         **({"seed": seed} if seed is not None else {}),
                     )  # fmt: skip
                     t0 = time.perf_counter()
-                    r = tune(s, progress=False, vg=vg, batch=batch, value=value, price=price)
+                    r = tune(s, progress=False, vg=vg, batch=batch, value=value, flops=flops)
                     wall = time.perf_counter() - t0
                     hist = r["history"]
                     for q in budgets if prefix else (b,):

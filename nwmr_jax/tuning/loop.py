@@ -98,7 +98,7 @@ def evaluate(spec: TuneSpec, cfg: RunConfig | None = None, vg=None, batch=None) 
 # optimizer.name = "auto" (the default): chosen by what a gradient costs against finite
 # differences, n / r (n gains; r the dearer of the value-and-gradient's flops over the forward
 # pass's, XLA's cost analysis, and its charged CPU-time ratio: forward differences cost n + 1
-# passes). Flops, because the same program's CPU-time ratio moved by 20-26 % between two
+# passes). Flops, because the same program's CPU-time ratio moved by 19-26 % between two
 # races on one machine and its flops do not; time too, because reverse mode is bound by its
 # kernels, not its flops (4.6 in flops, 16-20 in time for the 24-gain schedule). The
 # threshold is the race's (`nwmr bench --tune`, docs/tuning.md "The default"): n / r was
@@ -117,13 +117,15 @@ class Choice(NamedTuple):
 
 
 def choose(
-    n_gains: int, price: float, polish: float = 0.2, budget: float = 0.0, cost: float = 0.0
+    n_gains: int, flops: float | None, cost: float, polish: float = 0.2, budget: float = 0.0
 ) -> Choice:
-    """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of `price`
-    forward passes (the dearer of flops and time): L-BFGS where n / price is at least
-    `AUTO_LBFGS`, else CMA-ES with `polish` of the budget kept for the L-BFGS polish where
-    that pays for at least n gradients at their charged `cost` (fewer cannot give L-BFGS
-    the curvature it is for; without a budget, always), else CMA-ES alone."""
+    """The method of `optimizer.name = "auto"` for `n_gains` gains at a gradient of r forward
+    passes, the dearer of its `flops` ratio (`ledger.flops_ratio`; None: unknown) and its
+    charged `cost`: L-BFGS where n / r is at least `AUTO_LBFGS`, else CMA-ES with `polish` of
+    the budget kept for the L-BFGS polish where that pays for at least n gradients at their
+    charged cost (fewer cannot give L-BFGS the curvature it is for; without a budget,
+    always), else CMA-ES alone."""
+    price = max(flops or 0.0, cost)
     a = n_gains / price
     why = f"{n_gains} gains, a gradient of {price:.2f} forward passes: n / r = {a:.2f}"
     if a >= AUTO_LBFGS:
@@ -152,7 +154,7 @@ def tune(
     value=None,
     on_accept=None,
     gradient_cost: float | None = None,
-    price: float | None = None,
+    flops: float | None = None,
 ) -> dict:
     """Run the optimizer; return the history, the best gains and the cost (nothing is written).
 
@@ -172,9 +174,8 @@ def tune(
     forward passes (default: `optimizer.gradient_cost`, or measured once here when that is
     0).
     vg, value: stand-ins for the compiled value-and-gradient and population objective.
-    price: the gradient's price in forward passes that auto chooses by (default: the dearer
-    of the flops ratio of the compiled programs, `ledger.flops_ratio`, and the charged
-    cost).
+    flops: the value-and-gradient's flops over the forward pass's that auto reads (default:
+    `ledger.flops_ratio` of the compiled programs).
     """
     t_start = time.perf_counter()
     mesh = local_mesh()
@@ -184,9 +185,9 @@ def tune(
     ledger.t0 = t_start
     grads, choice = None, None
     if spec.optimizer == "auto":  # the gradient's cost decides (`choose`)
-        grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost, price is None)
-        price = price or max(grads.flops_ratio or 0.0, ledger.gradient_cost)
-        choice = choose(len(spec.gains), price, s.polish, s.budget, ledger.gradient_cost)
+        grads = _Gradients(spec, batch, mesh, vg, ledger, gradient_cost, flops is None)
+        flops = flops or grads.flops_ratio
+        choice = choose(len(spec.gains), flops, ledger.gradient_cost, s.polish, s.budget)
         spec = dataclasses.replace(spec, optimizer=choice.method)
         spec = spec.with_overrides(polish=choice.polish)
         s = spec.settings

@@ -132,7 +132,7 @@ def write_outputs(spec: TuneSpec, result: dict, out: str | Path, plot: bool = Tr
         "rejected_candidates": result["rejected_candidates"],
         "stopped_early": result["stopped_early"],
         "stop_reason": result["stop_reason"],
-        # optimizer.name = "auto": the method it ran, its polish share, n / c and why
+        # optimizer.name = "auto": the method it ran, its polish share, n / r and why
         "auto": result.get("auto"),
         # forward-equivalents, candidates, gradients, wall time: the totals and each phase's
         "cost": result["cost"],

@@ -33,8 +33,9 @@ from ..sweep_spec import SweepSpec, resolve
 from ..sweep_spec import spec_from_table as sweep_spec_from_table
 
 OPTIMIZERS = {
-    "auto": "lbfgs where a gradient's flops are at most 1.25 n forward passes' (n gains; then "
-    "cmaes on what it leaves), else cmaes with the polish; `loop.choose`",
+    "auto": "lbfgs where a gradient costs at most 1.25 n forward passes for n gains (the "
+    "dearer of its flops and time ratios; then cmaes on what it leaves), else cmaes with the "
+    "polish; `loop.choose`",
     "adam": "optax.adam(learning_rate)",
     "sgd": "optax.sgd(learning_rate, momentum) (momentum 0: plain gradient descent)",
     "rmsprop": "optax.rmsprop(learning_rate)",
@@ -192,8 +193,9 @@ GAIN_KEYS = {
     "high": "upper end of the tuning box (default: the key's upper bound)",
 }
 OPTIMIZER_KEYS = {
-    "name": "auto (the default: lbfgs where a value-and-gradient's flops are at most 1.25 n "
-    "forward passes' for n gains, then cmaes on what it leaves, else cmaes with the polish), "
+    "name": "auto (the default: lbfgs where a value-and-gradient costs at most 1.25 n forward "
+    "passes for n gains, the dearer of its flops and time ratios, then cmaes on what it "
+    "leaves, else cmaes with the polish), "
     "lbfgs (L-BFGS with a line search), cmaes (CMA-ES, then the L-BFGS polish), adam, sgd or "
     "rmsprop",
     "gradient": "auto, forward or reverse (gradient methods and cmaes' polish)",
